@@ -1,0 +1,609 @@
+"""AST → :class:`~sortsketch.language.program.Program`: names, types and static rules.
+
+The checker resolves every name, infers every expression's type, builds the
+holes' grids and priors, orders the ``let`` signals and the temporal operators,
+and enforces the rules the engines rely on: a temporal operator's argument does
+not depend on ``curState`` or a ``var``; its duration is static (literals,
+consts and holes only). All errors found are reported together, in source order.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+from sortsketch.errors import SketchError, SketchErrors, Span
+from sortsketch.language import ast
+from sortsketch.language.distributions import DistError, default_init, make_grid
+from sortsketch.language.program import (
+    AnyType,
+    HoleSpec,
+    InputKind,
+    LetInfo,
+    ListType,
+    Program,
+    TemporalOp,
+    Type,
+)
+
+TEMPORAL = ("average", "delay", "debounce")
+FUNCTIONS = ("abs", "min", "max", *TEMPORAL)
+_INPUT_KINDS = ("number", "bool", "event")
+_OUTPUT_TYPES = ("number", "bool", "string")
+_FEEDBACK_KINDS = ("back", "next")
+
+
+def _type_name(t: AnyType | None) -> str:
+    if isinstance(t, ListType):
+        return f"list of {_type_name(t.element)}"
+    return t or "?"
+
+
+def _literal_type(value: ast.LiteralValue) -> AnyType | None:
+    if isinstance(value, bool):
+        return "bool"
+    if isinstance(value, float):
+        return "number"
+    if isinstance(value, str):
+        return "string"
+    if not value:
+        return None
+    first = _literal_type(value[0])
+    if first is None or any(_literal_type(v) != first for v in value):
+        return None
+    return ListType(first)
+
+
+@dataclass
+class _Deps:
+    """What an expression's value depends on."""
+
+    holes: set[str] = field(default_factory=set)
+    dynamic: bool = False  # curState or a var
+    static: bool = True  # literals, consts and holes only
+
+    def add(self, other: _Deps) -> None:
+        self.holes |= other.holes
+        self.dynamic = self.dynamic or other.dynamic
+        self.static = self.static and other.static
+
+
+class _Checker:
+    def __init__(self, sketch: ast.Sketch):
+        self.sketch = sketch
+        self.errors: list[SketchError] = []
+        self.declared: dict[str, tuple[str, Span]] = {}
+        self.consts: dict[str, ast.LiteralValue] = {}
+        self.const_types: dict[str, AnyType] = {}
+        self.vars: dict[str, tuple[Type, ast.Value]] = {}
+        self.inputs: dict[str, InputKind] = {}
+        self.outputs: dict[str, Type] = {}
+        self.feedback: list[tuple[str, str]] = []
+        self.holes: list[HoleSpec] = []
+        self.hole_types: dict[str, Type] = {}
+        self.let_decls: dict[str, ast.LetDecl] = {}
+        self.lets: dict[str, LetInfo] = {}
+        self.let_order: list[str] = []
+        self.states: list[str] = []
+        self.types: dict[ast.NodeKey, AnyType] = {}
+        self.temporal: list[TemporalOp] = []
+        self.temporal_keys: set[ast.NodeKey] = set()
+        self.let_stack: list[str] = []
+        self.let_deps: dict[str, _Deps] = {}
+
+    def error(self, message: str, span: Span) -> None:
+        self.errors.append(SketchError(message, span, self.sketch.filename, self.sketch.source))
+
+    # declarations -----------------------------------------------------------
+
+    def declare(self, name: str, what: str, span: Span) -> bool:
+        if name == "curState" or name in FUNCTIONS:
+            self.error(f"'{name}' is a built-in name and cannot be declared", span)
+            return False
+        if name in self.declared:
+            kind, first = self.declared[name]
+            self.error(
+                f"duplicate declaration of '{name}' (first declared as {kind} at "
+                f"{first.line}:{first.column})",
+                span,
+            )
+            return False
+        self.declared[name] = (what, span)
+        return True
+
+    def resolve_literal(self, lit: ast.Literal) -> ast.LiteralValue | None:
+        if lit.const_name is None:
+            return lit.value
+        if lit.const_name in self.consts:
+            return self.consts[lit.const_name]
+        self.error(f"unknown constant '{lit.const_name}'", lit.span)
+        return None
+
+    def run(self) -> Program:
+        decls = self.sketch.decls
+        name = "sketch"
+        tick = 100.0
+        seen: dict[str, Span] = {}
+        blocks: dict[str, tuple[ast.Stmt, ...]] = {}
+        for d in decls:
+            kw = _keyword(d)
+            if kw in ("program", "tick", "states", "init", "transition"):
+                if kw in seen:
+                    first = seen[kw]
+                    self.error(
+                        f"'{kw}' is declared twice (first at {first.line}:{first.column})", d.span
+                    )
+                    continue
+                seen[kw] = d.span
+            if isinstance(d, ast.ProgramDecl):
+                name = d.name
+            elif isinstance(d, ast.TickDecl):
+                if not d.ms > 0:
+                    self.error(f"the tick must be a positive number of ms, not {d.ms:g}", d.span)
+                else:
+                    tick = d.ms
+            elif isinstance(d, ast.StatesDecl):
+                for state, span in d.states:
+                    if state in self.states:
+                        self.error(f"state \"{state}\" is listed twice", span)
+                    else:
+                        self.states.append(state)
+            elif isinstance(d, ast.BlockDecl):
+                blocks[d.keyword] = d.body
+        if "states" not in seen:
+            self.error("the program has no 'states' declaration", Span(1, 1))
+        if "transition" not in seen:
+            self.error("the program has no 'transition' block", Span(1, 1))
+
+        # consts first, in source order (a const may name an earlier const)
+        for d in decls:
+            if isinstance(d, ast.ConstDecl) and self.declare(d.name, "const", d.span):
+                value = self.resolve_literal(d.value)
+                if value is None:
+                    continue
+                t = _literal_type(value)
+                if t is None:
+                    self.error("a list constant needs one or more values of one type", d.value.span)
+                    continue
+                self.consts[d.name] = value
+                self.const_types[d.name] = t
+        for d in decls:
+            if isinstance(d, ast.InputDecl) and self.declare(d.name, "input", d.span):
+                if d.kind not in _INPUT_KINDS:
+                    self.error(
+                        f"unknown input kind '{d.kind}' (use number, bool or event)", d.kind_span
+                    )
+                else:
+                    self.inputs[d.name] = d.kind  # type: ignore[assignment]
+            elif isinstance(d, ast.OutputDecl) and self.declare(d.name, "output", d.span):
+                if d.kind not in _OUTPUT_TYPES:
+                    self.error(
+                        f"unknown output type '{d.kind}' (use number, bool or string)", d.kind_span
+                    )
+                else:
+                    self.outputs[d.name] = d.kind  # type: ignore[assignment]
+            elif isinstance(d, ast.VarDecl) and self.declare(d.name, "var", d.span):
+                value = self.resolve_literal(d.init)
+                if value is None:
+                    continue
+                if isinstance(value, tuple):
+                    self.error("a var holds a number, bool or string, not a list", d.init.span)
+                    continue
+                self.vars[d.name] = (_literal_type(value), value)  # type: ignore[assignment]
+            elif isinstance(d, ast.HoleDecl) and self.declare(d.name, "hole", d.span):
+                self.check_hole(d)
+            elif isinstance(d, ast.LetDecl) and self.declare(d.name, "let", d.span):
+                self.let_decls[d.name] = d
+        for d in decls:
+            if isinstance(d, ast.FeedbackDecl):
+                self.check_feedback(d)
+
+        for let_name in self.let_decls:
+            self.check_let(let_name)
+        for kw in ("init", "transition"):
+            self.check_block(blocks.get(kw, ()), in_init=kw == "init")
+
+        if self.errors:
+            self.errors.sort(key=lambda e: (e.span.line, e.span.column))
+            raise SketchErrors(self.errors)
+        return Program(
+            name=name,
+            filename=self.sketch.filename,
+            source=self.sketch.source,
+            content_hash=hashlib.sha256(self.sketch.source.encode()).hexdigest(),
+            tick_ms=tick,
+            states=tuple(self.states),
+            consts=dict(self.consts),
+            vars=dict(self.vars),
+            inputs=dict(self.inputs),
+            outputs=dict(self.outputs),
+            feedback=tuple(self.feedback),  # type: ignore[arg-type]
+            holes=tuple(self.holes),
+            lets=dict(self.lets),
+            let_order=tuple(self.let_order),
+            init=blocks.get("init", ()),
+            transition=blocks.get("transition", ()),
+            temporal=tuple(self.temporal),
+            temporal_index={ast.node_key(t.call): t.index for t in self.temporal},
+            types=self.types,
+        )
+
+    def check_feedback(self, d: ast.FeedbackDecl) -> None:
+        if d.kind not in _FEEDBACK_KINDS:
+            self.error(f"unknown feedback kind '{d.kind}' (use back or next)", d.kind_span)
+            return
+        if any(n == d.name for n, _ in self.feedback):
+            self.error(f"feedback on '{d.name}' is declared twice", d.span)
+            return
+        kind = self.inputs.get(d.name)
+        if kind != "event":
+            what = self.declared.get(d.name, ("undeclared",))[0]
+            detail = f"a {kind} input" if kind else ("not declared" if what == "undeclared" else f"a {what}")
+            self.error(f"feedback '{d.name}' must name an event input ('{d.name}' is {detail})", d.span)
+            return
+        self.feedback.append((d.name, d.kind))
+
+    def check_hole(self, d: ast.HoleDecl) -> None:
+        positional: list[ast.LiteralValue] = []
+        keywords: dict[str, ast.LiteralValue] = {}
+        weights: list[ast.LiteralValue | None] = []
+        spans: list[Span] = []
+        for arg in d.dist.args:
+            value = self.resolve_literal(arg.value)
+            if value is None:
+                return
+            if arg.keyword is not None:
+                if arg.keyword in keywords:
+                    self.error(f"argument '{arg.keyword}' is given twice", arg.span)
+                    return
+                keywords[arg.keyword] = value
+                continue
+            weight = None
+            if arg.weight is not None:
+                weight = self.resolve_literal(arg.weight)
+                if weight is None:
+                    return
+            positional.append(value)
+            weights.append(weight)
+            spans.append(arg.span)
+        try:
+            grid = make_grid(d.dist.kind, positional, keywords, weights)
+        except DistError as e:
+            span = spans[e.index] if e.index is not None and e.index < len(spans) else d.dist.span
+            self.error(str(e), span)
+            return
+        hole_type: Type = _literal_type(grid.values[0])  # type: ignore[assignment]
+        init = default_init(grid)
+        if d.init is not None:
+            value = self.resolve_literal(d.init)
+            if value is None:
+                return
+            if _literal_type(value) != hole_type:
+                self.error(
+                    f"initial value of hole '{d.name}' must be a {hole_type}, "
+                    f"not a {_type_name(_literal_type(value))}",
+                    d.init.span,
+                )
+                return
+            assert not isinstance(value, tuple)
+            if grid.low is not None and grid.high is not None:
+                assert isinstance(value, float)
+                if not grid.low <= value <= grid.high:
+                    self.error(
+                        f"initial value {value:g} of hole '{d.name}' lies outside its range "
+                        f"[{grid.low:g}, {grid.high:g}]",
+                        d.init.span,
+                    )
+                    return
+            elif value not in grid.values:
+                self.error(
+                    f"initial value of hole '{d.name}' is not one of its values", d.init.span
+                )
+                return
+            init = value
+        self.hole_types[d.name] = hole_type
+        start = d.dist.span
+        self.holes.append(
+            HoleSpec(
+                name=d.name,
+                type=hole_type,
+                grid=grid.values,
+                prior=grid.prior,
+                init=init,
+                span=d.span,
+                low=grid.low,
+                high=grid.high,
+                dist_text=_dist_text(self.sketch.source, start, d),
+            )
+        )
+
+    # lets -------------------------------------------------------------------
+
+    def check_let(self, name: str) -> tuple[AnyType | None, _Deps]:
+        if name in self.lets:
+            info = self.lets[name]
+            return info.type, self.let_deps[name]
+        decl = self.let_decls[name]
+        if name in self.let_stack:
+            cycle = " -> ".join([*self.let_stack[self.let_stack.index(name) :], name])
+            self.error(f"'{name}' is defined in terms of itself ({cycle})", decl.span)
+            return None, _Deps(dynamic=True, static=False)
+        self.let_stack.append(name)
+        t, deps = self.expr(decl.expr)
+        self.let_stack.pop()
+        if name in self.lets:  # reported inside a cycle already
+            return self.lets[name].type, self.let_deps[name]
+        deps.static = False
+        if t is not None:
+            self.lets[name] = LetInfo(name, decl.expr, t, frozenset(deps.holes), deps.dynamic, decl.span)
+            self.let_deps[name] = deps
+            self.let_order.append(name)
+        return t, deps
+
+    # statements -------------------------------------------------------------
+
+    def check_block(self, body: tuple[ast.Stmt, ...], in_init: bool) -> None:
+        for stmt in body:
+            self.stmt(stmt, in_init)
+
+    def stmt(self, s: ast.Stmt, in_init: bool) -> None:
+        if isinstance(s, ast.Assign):
+            t, _ = self.expr(s.expr)
+            if s.name not in self.vars:
+                what = self.declared.get(s.name, ("undeclared",))[0]
+                if s.name == "curState":
+                    self.error("cannot assign to 'curState': use return \"STATE\";", s.span)
+                elif what == "undeclared":
+                    self.error(f"assignment to undeclared name '{s.name}'", s.span)
+                else:
+                    self.error(f"cannot assign to {what} '{s.name}': only a var can be assigned", s.span)
+                return
+            vt = self.vars[s.name][0]
+            if t is not None and t != vt:
+                self.error(
+                    f"cannot assign a {_type_name(t)} to var '{s.name}' of type {vt}", s.expr.span
+                )
+        elif isinstance(s, ast.Emit):
+            t, _ = self.expr(s.expr)
+            if s.output not in self.outputs:
+                what = self.declared.get(s.output, ("undeclared",))[0]
+                if s.output in FUNCTIONS:
+                    self.error(f"'{s.output}(...)' is a function, not a statement", s.span)
+                elif what == "undeclared":
+                    self.error(f"call to undeclared output '{s.output}'", s.span)
+                else:
+                    self.error(f"'{s.output}' is a {what}, not an output", s.span)
+                return
+            ot = self.outputs[s.output]
+            if t is not None and t != ot:
+                self.error(
+                    f"output '{s.output}' takes a {ot}, not a {_type_name(t)}", s.expr.span
+                )
+        elif isinstance(s, ast.Return):
+            if in_init:
+                self.error("'return' is not allowed in init (it runs before the first tick)", s.span)
+            elif s.state not in self.states:
+                self.error(f"return of undeclared state \"{s.state}\"", s.state_span)
+        elif isinstance(s, ast.If):
+            self.expect(s.cond, "bool", "an if condition")
+            self.check_block(s.then, in_init)
+            self.check_block(s.orelse, in_init)
+
+    # expressions ------------------------------------------------------------
+
+    def expect(self, e: ast.Expr, want: Type, what: str) -> _Deps:
+        t, deps = self.expr(e)
+        if t is not None and t != want:
+            self.error(f"{what} must be a {want}, not a {_type_name(t)}", e.span)
+        return deps
+
+    def expr(self, e: ast.Expr) -> tuple[AnyType | None, _Deps]:
+        t, deps = self._expr(e)
+        if t is not None:
+            self.types[ast.node_key(e)] = t
+        return t, deps
+
+    def _expr(self, e: ast.Expr) -> tuple[AnyType | None, _Deps]:
+        if isinstance(e, ast.Number):
+            return "number", _Deps()
+        if isinstance(e, ast.String):
+            return "string", _Deps()
+        if isinstance(e, ast.Bool):
+            return "bool", _Deps()
+        if isinstance(e, ast.Name):
+            return self.name(e)
+        if isinstance(e, ast.Unary):
+            want: Type = "bool" if e.op == "!" else "number"
+            deps = self.expect(e.operand, want, f"the operand of '{e.op}'")
+            return want, deps
+        if isinstance(e, ast.Binary):
+            return self.binary(e)
+        if isinstance(e, ast.Ternary):
+            deps = self.expect(e.cond, "bool", "the condition of '?:'")
+            t1, d1 = self.expr(e.then)
+            t2, d2 = self.expr(e.orelse)
+            deps.add(d1)
+            deps.add(d2)
+            if t1 is not None and t2 is not None and t1 != t2:
+                self.error(
+                    f"both branches of '?:' must have one type, not {_type_name(t1)} and "
+                    f"{_type_name(t2)}",
+                    e.span,
+                )
+                return None, deps
+            return t1 if t1 is not None else t2, deps
+        if isinstance(e, ast.Index):
+            tt, deps = self.expr(e.target)
+            deps.add(self.expect(e.index, "number", "a list index"))
+            if tt is None:
+                return None, deps
+            if not isinstance(tt, ListType):
+                self.error(f"only a list can be indexed, not a {_type_name(tt)}", e.span)
+                return None, deps
+            return tt.element, deps
+        if isinstance(e, ast.Call):
+            return self.call(e)
+        raise AssertionError(f"unknown expression {e!r}")
+
+    def name(self, e: ast.Name) -> tuple[AnyType | None, _Deps]:
+        n = e.id
+        if n == "curState":
+            return "string", _Deps(dynamic=True, static=False)
+        if n in self.consts:
+            return self.const_types[n], _Deps()
+        if n in self.hole_types:
+            return self.hole_types[n], _Deps(holes={n})
+        if n in self.vars:
+            return self.vars[n][0], _Deps(dynamic=True, static=False)
+        if n in self.inputs:
+            return ("number" if self.inputs[n] == "number" else "bool"), _Deps(static=False)
+        if n in self.let_decls:
+            t, deps = self.check_let(n)
+            return t, _Deps(set(deps.holes), deps.dynamic, False)
+        what = self.declared.get(n, ("undeclared",))[0]
+        if what == "output":
+            self.error(f"output '{n}' cannot be read; outputs are written with {n}(...)", e.span)
+        elif what == "undeclared":
+            self.error(f"unknown name '{n}'", e.span)
+        # names whose declaration was itself in error: stay quiet, it was reported
+        return None, _Deps(static=False)
+
+    def binary(self, e: ast.Binary) -> tuple[AnyType | None, _Deps]:
+        op = e.op
+        if op in ("&&", "||"):
+            deps = self.expect(e.left, "bool", f"the left operand of '{op}'")
+            deps.add(self.expect(e.right, "bool", f"the right operand of '{op}'"))
+            return "bool", deps
+        if op in ("==", "!="):
+            t1, d1 = self.expr(e.left)
+            t2, d2 = self.expr(e.right)
+            d1.add(d2)
+            if t1 is not None and t2 is not None:
+                if t1 != t2:
+                    self.error(
+                        f"'{op}' compares two values of one type, not {_type_name(t1)} and "
+                        f"{_type_name(t2)}",
+                        e.span,
+                    )
+                elif isinstance(t1, ListType):
+                    self.error(f"'{op}' does not compare lists", e.span)
+                else:
+                    self.check_state_literal(e)
+            return "bool", d1
+        want: Type = "number"
+        d = self.expect(e.left, want, f"the left operand of '{op}'")
+        d.add(self.expect(e.right, want, f"the right operand of '{op}'"))
+        return ("bool" if op in ("<", "<=", ">", ">=") else "number"), d
+
+    def check_state_literal(self, e: ast.Binary) -> None:
+        for a, b in ((e.left, e.right), (e.right, e.left)):
+            if (
+                isinstance(a, ast.Name)
+                and a.id == "curState"
+                and isinstance(b, ast.String)
+                and b.value not in self.states
+                and self.states
+            ):
+                self.error(f"curState compared with undeclared state \"{b.value}\"", b.span)
+
+    def call(self, e: ast.Call) -> tuple[AnyType | None, _Deps]:
+        f = e.func
+        if f not in FUNCTIONS:
+            what = self.declared.get(f, ("undeclared",))[0]
+            if what == "output":
+                self.error(f"output '{f}(...)' is a statement, not a value", e.func_span)
+            else:
+                self.error(
+                    f"unknown function '{f}' (functions: {', '.join(FUNCTIONS)})", e.func_span
+                )
+            for a in e.args:
+                self.expr(a)
+            return None, _Deps(static=False)
+        arity = 1 if f == "abs" else 2
+        if len(e.args) != arity:
+            self.error(f"'{f}' takes {arity} argument{'s' if arity > 1 else ''}, got {len(e.args)}", e.func_span)
+            for a in e.args:
+                self.expr(a)
+            return None, _Deps(static=False)
+        if f == "abs":
+            return "number", self.expect(e.args[0], "number", "the argument of 'abs'")
+        if f in ("min", "max"):
+            d = self.expect(e.args[0], "number", f"the arguments of '{f}'")
+            d.add(self.expect(e.args[1], "number", f"the arguments of '{f}'"))
+            return "number", d
+        return self.temporal_call(e)
+
+    def temporal_call(self, e: ast.Call) -> tuple[AnyType | None, _Deps]:
+        f = e.func
+        arg, duration = e.args
+        at, ad = self.expr(arg)
+        dd = self.expect(duration, "number", f"the duration of '{f}'")
+        if ad.dynamic:
+            self.error(
+                f"the first argument of '{f}' must not depend on curState or a var "
+                "(it is evaluated on every tick)",
+                arg.span,
+            )
+        if not dd.static:
+            self.error(
+                f"the duration of '{f}' must be static (literals, consts and holes only)",
+                duration.span,
+            )
+        if at is None:
+            return None, _Deps(static=False)
+        if f == "average" and at != "number":
+            self.error(f"'average' takes a number, not a {_type_name(at)}", arg.span)
+            return None, _Deps(static=False)
+        if at not in ("number", "bool"):
+            self.error(f"'{f}' takes a number or a bool, not a {_type_name(at)}", arg.span)
+            return None, _Deps(static=False)
+        deps = _Deps(set(ad.holes) | dd.holes, ad.dynamic, False)
+        key = ast.node_key(e)
+        if key not in self.temporal_keys and not ad.dynamic and dd.static:
+            self.temporal_keys.add(key)
+            self.temporal.append(
+                TemporalOp(len(self.temporal), f, e, arg, duration, at, frozenset(deps.holes))  # type: ignore[arg-type]
+            )
+        return at, deps
+
+
+def _keyword(d: ast.Decl) -> str:
+    if isinstance(d, ast.ProgramDecl):
+        return "program"
+    if isinstance(d, ast.TickDecl):
+        return "tick"
+    if isinstance(d, ast.StatesDecl):
+        return "states"
+    if isinstance(d, ast.BlockDecl):
+        return d.keyword
+    return ""
+
+
+def _dist_text(source: str, start: Span, d: ast.HoleDecl) -> str:
+    """The distribution as written, for messages and rewritten sketches."""
+    lines = source.splitlines()
+    if not 1 <= start.line <= len(lines):
+        return d.dist.kind
+    text = lines[start.line - 1][start.column - 1 :]
+    depth = 0
+    for i, ch in enumerate(text):
+        depth += ch == "("
+        depth -= ch == ")"
+        if ch == ")" and depth == 0:
+            return text[: i + 1]
+    return text
+
+
+def walk(stmts: tuple[ast.Stmt, ...]) -> Iterator[ast.Stmt]:
+    """Every statement of a block, nested ones included, in source order."""
+    for s in stmts:
+        yield s
+        if isinstance(s, ast.If):
+            yield from walk(s.then)
+            yield from walk(s.orelse)
+
+
+def check(sketch: ast.Sketch) -> Program:
+    """Check a parsed sketch; raise :class:`SketchErrors` listing every error found."""
+    return _Checker(sketch).run()

@@ -1,0 +1,285 @@
+"""Source text → :mod:`sortsketch.language.ast`.
+
+We use lark (LALR(1) with its contextual lexer) rather than a hand-written
+parser: the grammar in ``sortsketch.lark`` is the readable definition of the
+syntax, lark reports every error with a line and column and the set of tokens
+it expected, and the LALR tables are built once per process. This module only
+maps lark's parse tree to the typed AST and lark's exceptions to
+:class:`~sortsketch.errors.SketchError`.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import cache
+from importlib import resources
+from typing import Any
+
+import lark
+from lark import Token, Transformer
+
+from sortsketch.errors import SketchError, Span
+from sortsketch.language import ast
+
+_TOKEN_NAMES = {
+    "NAME": "a name",
+    "NUMBER": "a number",
+    "STRING": "a string",
+    "SIGN": "'-'",
+    "$END": "end of file",
+}
+
+
+@cache
+def _lark() -> lark.Lark:
+    grammar = resources.files("sortsketch.language").joinpath("sortsketch.lark").read_text()
+    return lark.Lark(grammar, parser="lalr", start="start", maybe_placeholders=True)
+
+
+def _span(item: Any) -> Span:
+    if isinstance(item, Token):
+        return Span(item.line or 1, item.column or 1)
+    return item.span
+
+
+def _number(token: Token) -> float:
+    return float(str(token))
+
+
+def _string(token: Token) -> str:
+    return str(json.loads(str(token)))
+
+
+class _ToAst(Transformer[Token, ast.Sketch]):
+    """Bottom-up construction of AST nodes from lark's tree."""
+
+    # literals in declarations
+    def signed_number(self, c: list[Any]) -> ast.Literal:
+        sign, num = c
+        value = _number(num)
+        first = sign if sign is not None else num
+        return ast.Literal(_span(first), -value if sign == "-" else value)
+
+    def string(self, c: list[Any]) -> Any:
+        return _Lit(c[0], _string(c[0]))
+
+    def true(self, c: list[Any]) -> Any:
+        return _Lit(c[0], True)
+
+    def false(self, c: list[Any]) -> Any:
+        return _Lit(c[0], False)
+
+    def list_literal(self, c: list[Any]) -> ast.Literal:
+        items = [_as_literal(x) for x in c[1:] if x is not None]
+        bad = [x for x in items if x.const_name is not None]
+        if bad:
+            raise SketchError("list literals hold literals only, not names", bad[0].span)
+        return ast.Literal(_span(c[0]), tuple(x.value for x in items))  # type: ignore[misc]
+
+    def literal_name(self, c: list[Any]) -> ast.Literal:
+        return ast.Literal(_span(c[0]), None, const_name=str(c[0]))
+
+    # expressions
+    def number(self, c: list[Any]) -> ast.Number:
+        return ast.Number(_span(c[0]), _number(c[0]))
+
+    def name(self, c: list[Any]) -> ast.Name:
+        return ast.Name(_span(c[0]), str(c[0]))
+
+    def binary(self, c: list[Any]) -> ast.Binary:
+        left, op, right = c
+        return ast.Binary(_span(op), str(op), _expr(left), _expr(right))
+
+    def unary(self, c: list[Any]) -> ast.Unary:
+        op, operand = c
+        return ast.Unary(_span(op), str(op), _expr(operand))
+
+    def ternary(self, c: list[Any]) -> ast.Ternary:
+        cond, q, then, orelse = c
+        return ast.Ternary(_span(q), _expr(cond), _expr(then), _expr(orelse))
+
+    def index(self, c: list[Any]) -> ast.Index:
+        target, bracket, idx = c
+        return ast.Index(_span(bracket), _expr(target), _expr(idx))
+
+    def call(self, c: list[Any]) -> ast.Call:
+        func, *args = c
+        exprs = tuple(_expr(a) for a in args if a is not None)
+        return ast.Call(_span(func), str(func), _span(func), exprs)
+
+    # statements
+    def block(self, c: list[Any]) -> tuple[ast.Stmt, ...]:
+        return tuple(c)
+
+    def assign(self, c: list[Any]) -> ast.Assign:
+        return ast.Assign(_span(c[0]), str(c[0]), _expr(c[1]))
+
+    def emit(self, c: list[Any]) -> ast.Emit:
+        return ast.Emit(_span(c[0]), str(c[0]), _expr(c[1]))
+
+    def return_stmt(self, c: list[Any]) -> ast.Return:
+        return ast.Return(_span(c[0]), _string(c[0]), _span(c[0]))
+
+    def if_stmt(self, c: list[Any]) -> ast.If:
+        cond, then, orelse = c
+        cond = _expr(cond)
+        if orelse is None:
+            rest: tuple[ast.Stmt, ...] = ()
+        elif isinstance(orelse, ast.If):
+            rest = (orelse,)
+        else:
+            rest = orelse
+        return ast.If(cond.span, cond, then, rest)
+
+    # declarations
+    def program_decl(self, c: list[Any]) -> ast.ProgramDecl:
+        return ast.ProgramDecl(_span(c[0]), str(c[0]))
+
+    def tick_decl(self, c: list[Any]) -> ast.TickDecl:
+        return ast.TickDecl(_span(c[0]), _number(c[0]), _span(c[0]))
+
+    def const_decl(self, c: list[Any]) -> ast.ConstDecl:
+        return ast.ConstDecl(_span(c[0]), str(c[0]), _as_literal(c[1]))
+
+    def states_decl(self, c: list[Any]) -> ast.StatesDecl:
+        return ast.StatesDecl(_span(c[0]), tuple((_string(t), _span(t)) for t in c))
+
+    def var_decl(self, c: list[Any]) -> ast.VarDecl:
+        return ast.VarDecl(_span(c[0]), str(c[0]), _as_literal(c[1]))
+
+    def input_decl(self, c: list[Any]) -> ast.InputDecl:
+        return ast.InputDecl(_span(c[0]), str(c[0]), str(c[1]), _span(c[1]))
+
+    def output_decl(self, c: list[Any]) -> ast.OutputDecl:
+        return ast.OutputDecl(_span(c[0]), str(c[0]), str(c[1]), _span(c[1]))
+
+    def feedback_decl(self, c: list[Any]) -> ast.FeedbackDecl:
+        return ast.FeedbackDecl(_span(c[0]), str(c[0]), str(c[1]), _span(c[1]))
+
+    def dist(self, c: list[Any]) -> ast.Dist:
+        kind, *args = c
+        return ast.Dist(_span(kind), str(kind), tuple(a for a in args if a is not None))
+
+    def dist_pos(self, c: list[Any]) -> ast.DistArg:
+        lit = _as_literal(c[0])
+        return ast.DistArg(lit.span, lit)
+
+    def dist_kw(self, c: list[Any]) -> ast.DistArg:
+        return ast.DistArg(_span(c[0]), _as_literal(c[1]), keyword=str(c[0]))
+
+    def dist_weighted(self, c: list[Any]) -> ast.DistArg:
+        lit = _as_literal(c[0])
+        return ast.DistArg(lit.span, lit, weight=_as_literal(c[1]))
+
+    def hole_decl(self, c: list[Any]) -> ast.HoleDecl:
+        name, dist, init = c
+        lit = None if init is None else _as_literal(init)
+        return ast.HoleDecl(_span(name), str(name), dist, lit)
+
+    def let_decl(self, c: list[Any]) -> ast.LetDecl:
+        return ast.LetDecl(_span(c[0]), str(c[0]), _expr(c[1]))
+
+    def block_decl(self, c: list[Any]) -> ast.BlockDecl:
+        return ast.BlockDecl(_span(c[0]), str(c[0]), c[1])
+
+    def start(self, c: list[Any]) -> tuple[ast.Decl, ...]:
+        return tuple(c)
+
+
+class _Lit:
+    """A string/bool token that is an expression or a declaration literal by context."""
+
+    def __init__(self, token: Token, value: str | bool):
+        self.span = _span(token)
+        self.value = value
+
+
+def _expr(item: Any) -> ast.Expr:
+    if isinstance(item, _Lit):
+        if isinstance(item.value, bool):
+            return ast.Bool(item.span, item.value)
+        return ast.String(item.span, item.value)
+    if isinstance(item, ast.Literal):
+        # a signed number literal where an expression was expected cannot occur:
+        # the grammar only builds signed_number inside declarations.
+        raise AssertionError("literal in expression position")
+    return item
+
+
+def _as_literal(item: Any) -> ast.Literal:
+    if isinstance(item, ast.Literal):
+        return item
+    if isinstance(item, _Lit):
+        return ast.Literal(item.span, item.value)
+    raise AssertionError(f"not a literal: {item!r}")
+
+
+def _describe(names: set[str] | frozenset[str], parser: lark.Lark) -> str:
+    by_name = {t.name: t for t in parser.terminals}
+    shown = set()
+    for name in names:
+        term = by_name.get(name)
+        if name in _TOKEN_NAMES:
+            shown.add(_TOKEN_NAMES[name])
+        elif term is not None and term.pattern.type == "str":
+            shown.add(f"'{term.pattern.value}'")
+        elif term is not None and name in ("EQOP", "RELOP", "ADDOP", "MULOP", "UNOP"):
+            shown.add("an operator")
+        else:
+            shown.add(name.lower())
+    ordered = sorted(shown)
+    if len(ordered) == 1:
+        return ordered[0]
+    return "one of " + ", ".join(ordered)
+
+
+def _token_text(token: Token) -> str:
+    if token.type == "$END":
+        return "end of file"
+    return f"'{token}'"
+
+
+def parse(source: str, filename: str = "<sketch>") -> ast.Sketch:
+    """Parse SoRTSketch source into an AST; raise :class:`SketchError` on a syntax error."""
+    parser = _lark()
+    try:
+        tree = parser.parse(source)
+        decls = _ToAst().transform(tree)
+    except lark.exceptions.UnexpectedCharacters as e:
+        char = source[e.pos_in_stream] if e.pos_in_stream < len(source) else "?"
+        raise SketchError(
+            f"unexpected character '{char}'", Span(e.line, e.column), filename, source
+        ) from None
+    except lark.exceptions.UnexpectedToken as e:
+        token = e.token
+        line = token.line if token.line is not None else _last_line(source)
+        col = token.column if token.column is not None else _end_column(source)
+        expected = _describe(e.expected, parser)
+        raise SketchError(
+            f"unexpected {_token_text(token)}, expected {expected}",
+            Span(line, col),
+            filename,
+            source,
+        ) from None
+    except lark.exceptions.UnexpectedEOF as e:
+        expected = _describe(set(e.expected), parser)
+        raise SketchError(
+            f"unexpected end of file, expected {expected}",
+            Span(_last_line(source), _end_column(source)),
+            filename,
+            source,
+        ) from None
+    except lark.exceptions.VisitError as e:
+        if isinstance(e.orig_exc, SketchError):
+            raise e.orig_exc.located(filename, source) from None
+        raise
+    return ast.Sketch(decls, filename, source)
+
+
+def _last_line(source: str) -> int:
+    return max(1, len(source.rstrip("\n").splitlines()))
+
+
+def _end_column(source: str) -> int:
+    lines = source.rstrip("\n").splitlines()
+    return len(lines[-1]) + 1 if lines else 1

@@ -1,0 +1,185 @@
+"""The checked program: what the checker hands to the engines.
+
+A :class:`Program` is immutable and holds everything the engines need: the
+declarations resolved into tables, each expression's type, each ``let``'s
+dependencies, and the temporal operators in evaluation order. Holes are not
+bound here: a program is compiled once and evaluated under many hole
+assignments ("parse once, evaluate many").
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from sortsketch.errors import Span, UsageError
+from sortsketch.language import ast
+
+Type = Literal["number", "bool", "string"]
+InputKind = Literal["number", "bool", "event"]
+FeedbackKind = Literal["back", "next"]
+
+
+@dataclass(frozen=True)
+class ListType:
+    """The type of a constant list: its element type."""
+
+    element: Type | ListType
+
+
+AnyType = Type | ListType
+
+
+@dataclass(frozen=True)
+class HoleSpec:
+    """A hole: its value grid, prior over that grid and initial value.
+
+    ``grid`` has the values the repair enumerates, in grid order; ``prior``
+    has shape ``(len(grid),)`` and sums to 1. ``low``/``high`` bound a number
+    hole's admissible values (for ``--set`` and initial values).
+    """
+
+    name: str
+    type: Type
+    grid: tuple[ast.Value, ...]
+    prior: np.ndarray = field(compare=False)
+    init: ast.Value
+    span: Span
+    low: float | None = None
+    high: float | None = None
+    dist_text: str = ""
+
+    def check_value(self, value: ast.Value) -> ast.Value:
+        """Return ``value`` if it is admissible for this hole, else raise :class:`UsageError`."""
+        if self.type == "number":
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise UsageError(f"hole '{self.name}' takes a number, not {value!r}")
+            value = float(value)
+        if self.type == "number" and self.low is not None and self.high is not None:
+            v = float(value)
+            if math.isnan(v) or not self.low <= v <= self.high:
+                raise UsageError(
+                    f"value {_fmt(v)} for hole '{self.name}' is outside its range "
+                    f"[{_fmt(self.low)}, {_fmt(self.high)}]"
+                )
+            return v
+        if self.type == "bool" and not isinstance(value, bool):
+            raise UsageError(f"hole '{self.name}' takes true or false, not {value!r}")
+        if value not in self.grid or type(value) is not type(self.grid[0]):
+            choices = ", ".join(_fmt(v) for v in self.grid)
+            raise UsageError(f"hole '{self.name}' takes one of {choices}, not {_fmt(value)}")
+        return value
+
+    def parse_value(self, text: str) -> ast.Value:
+        """Parse a command-line value (``--set NAME=TEXT``) for this hole."""
+        if self.type == "number":
+            try:
+                value: ast.Value = float(text)
+            except ValueError:
+                raise UsageError(f"hole '{self.name}' takes a number, not '{text}'") from None
+        elif self.type == "bool":
+            if text not in ("true", "false"):
+                raise UsageError(f"hole '{self.name}' takes true or false, not '{text}'")
+            value = text == "true"
+        else:
+            value = text[1:-1] if len(text) >= 2 and text[0] == text[-1] == '"' else text
+        return self.check_value(value)
+
+
+def _fmt(v: object) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return f"{v:g}"
+    if isinstance(v, str):
+        return f'"{v}"'
+    return str(v)
+
+
+@dataclass(frozen=True)
+class LetInfo:
+    """A named signal, with what it depends on.
+
+    ``holes``: the holes its value depends on (transitively). ``dynamic``: it
+    depends on ``curState`` or a ``var`` (so it cannot feed a temporal operator).
+    """
+
+    name: str
+    expr: ast.Expr
+    type: AnyType
+    holes: frozenset[str]
+    dynamic: bool
+    span: Span
+
+
+@dataclass(frozen=True)
+class TemporalOp:
+    """One ``average``/``delay``/``debounce`` call site, evaluated every tick.
+
+    ``index`` is the call's position in :attr:`Program.temporal`, which lists
+    call sites so that every operator comes after the ones nested in its
+    argument. ``holes`` are the holes its value depends on (argument and
+    duration).
+    """
+
+    index: int
+    op: str
+    call: ast.Call
+    arg: ast.Expr
+    duration: ast.Expr
+    arg_type: Type
+    holes: frozenset[str]
+
+
+@dataclass(frozen=True)
+class Program:
+    """A checked SoRTSketch program, ready for the interpreter and the vectorized engine."""
+
+    name: str
+    filename: str
+    source: str
+    content_hash: str
+    tick_ms: float
+    states: tuple[str, ...]
+    consts: Mapping[str, ast.LiteralValue]
+    vars: Mapping[str, tuple[Type, ast.Value]]
+    inputs: Mapping[str, InputKind]
+    outputs: Mapping[str, Type]
+    feedback: tuple[tuple[str, FeedbackKind], ...]
+    holes: tuple[HoleSpec, ...]
+    lets: Mapping[str, LetInfo]
+    let_order: tuple[str, ...]
+    init: tuple[ast.Stmt, ...]
+    transition: tuple[ast.Stmt, ...]
+    temporal: tuple[TemporalOp, ...]
+    temporal_index: Mapping[ast.NodeKey, int] = field(compare=False)
+    types: Mapping[ast.NodeKey, AnyType] = field(compare=False)
+
+    def hole(self, name: str) -> HoleSpec:
+        for h in self.holes:
+            if h.name == name:
+                return h
+        known = ", ".join(h.name for h in self.holes) or "none"
+        raise UsageError(f"unknown hole '{name}' (holes: {known})")
+
+    def initial_holes(self) -> dict[str, ast.Value]:
+        """The holes at their initial values, in declaration order."""
+        return {h.name: h.init for h in self.holes}
+
+    def bind(self, overrides: Mapping[str, ast.Value] | None = None) -> dict[str, ast.Value]:
+        """Initial hole values overridden by ``overrides`` (checked), in declaration order."""
+        holes = self.initial_holes()
+        for name, value in (overrides or {}).items():
+            holes[name] = self.hole(name).check_value(value)
+        return holes
+
+    def type_of(self, expr: ast.Expr) -> AnyType:
+        return self.types[ast.node_key(expr)]
+
+    @property
+    def grid_size(self) -> int:
+        return math.prod(len(h.grid) for h in self.holes)
