@@ -1,0 +1,276 @@
+"""Tests of the JSONL recording writer and reader (sortsketch.traces.recording)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import textwrap
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sortsketch.errors import SortsketchError, TraceFormatError
+from sortsketch.traces.recording import (
+    RecordingWriter,
+    TruncatedRecordingWarning,
+    read_json_array,
+    read_recording,
+    write_json_atomic,
+)
+
+HEADER = {
+    "program": "neck",
+    "tick_ms": 100,
+    "holes": {"minLevel": 0.2},
+    "started": "2024-05-01T10:00:00Z",
+}
+HEADER_LINE = (
+    '{"sortsketch":"recording","version":1,"program":"neck","tick_ms":100,'
+    '"holes":{"minLevel":0.2},"started":"2024-05-01T10:00:00Z"}\n'
+)
+
+
+def write_text(path: Path, *lines: str, newline_at_end: bool = True) -> Path:
+    path.write_text("\n".join(lines) + ("\n" if newline_at_end else ""), encoding="utf-8")
+    return path
+
+
+def test_writer_writes_compact_lines_with_header_first(tmp_path: Path) -> None:
+    path = tmp_path / "r.jsonl"
+    with RecordingWriter(path, HEADER) as writer:
+        writer.write(0, "state", "S1")
+        writer.write(12.5, "faceAngle", float("nan"))
+        writer.write(100, "pose", {"x": np.float64(1.5), "ok": np.bool_(True), "n": np.int64(3)})
+    assert path.read_text() == (
+        HEADER_LINE
+        + '{"t":0,"stream":"state","value":"S1"}\n'
+        + '{"t":12.5,"stream":"faceAngle","value":null}\n'
+        + '{"t":100,"stream":"pose","value":{"x":1.5,"ok":true,"n":3}}\n'
+    )
+
+
+def test_writer_constructor_does_no_io(tmp_path: Path) -> None:
+    path = tmp_path / "r.jsonl"
+    RecordingWriter(path, HEADER)
+    assert not path.exists()
+
+
+def test_writer_refuses_to_overwrite(tmp_path: Path) -> None:
+    path = tmp_path / "r.jsonl"
+    path.write_text("precious\n")
+    with pytest.raises(SortsketchError) as info:
+        RecordingWriter(path, HEADER).open()
+    assert str(info.value) == f"{path}: file exists; refusing to overwrite a recording"
+    assert path.read_text() == "precious\n"
+
+
+def test_writer_rejects_time_going_backwards(tmp_path: Path) -> None:
+    with RecordingWriter(tmp_path / "r.jsonl", HEADER) as writer:
+        writer.write(100, "a", 1)
+        with pytest.raises(ValueError, match="previous t"):
+            writer.write(99, "a", 1)
+
+
+def test_writer_rejects_infinite_values_and_contradicting_headers(tmp_path: Path) -> None:
+    with RecordingWriter(tmp_path / "r.jsonl", HEADER) as writer, pytest.raises(ValueError):
+        writer.write(0, "a", math.inf)
+    with pytest.raises(ValueError, match="version"):
+        RecordingWriter(tmp_path / "s.jsonl", {"version": 2}).open()
+
+
+def test_write_then_read_round_trips(tmp_path: Path) -> None:
+    path = tmp_path / "r.jsonl"
+    records = [(0.0, "state", "S1"), (0.0, "x", [1, {"a": None}]), (250.25, "tap", True)]
+    with RecordingWriter(path, HEADER) as writer:
+        for record in records:
+            writer.write(*record)
+    recording = read_recording(path)
+    assert recording.header == {"sortsketch": "recording", "version": 1, **HEADER}
+    assert recording.records == records
+    assert recording.lines == [2, 3, 4]
+    assert recording.stream_names == ["state", "x", "tap"]
+    tap = recording.stream("tap")
+    assert tap.times.tolist() == [250.25] and tap.values == [True] and tap.lines.tolist() == [4]
+    assert recording.stream("absent").times.shape == (0,)
+
+
+def test_truncated_last_line_is_dropped_with_a_warning(tmp_path: Path) -> None:
+    path = write_text(
+        tmp_path / "r.jsonl",
+        HEADER_LINE.strip(),
+        '{"t":0,"stream":"state","value":"S1"}',
+        '{"t":100,"stream":"state","val',
+        newline_at_end=False,
+    )
+    with pytest.warns(TruncatedRecordingWarning) as caught:
+        recording = read_recording(path)
+    assert str(caught[0].message) == (
+        f"{path}:3: last line is truncated (writer interrupted?); dropped it"
+    )
+    assert recording.records == [(0.0, "state", "S1")]
+
+
+def test_truncated_last_line_cut_inside_a_utf8_character_is_dropped(tmp_path: Path) -> None:
+    path = tmp_path / "r.jsonl"
+    whole = '{"t":0,"stream":"say","value":"é"}'.encode()
+    path.write_bytes(HEADER_LINE.encode() + whole[: whole.index("é".encode()) + 1])
+    with pytest.warns(TruncatedRecordingWarning):
+        assert read_recording(path).records == []
+
+
+def test_complete_last_line_without_newline_is_kept(tmp_path: Path) -> None:
+    path = write_text(
+        tmp_path / "r.jsonl",
+        HEADER_LINE.strip(),
+        '{"t":5,"stream":"a","value":1}',
+        newline_at_end=False,
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert read_recording(path).records == [(5.0, "a", 1)]
+
+
+def test_malformed_line_before_the_last_is_an_error(tmp_path: Path) -> None:
+    path = write_text(
+        tmp_path / "r.jsonl",
+        HEADER_LINE.strip(),
+        '{"t":0,"stream":"a","value":1',
+        '{"t":5,"stream":"a","value":1}',
+    )
+    with pytest.raises(TraceFormatError) as info:
+        read_recording(path)
+    assert str(info.value) == (
+        f"{path}:2: error: not valid JSON (Expecting ',' delimiter at column 30)"
+    )
+
+
+@pytest.mark.parametrize(
+    ("lines", "line", "message"),
+    [
+        ([], 1, "empty file (no recording header)"),
+        (["[1, 2]"], 1, "the header must be a JSON object"),
+        (["{not json"], 1, "the header is not valid JSON"),
+        (
+            ['{"version":1}'],
+            1,
+            'not a sortsketch recording (the header lacks "sortsketch": "recording")',
+        ),
+        (
+            ['{"sortsketch":"recording","version":2}'],
+            1,
+            "unsupported recording version 2 (expected 1)",
+        ),
+        (['{"sortsketch":"recording"}'], 1, "unsupported recording version null (expected 1)"),
+        (
+            ['{"sortsketch":"recording","version":1,"tick_ms":0}'],
+            1,
+            '"tick_ms" must be a positive number, got 0',
+        ),
+        ([HEADER_LINE.strip(), "[1]", "{}"], 2, "a record must be a JSON object"),
+        ([HEADER_LINE.strip(), '{"t":1,"value":2}', "{}"], 2, 'record lacks the key "stream"'),
+        (
+            [HEADER_LINE.strip(), '{"t":true,"stream":"a","value":2}'],
+            2,
+            '"t" must be a non-negative number, got True',
+        ),
+        (
+            [HEADER_LINE.strip(), '{"t":-1,"stream":"a","value":2}'],
+            2,
+            '"t" must be a non-negative number, got -1',
+        ),
+        (
+            [HEADER_LINE.strip(), '{"t":1,"stream":"","value":2}'],
+            2,
+            '"stream" must be a non-empty string',
+        ),
+        (
+            [
+                HEADER_LINE.strip(),
+                '{"t":100,"stream":"a","value":2}',
+                '{"t":99.5,"stream":"b","value":2}',
+            ],
+            3,
+            "time goes backwards: t=99.5 ms after t=100 ms",
+        ),
+    ],
+)
+def test_malformed_recordings_name_file_and_line(
+    tmp_path: Path, lines: list[str], line: int, message: str
+) -> None:
+    path = tmp_path / "r.jsonl"
+    path.write_text("".join(f"{x}\n" for x in lines))
+    with pytest.raises(TraceFormatError) as info:
+        read_recording(path)
+    assert str(info.value) == f"{path}:{line}: error: {message}"
+
+
+def test_missing_recording_is_a_user_error(tmp_path: Path) -> None:
+    with pytest.raises(SortsketchError) as info:
+        read_recording(tmp_path / "nope.jsonl")
+    assert str(info.value) == f"{tmp_path / 'nope.jsonl'}: no such file"
+
+
+WRITER_SCRIPT = textwrap.dedent(
+    """
+    import sys
+    from sortsketch.traces.recording import RecordingWriter
+
+    writer = RecordingWriter(sys.argv[1], {"program": "kill", "tick_ms": 100})
+    writer.open()
+    t = 0
+    while True:
+        writer.write(t, "blob", "x" * 5000)
+        t += 1
+        if t == 200:
+            print("written", flush=True)
+    """
+)
+
+
+def test_kill_9_loses_at_most_the_line_being_written(tmp_path: Path) -> None:
+    path = tmp_path / "killed.jsonl"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", WRITER_SCRIPT, str(path)], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline() == "written\n"
+    finally:
+        proc.kill()  # SIGKILL: no cleanup, no close(), no flush at exit
+        proc.wait()
+    assert proc.returncode == -9
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", TruncatedRecordingWarning)
+        recording = read_recording(path)
+    assert recording.header["program"] == "kill"
+    times = [record.t for record in recording.records]
+    assert len(times) >= 200
+    assert times == list(range(len(times)))
+    assert all(record.value == "x" * 5000 for record in recording.records)
+
+
+def test_read_json_array_locates_items_by_line(tmp_path: Path) -> None:
+    path = tmp_path / "a.json"
+    path.write_text('[\n  {"a": 1},\n\n  "b", [2,\n 3]\n  , 4]\n')
+    assert read_json_array(path, "thing") == [(2, {"a": 1}), (4, "b"), (4, [2, 3]), (6, 4)]
+    path.write_text('{"a": 1}')
+    with pytest.raises(TraceFormatError) as info:
+        read_json_array(path, "a thing")
+    assert str(info.value) == f"{path}:1: error: a thing must be a JSON array"
+    path.write_text("[1,\n2,,]")
+    with pytest.raises(TraceFormatError) as info:
+        read_json_array(path, "a thing")
+    assert str(info.value) == f"{path}:2: error: invalid JSON: Expecting value"
+
+
+def test_write_json_atomic_replaces_the_file_and_leaves_no_temporary(tmp_path: Path) -> None:
+    path = tmp_path / "c.json"
+    path.write_text("old")
+    write_json_atomic(path, [{"x": float("nan")}])
+    assert json.loads(path.read_text()) == [{"x": None}]
+    assert os.listdir(tmp_path) == ["c.json"]
