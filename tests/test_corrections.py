@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from sortsketch.corrections import (
     Correction,
+    FeedbackKind,
     LengthMismatchError,
     apply_corrections,
     implicit_correction,
@@ -100,8 +101,14 @@ def test_feedback_without_a_state_change_or_a_change_without_feedback_does_nothi
 
 def test_first_declared_feedback_wins_on_the_same_tick() -> None:
     recorded = ["A", "A", "B", "B", "C"]
-    back_then_next = [("back", taps(5, 4)), ("next", taps(5, 4))]
-    next_then_back = [("next", taps(5, 4)), ("back", taps(5, 4))]
+    back_then_next: list[tuple[FeedbackKind, np.ndarray]] = [
+        ("back", taps(5, 4)),
+        ("next", taps(5, 4)),
+    ]
+    next_then_back: list[tuple[FeedbackKind, np.ndarray]] = [
+        ("next", taps(5, 4)),
+        ("back", taps(5, 4)),
+    ]
     assert implicit_correction(recorded, back_then_next, 1) == ["A", "A", "C", "C", "C"]
     assert implicit_correction(recorded, next_then_back, 1) == ["A", "A", "B", "C", "C"]
 
@@ -112,7 +119,7 @@ def test_rules_read_the_original_trace_in_tick_order() -> None:
     # after 1:  B  B  B  C  C
     # after 3:  B  C  C  C  C     run of B in the ORIGINAL starts at 1
     recorded = ["A", "B", "B", "C", "C"]
-    feedback = [("next", taps(5, 1)), ("back", taps(5, 3))]
+    feedback: list[tuple[FeedbackKind, np.ndarray]] = [("next", taps(5, 1)), ("back", taps(5, 3))]
     assert implicit_correction(recorded, feedback, 1) == ["B", "C", "C", "C", "C"]
 
 
