@@ -236,6 +236,10 @@ def test_pose_features_of_a_nose_on_the_eye_midpoint_has_no_nose_angle() -> None
             "traces.poses[0] is not a list of PoseNet poses",
         ),
         ('{"traces": {}, "settings": []}', '"settings" is not an object'),
+        (
+            '{"traces": {"voiceLevel": [{"value": Infinity, "stamp": 0}]}}',
+            "invalid JSON: Infinity is not a JSON number",
+        ),
     ],
 )
 def test_foreign_json_is_rejected_with_a_reason(tmp_path: Path, content: str, reason: str) -> None:

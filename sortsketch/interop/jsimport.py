@@ -137,6 +137,11 @@ def pose_features(poses: list[Any]) -> tuple[float, float]:
     return face, math.degrees(math.acos(cosine) - math.pi / 2)
 
 
+def _reject_constant(name: str) -> Any:
+    """NaN and Infinity are not JSON (and cannot be recorded); refuse them up front."""
+    raise ValueError(f"{name} is not a JSON number")
+
+
 def _read_source(src: Path) -> tuple[dict[str, list[dict[str, Any]]], dict[str, Any]]:
     """Load and shape-check the JS file; return its traces and settings."""
     try:
@@ -146,9 +151,11 @@ def _read_source(src: Path) -> tuple[dict[str, list[dict[str, Any]]], dict[str, 
     except UnicodeDecodeError:
         raise _fail(src, "not UTF-8 text") from None
     try:
-        data = json.loads(text)
+        data = json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as error:
         raise _fail(src, f"invalid JSON at line {error.lineno}: {error.msg}") from None
+    except ValueError as error:
+        raise _fail(src, f"invalid JSON: {error}") from None
     if not isinstance(data, dict):
         raise _fail(src, "the top level is not a JSON object")
     traces = data.get("traces")
