@@ -91,6 +91,7 @@ class _Checker:
         self.temporal_keys: set[ast.NodeKey] = set()
         self.let_stack: list[str] = []
         self.let_deps: dict[str, _Deps] = {}
+        self.in_init = False
 
     def error(self, message: str, span: Span) -> None:
         self.errors.append(SketchError(message, span, self.sketch.filename, self.sketch.source))
@@ -344,6 +345,7 @@ class _Checker:
     # statements -------------------------------------------------------------
 
     def check_block(self, body: tuple[ast.Stmt, ...], in_init: bool) -> None:
+        self.in_init = in_init
         for stmt in body:
             self.stmt(stmt, in_init)
 
@@ -456,6 +458,10 @@ class _Checker:
             return self.hole_types[n], _Deps(holes={n})
         if n in self.vars:
             return self.vars[n][0], _Deps(dynamic=True, static=False)
+        if self.in_init and (n in self.inputs or n in self.let_decls):
+            what = "input" if n in self.inputs else "let"
+            self.error(f"init runs before the first tick: it cannot read {what} '{n}'", e.span)
+            return None, _Deps(static=False)
         if n in self.inputs:
             return ("number" if self.inputs[n] == "number" else "bool"), _Deps(static=False)
         if n in self.let_decls:
