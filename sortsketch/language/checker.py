@@ -543,6 +543,12 @@ class _Checker:
     def temporal_call(self, e: ast.Call) -> tuple[AnyType | None, _Deps]:
         f = e.func
         arg, duration = e.args
+        if self.in_init:
+            self.error(
+                f"init runs before the first tick: it cannot use the temporal operator '{f}'",
+                e.func_span,
+            )
+            return None, _Deps(static=False)
         at, ad = self.expr(arg)
         dd = self.expect(duration, "number", f"the duration of '{f}'")
         if ad.dynamic:
