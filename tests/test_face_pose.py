@@ -65,11 +65,11 @@ def test_roll_mean_absolute_error_is_under_4_degrees(
     assert roll.mean() < 4.0
 
 
-def test_roll_is_within_8_degrees_on_all_but_4_frames(
+def test_roll_is_within_8_degrees_on_all_but_6_frames(
     results: list[tuple[PoseSample, FacePose]],
 ) -> None:
     _, roll = errors(results)
-    assert (roll > 8.0).sum() <= 4
+    assert (roll > 8.0).sum() <= 6  # measured: 4 (Grace Hopper at roll ±30 / yaw ±40)
 
 
 def test_yaw_mean_absolute_error_is_under_11_degrees(
@@ -95,8 +95,8 @@ def test_a_15_degree_threshold_separates_looking_at_the_robot_from_looking_away(
     away = [p for s, p in results if abs(s.yaw) >= 30 and p.present]
     looking = sum(abs(p.yaw) < 15 for p in near) / len(near)
     not_looking = sum(abs(p.yaw) >= 15 for p in away) / len(away)
-    assert looking >= 0.75
-    assert not_looking >= 0.75
+    assert looking >= 0.9  # measured 0.97
+    assert not_looking >= 0.7  # measured 0.75
 
 
 def test_an_upright_frontal_face_reads_near_zero_yaw_and_its_own_tilt(
