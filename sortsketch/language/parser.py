@@ -252,8 +252,10 @@ def parse(source: str, filename: str = "<sketch>") -> ast.Sketch:
         ) from None
     except lark.exceptions.UnexpectedToken as e:
         token = e.token
-        line = token.line if token.line is not None else _last_line(source)
-        col = token.column if token.column is not None else _end_column(source)
+        # lark gives the end-of-file token the position of the last real token
+        at_end = token.type == "$END" or token.line is None or token.column is None
+        line = _last_line(source) if at_end else token.line
+        col = _end_column(source) if at_end else token.column
         expected = _describe(e.expected, parser)
         raise SketchError(
             f"unexpected {_token_text(token)}, expected {expected}",
