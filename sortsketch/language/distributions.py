@@ -58,7 +58,8 @@ def _range_grid(
         n = math.floor((hi - lo) / step * (1 + 1e-9) + 1e-9) + 1
         if n > MAX_GRID_VALUES:
             raise DistError(f"{kind}: {n} grid values is more than {MAX_GRID_VALUES}")
-        return lo + step * np.arange(n, dtype=np.float64)
+        # LO + k*S can overshoot HI by a rounding error (0.1 * 3 > 0.3): keep HI the bound
+        return np.minimum(lo + step * np.arange(n, dtype=np.float64), hi)
     assert bins is not None
     if bins < 1 or bins != math.floor(bins):
         raise DistError(f"{kind}: bins must be a positive whole number, not {bins:g}")
@@ -107,7 +108,7 @@ def make_grid(
                 raise DistError(f"normal: SIGMA must be positive, not {sigma:g}", 1)
             prior = _normalized(np.exp(-(((values - mu) / sigma) ** 2) / 2))
         return Grid(tuple(float(v) for v in values), prior, lo, hi)
-    if keywords:
+    if keywords and kind in ("bernoulli", "categorical"):
         raise DistError(f"{kind} takes no keyword arguments")
     if kind == "bernoulli":
         if len(positional) != 1 or weights[0] is not None:
