@@ -240,8 +240,13 @@ class _Checker:
         kind = self.inputs.get(d.name)
         if kind != "event":
             what = self.declared.get(d.name, ("undeclared",))[0]
-            detail = f"a {kind} input" if kind else ("not declared" if what == "undeclared" else f"a {what}")
-            self.error(f"feedback '{d.name}' must name an event input ('{d.name}' is {detail})", d.span)
+            if kind:
+                detail = f"a {kind} input"
+            else:
+                detail = "not declared" if what == "undeclared" else f"a {what}"
+            self.error(
+                f"feedback '{d.name}' must name an event input ('{d.name}' is {detail})", d.span
+            )
             return
         self.feedback.append((d.name, d.kind))
 
@@ -337,7 +342,9 @@ class _Checker:
             return self.lets[name].type, self.let_deps[name]
         deps.static = False
         if t is not None:
-            self.lets[name] = LetInfo(name, decl.expr, t, frozenset(deps.holes), deps.dynamic, decl.span)
+            self.lets[name] = LetInfo(
+                name, decl.expr, t, frozenset(deps.holes), deps.dynamic, decl.span
+            )
             self.let_deps[name] = deps
             self.let_order.append(name)
         return t, deps
@@ -359,7 +366,9 @@ class _Checker:
                 elif what == "undeclared":
                     self.error(f"assignment to undeclared name '{s.name}'", s.span)
                 else:
-                    self.error(f"cannot assign to {what} '{s.name}': only a var can be assigned", s.span)
+                    self.error(
+                        f"cannot assign to {what} '{s.name}': only a var can be assigned", s.span
+                    )
                 return
             vt = self.vars[s.name][0]
             if t is not None and t != vt:
@@ -384,7 +393,9 @@ class _Checker:
                 )
         elif isinstance(s, ast.Return):
             if in_init:
-                self.error("'return' is not allowed in init (it runs before the first tick)", s.span)
+                self.error(
+                    "'return' is not allowed in init (it runs before the first tick)", s.span
+                )
             elif s.state not in self.states:
                 self.error(f"return of undeclared state \"{s.state}\"", s.state_span)
         elif isinstance(s, ast.If):
@@ -528,7 +539,8 @@ class _Checker:
             return None, _Deps(static=False)
         arity = 1 if f == "abs" else 2
         if len(e.args) != arity:
-            self.error(f"'{f}' takes {arity} argument{'s' if arity > 1 else ''}, got {len(e.args)}", e.func_span)
+            plural = "s" if arity > 1 else ""
+            self.error(f"'{f}' takes {arity} argument{plural}, got {len(e.args)}", e.func_span)
             for a in e.args:
                 self.expr(a)
             return None, _Deps(static=False)

@@ -50,7 +50,7 @@ def _string(token: Token) -> str:
     return str(json.loads(str(token)))
 
 
-class _ToAst(Transformer[Token, ast.Sketch]):
+class _ToAst(Transformer[Token, tuple[ast.Decl, ...]]):
     """Bottom-up construction of AST nodes from lark's tree."""
 
     # literals in declarations
@@ -246,7 +246,8 @@ def parse(source: str, filename: str = "<sketch>") -> ast.Sketch:
         tree = parser.parse(source)
         decls = _ToAst().transform(tree)
     except lark.exceptions.UnexpectedCharacters as e:
-        char = source[e.pos_in_stream] if e.pos_in_stream < len(source) else "?"
+        pos = e.pos_in_stream
+        char = source[pos] if pos is not None and pos < len(source) else "?"
         raise SketchError(
             f"unexpected character '{char}'", Span(e.line, e.column), filename, source
         ) from None
