@@ -209,6 +209,134 @@ def cmd_correct(args: argparse.Namespace) -> int:
     return 0
 
 
+def _examples(program: Program, args: argparse.Namespace, holes: dict[str, Any]) -> list[Any]:
+    """Each INPUT with its desired trace: ``--target`` or the implicit correction."""
+    from sortsketch.repair import Example
+    from sortsketch.traces import load_target
+
+    if args.target and len(args.target) != len(args.inputs):
+        raise UsageError(
+            f"give --target once per INPUT ({len(args.inputs)} inputs, {len(args.target)} targets)"
+        )
+    examples = []
+    for i, path in enumerate(args.inputs):
+        trace = load_input(program, path, args.without)
+        if args.target:
+            target = load_target(args.target[i], program.tick_ms, trace.n_ticks)
+            unknown = sorted(set(target) - set(program.states))
+            if unknown:
+                raise SortsketchError(
+                    f"{args.target[i]}: state \"{unknown[0]}\" is not a state of {program.name}"
+                )
+        else:
+            _, target = corrected_trace(program, trace, holes, args.window_ms, None)
+        examples.append(Example(trace.inputs, trace.n_ticks, target))
+    return examples
+
+
+def cmd_repair(args: argparse.Namespace) -> int:
+    import time
+
+    from sortsketch.corrections import overlap
+    from sortsketch.engine.vectorized import VectorizedEngine
+    from sortsketch.repair import bayes, joint_prior, search
+    from sortsketch.repair.posterior import Posterior, load_posterior, save_posterior
+
+    program = load(args.sketch)
+    holes = parse_sets(program, args.sets)
+    examples = _examples(program, args, holes)
+    prior_post = None
+    if args.prior:
+        prior_post = load_posterior(args.prior)
+        prior_post.check_for(program, args.prior)
+    started = time.perf_counter()
+    engine = VectorizedEngine(program)
+    if args.method == "search":
+        repaired = search(engine, examples)
+        posterior = None
+    else:
+        prior = prior_post.probs if prior_post is not None else joint_prior(program)
+        repaired, probs = bayes(engine, examples, prior)
+        posterior = Posterior.prior_of(program, probs)
+        posterior.history = (prior_post.history if prior_post else []) + [
+            {"inputs": [str(p) for p in args.inputs], "method": "bayes"}
+        ]
+    seconds = time.perf_counter() - started
+    if args.save_posterior:
+        if posterior is None:
+            raise UsageError("--save-posterior needs --method bayes")
+        save_posterior(args.save_posterior, posterior)
+    before = [overlap(states_of(program, _AsTrace(ex), holes), ex.target) for ex in examples]
+    if args.json:
+        print_json(
+            {
+                "method": args.method,
+                "holes": {k: json_value(v) for k, v in repaired.holes.items()},
+                "overlap": repaired.overlap,
+                "overlap_before": before,
+                "grid_size": engine.grid.size,
+                "seconds": seconds,
+            }
+        )
+        return 0
+    width = max([len(h.name) for h in program.holes] + [4])
+    print(f"repaired {program.name} by {args.method} over {engine.grid.size} grid points "
+          f"in {seconds:.3f} s")
+    for name, value in repaired.holes.items():
+        old = holes[name]
+        mark = "" if old == value else "   (changed)"
+        print(f"  {name:<{width}}  {fmt_value(old):>8} -> {fmt_value(value):<8}{mark}")
+    for path, b, a in zip(args.inputs, before, repaired.overlap, strict=True):
+        print(f"  overlap {path}: {b:.3f} -> {a:.3f}")
+    return 0
+
+
+class _AsTrace:
+    """An example seen as a loaded trace (inputs and tick count)."""
+
+    def __init__(self, example: Any):
+        self.inputs = example.inputs
+        self.n_ticks = example.n_ticks
+
+
+def cmd_apply(args: argparse.Namespace) -> int:
+    from sortsketch.language.rewrite import with_hole_values
+
+    program = load(args.sketch)
+    values = read_holes_file(program, args.holes)
+    text = with_hole_values(program, values)
+    if args.out:
+        from sortsketch.atomic import write_text_atomic
+
+        write_text_atomic(args.out, text)
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+def read_holes_file(program: Program, path: str) -> dict[str, Any]:
+    """Hole values from a JSON file (``{NAME: VALUE}``, or ``repair --json`` output),
+    or the MAP of a saved posterior (``.npz``)."""
+    if path.endswith(".npz"):
+        from sortsketch.repair.posterior import load_posterior
+
+        post = load_posterior(path)
+        post.check_for(program, path)
+        return post.map_holes()
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = json.load(f)
+    except FileNotFoundError:
+        raise SortsketchError(f"{path}: no such holes file") from None
+    except (OSError, ValueError) as e:
+        raise SortsketchError(f"{path}: not a JSON holes file ({e})") from None
+    if isinstance(data, dict) and isinstance(data.get("holes"), dict):
+        data = data["holes"]
+    if not isinstance(data, dict):
+        raise SortsketchError(f"{path}: expected a JSON object of hole values")
+    return program.bind(data)
+
+
 # parser ------------------------------------------------------------------------
 
 Command = Callable[[argparse.Namespace], int]
@@ -243,6 +371,27 @@ def build_parser() -> argparse.ArgumentParser:
     add_without_flag(p)
     p.add_argument("--json", action="store_true")
     p.set_defaults(run=cmd_correct)
+
+    p = sub.add_parser("repair", help="repair the holes from desired state traces")
+    p.add_argument("sketch", metavar="SKETCH")
+    p.add_argument("inputs", metavar="INPUT", nargs="+", help=".csv or .jsonl traces")
+    p.add_argument("--method", choices=("bayes", "search"), default="bayes")
+    p.add_argument("--target", action="append", default=[], metavar="FILE",
+                   help="desired trace per INPUT (CSV t,state; JSON list; .jsonl state stream)")
+    p.add_argument("--window-ms", type=float, default=2000.0, metavar="MS")
+    p.add_argument("--prior", metavar="FILE", help="a saved posterior to start from")
+    p.add_argument("--save-posterior", metavar="FILE")
+    add_set_flag(p)
+    add_without_flag(p)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(run=cmd_repair)
+
+    p = sub.add_parser("apply", help="write the sketch with repaired holes as initial values")
+    p.add_argument("sketch", metavar="SKETCH")
+    p.add_argument("--holes", required=True, metavar="FILE",
+                   help="JSON {NAME: VALUE}, repair --json output, or a posterior .npz")
+    p.add_argument("--out", metavar="FILE", help="write here (default: stdout)")
+    p.set_defaults(run=cmd_apply)
 
     return parser
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 import warnings
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
@@ -32,6 +31,7 @@ from typing import Any, BinaryIO, NamedTuple
 
 import numpy as np
 
+from sortsketch.atomic import write_text_atomic
 from sortsketch.errors import SortsketchError, TraceFormatError
 
 FORMAT_NAME = "recording"
@@ -379,18 +379,6 @@ def _items_with_lines(text: str, count: int) -> Iterator[tuple[int, Any]]:
 def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> None:
     """Write ``obj`` as indented JSON so that readers see the old or the new file, never half.
 
-    The text goes to a temporary file in the same directory, is fsynced, and
-    replaces ``path`` with ``os.replace`` (atomic on POSIX and Windows).
+    See :mod:`sortsketch.atomic`.
     """
-    target = Path(os.fspath(path))
-    text = json.dumps(_plain(obj), indent=2, allow_nan=False) + "\n"
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text_atomic(path, json.dumps(_plain(obj), indent=2, allow_nan=False) + "\n")
