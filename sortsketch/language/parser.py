@@ -257,7 +257,8 @@ def parse(source: str, filename: str = "<sketch>") -> ast.Sketch:
         at_end = token.type == "$END" or token.line is None or token.column is None
         line = _last_line(source) if at_end else token.line
         col = _end_column(source) if at_end else token.column
-        expected = _describe(e.expected, parser)
+        # `accepts` is the full set; `expected` drops keywords that also match NAME
+        expected = _describe(e.accepts or e.expected, parser)
         raise SketchError(
             f"unexpected {_token_text(token)}, expected {expected}",
             Span(line, col),
