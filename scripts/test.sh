@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# Set everything up (test extras, chromium for the browser tests), then run every test.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+scripts/setup.sh --test
+.venv/bin/ruff check sortsketch drivers tests benchmarks
+exec .venv/bin/python -m pytest -q "$@"
