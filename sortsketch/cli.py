@@ -337,6 +337,21 @@ def read_holes_file(program: Program, path: str) -> dict[str, Any]:
     return program.bind(data)
 
 
+def cmd_import_js(args: argparse.Namespace) -> int:
+    """Convert a recording of the authors' JavaScript implementation into our JSONL format."""
+    from pathlib import Path
+
+    from sortsketch.interop.jsimport import import_js_file
+
+    summary = import_js_file(Path(args.file), Path(args.out))
+    print(
+        f"{args.out}: {summary.n_records} records in {len(summary.records_per_stream)} streams, "
+        f"{summary.duration_ms / 1000:.1f} s from {args.file} "
+        f"({summary.dropped_before_start} records before the start dropped)"
+    )
+    return 0
+
+
 # parser ------------------------------------------------------------------------
 
 Command = Callable[[argparse.Namespace], int]
@@ -392,6 +407,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="JSON {NAME: VALUE}, repair --json output, or a posterior .npz")
     p.add_argument("--out", metavar="FILE", help="write here (default: stdout)")
     p.set_defaults(run=cmd_apply)
+
+    p = sub.add_parser("import-js", help="import a recording of the authors' JS implementation")
+    p.add_argument("file", metavar="FILE.json", help="a recorded.json or sim.json")
+    p.add_argument("--out", required=True, metavar="RECORDING.jsonl", help="the new recording")
+    p.set_defaults(run=cmd_import_js)
 
     return parser
 
