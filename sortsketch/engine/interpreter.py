@@ -148,7 +148,7 @@ class _Temporal:
         self.window.append(x)
         k = self.k
         if self.op == "average":
-            total = 0.0
+            total = -0.0  # the additive identity: a window of one -0.0 averages to -0.0
             for v in self.window:
                 total += v  # type: ignore[operator]
             return total / len(self.window)
