@@ -1,0 +1,165 @@
+"""The language compliance corpus: sketches with expected traces or expected errors.
+
+Each ``tests/corpus/*.json`` file is one topic, ``{"description", "cases": [...]}``;
+a case has a ``name`` and a ``source`` (a string or a list of lines, compiled as
+``case.sks``) and exactly one of these expectations:
+
+- ``error``: the whole message of the syntax error or checker errors raised by
+  ``compile_source`` (``case.sks:LINE:COL: error: ...``, source line, caret);
+- ``states`` (and optionally ``outputs`` ``[[tick, output, value], ...]`` and
+  ``init_outputs`` ``[[output, value], ...]``): the state after every tick of a
+  run on ``inputs`` (``{input: [value per tick]}``; an input left out is 0 or
+  false on every one of ``ticks`` ticks) under ``holes`` (overrides of the
+  initial values);
+- ``runtime_error``: the message of the :class:`SketchRuntimeError` of that run;
+- ``holes_expected``: ``{hole: {"grid": [...], "prior": [...], "init": v}}``.
+
+Non-finite numbers are written as strings (``"nan"``, ``"inf"``, ``"-inf"``,
+``"-0"``) wherever a number input or output is expected; number outputs are
+compared bit for bit up to NaN (so the sign of zero counts). The format follows
+jmespath's compliance tests: the data says what the language does, this file
+only runs it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from sortsketch.engine.interpreter import run_trace
+from sortsketch.errors import SketchRuntimeError, SortsketchError
+from sortsketch.language import Program, compile_source
+
+CORPUS = Path(__file__).parent / "corpus"
+FILENAME = "case.sks"
+
+
+def corpus_cases() -> list[Any]:
+    """Every case of every topic file, as pytest params with ``topic/name`` ids."""
+    params = []
+    for path in sorted(CORPUS.glob("*.json")):
+        topic = json.loads(path.read_text(encoding="utf-8"))
+        for case in topic["cases"]:
+            params.append(pytest.param(case, id=f"{path.stem}/{case['name']}"))
+    return params
+
+
+def source_of(case: dict[str, Any]) -> str:
+    """The case's sketch text: a string, or lines joined with newlines."""
+    source = case["source"]
+    return source if isinstance(source, str) else "\n".join(source) + "\n"
+
+
+def number(value: Any) -> float:
+    """A corpus number: a JSON number or one of the strings nan, inf, -inf, -0."""
+    if isinstance(value, str):
+        return float(value)
+    assert not isinstance(value, bool), value
+    return float(value)
+
+
+def decode(value: Any, kind: str) -> Any:
+    """A corpus value of type ``kind`` (number, bool, event, string) as a runtime value."""
+    if kind == "number":
+        return number(value)
+    if kind in ("bool", "event"):
+        assert isinstance(value, bool) or value in (0, 1), value
+        return bool(value)
+    assert isinstance(value, str), value
+    return value
+
+
+def same_value(got: Any, want: Any) -> bool:
+    """Equality of runtime values where NaN equals NaN and the sign of zero counts."""
+    if isinstance(want, float) and not isinstance(got, bool):
+        if not isinstance(got, float):
+            return False
+        if math.isnan(want):
+            return math.isnan(got)
+        return got == want and math.copysign(1, got) == math.copysign(1, want)
+    return type(got) is type(want) and got == want
+
+
+def run_case(program: Program, case: dict[str, Any]) -> Any:
+    """Run the case's inputs through the scalar interpreter."""
+    raw = case.get("inputs", {})
+    assert set(raw) <= set(program.inputs), "the case gives a value for an undeclared input"
+    lengths = {len(v) for v in raw.values()} | ({case["ticks"]} if "ticks" in case else set())
+    assert len(lengths) == 1, "every input needs one value per tick"
+    n_ticks = lengths.pop()
+    inputs = {
+        name: np.array(
+            [decode(v, kind) for v in raw.get(name, [0] * n_ticks)],
+            dtype=np.float64 if kind == "number" else bool,
+        )
+        for name, kind in program.inputs.items()
+    }
+    holes = {name: _hole_value(program, name, v) for name, v in case.get("holes", {}).items()}
+    return run_trace(program, inputs, n_ticks, holes)
+
+
+def _hole_value(program: Program, name: str, value: Any) -> Any:
+    return number(value) if program.hole(name).type == "number" else value
+
+
+@pytest.mark.parametrize("case", corpus_cases())
+def test_corpus_case(case: dict[str, Any]) -> None:
+    source = source_of(case)
+    if "error" in case:
+        with pytest.raises(SortsketchError) as info:
+            compile_source(source, FILENAME)
+        assert str(info.value) == case["error"]
+        return
+    program = compile_source(source, FILENAME)
+    if "holes_expected" in case:
+        for name, want in case["holes_expected"].items():
+            hole = program.hole(name)
+            kind = hole.type
+            assert [decode(v, kind) for v in want["grid"]] == list(hole.grid)
+            np.testing.assert_allclose(hole.prior, want["prior"], rtol=1e-12, atol=1e-15)
+            assert same_value(hole.init, decode(want["init"], kind))
+    if "runtime_error" in case:
+        with pytest.raises(SketchRuntimeError) as runtime:
+            run_case(program, case)
+        assert str(runtime.value) == case["runtime_error"]
+        return
+    if "states" not in case:
+        assert "holes_expected" in case, "a case must expect something"
+        return
+    result = run_case(program, case)
+    assert result.states == case["states"]
+    if "outputs" in case:
+        want_outputs = [
+            (t, name, decode(v, program.outputs[name])) for t, name, v in case["outputs"]
+        ]
+        assert len(result.outputs) == len(want_outputs), result.outputs
+        for got, want in zip(result.outputs, want_outputs, strict=True):
+            assert got[:2] == want[:2], (got, want)
+            assert same_value(got[2], want[2]), (got, want)
+    if "init_outputs" in case:
+        want_init = [(name, decode(v, program.outputs[name])) for name, v in case["init_outputs"]]
+        assert list(result.init_outputs) == want_init
+
+
+def test_corpus_has_every_topic() -> None:
+    topics = sorted(p.stem for p in CORPUS.glob("*.json"))
+    assert topics == [
+        "arithmetic",
+        "declarations",
+        "distributions",
+        "names_types",
+        "statements",
+        "syntax",
+        "temporal",
+    ]
+
+
+def test_corpus_case_names_are_unique_within_a_topic() -> None:
+    for path in CORPUS.glob("*.json"):
+        names = [c["name"] for c in json.loads(path.read_text(encoding="utf-8"))["cases"]]
+        assert len(names) == len(set(names)), path.name
