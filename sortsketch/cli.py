@@ -352,6 +352,46 @@ def cmd_import_js(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from sortsketch.simulation.humans import simulate, sketch_for, write_simulation
+
+    sim = simulate(args.task, np.random.default_rng(args.seed))
+    write_simulation(sim, args.out, sketch_for(args.task))
+    changes = sum(a != b for a, b in zip(sim.truth, sim.truth[1:], strict=False))
+    print(
+        f"{args.out}: {args.task}, {sim.n_ticks} ticks ({sim.n_ticks * sim.tick_ms / 1000:.1f} s), "
+        f"{changes} ground-truth state changes"
+    )
+    return 0
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from sortsketch import experiments
+
+    tasks = experiments.check_tasks(args.tasks)
+    if args.quick:
+        config = experiments.quick_config(tasks)
+    else:
+        for flag in ("runs", "iterations", "test_traces"):
+            if getattr(args, flag) < 1:
+                raise UsageError(f"--{flag.replace('_', '-')} must be at least 1")
+        config = experiments.Config(tasks, args.runs, args.iterations, args.test_traces, args.seed)
+    executor = None
+    if args.dask:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise UsageError("--dask needs the dask extra: pip install 'sortsketch[dask]'") from None
+        executor = Client(args.dask).get_executor()
+    results = experiments.run_experiment(config, executor, progress=sys.stderr.isatty())
+    paths = experiments.write_results(results, Path(args.out))
+    sys.stdout.write(experiments.markdown_table(results))
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0
+
+
 # parser ------------------------------------------------------------------------
 
 Command = Callable[[argparse.Namespace], int]
@@ -412,6 +452,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", metavar="FILE.json", help="a recorded.json or sim.json")
     p.add_argument("--out", required=True, metavar="RECORDING.jsonl", help="the new recording")
     p.set_defaults(run=cmd_import_js)
+
+    p = sub.add_parser("simulate", help="simulate a user for a bundled task; write a recording")
+    p.add_argument("task", choices=("storytelling", "neck", "qa"))
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, metavar="FILE.jsonl")
+    p.set_defaults(run=cmd_simulate)
+
+    p = sub.add_parser("experiment", help="the paper's experiments")
+    p.add_argument("which", choices=("simulation",))
+    p.add_argument("--runs", type=int, default=64)
+    p.add_argument("--iterations", type=int, default=5)
+    p.add_argument("--test-traces", type=int, default=100)
+    p.add_argument("--tasks", nargs="+", default=["storytelling", "neck", "qa"])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="out/experiment", metavar="DIR")
+    p.add_argument("--quick", action="store_true", help="a small run (CI)")
+    p.add_argument("--dask", metavar="ADDRESS", help="run on a Dask cluster")
+    p.set_defaults(run=cmd_experiment)
 
     return parser
 

@@ -1,0 +1,268 @@
+"""The paper's simulation experiment (Sec. IV-B, Fig. 5), reproduced end to end.
+
+Per task: a fixed set of test traces from the open-loop human simulator; per
+run, a fresh training trace each iteration; IterativeRepair (``search``) and
+IterativeBayesRepair (``bayes``) from the sketch's initial holes (which miss
+transitions), and Bayes with noisy corrections (``bayes_noisy``: every change
+of the training ground truth moved by U(-2 s, +2 s)). Measured per iteration:
+the repaired program's mean overlap on the test traces, and each repair's
+compute time. ``search`` re-evaluates every kept trace each iteration, as
+Alg. 2 does, so its time grows with the iterations; Bayes sees one trace.
+
+The runs are independent and go through a ``concurrent.futures`` executor
+(processes by default; a Dask cluster's executor with ``--dask``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sortsketch.atomic import write_text_atomic
+from sortsketch.engine.vectorized import VectorizedEngine
+from sortsketch.errors import UsageError
+from sortsketch.language import load
+from sortsketch.repair import Example, bayes_update, joint_prior
+
+ALGORITHMS = ("search", "bayes", "bayes_noisy")
+
+PAPER = {
+    "overlap_by_iteration_3": 0.95,
+    "sd_at_iteration_5": 0.09,
+    "noisy_overlap_at_iteration_5": 0.91,
+    "noisy_sd_at_iteration_5": 0.14,
+}
+"""The paper's Fig. 5 claims: the bar our results are printed against."""
+
+
+@dataclass(frozen=True)
+class Config:
+    tasks: tuple[str, ...] = ("storytelling", "neck", "qa")
+    runs: int = 64
+    iterations: int = 5
+    test_traces: int = 100
+    seed: int = 0
+
+
+def _sim(task: str, seed: int) -> Any:
+    from sortsketch.simulation.humans import simulate
+
+    return simulate(task, np.random.default_rng(seed))
+
+
+def _test_overlap(task: str, seeds: Sequence[int]) -> np.ndarray:
+    """Mean overlap of every grid point over the test traces, shape ``(N,)``."""
+    program = load(task)
+    engine = VectorizedEngine(program)
+    total = np.zeros(engine.grid.size)
+    for seed in seeds:
+        sim = _sim(task, seed)
+        total += engine.run(sim.inputs, sim.n_ticks).overlap(sim.truth)
+    return total / len(seeds)
+
+
+def one_run(task: str, iterations: int, seed: int) -> dict[str, Any]:
+    """One run of all three algorithms; grid indices and seconds per iteration."""
+    from sortsketch.simulation.humans import noisy_truth
+
+    program = load(task)
+    engine = VectorizedEngine(program)
+    prior = joint_prior(program)
+    rng = np.random.default_rng(seed)
+    post = {"bayes": prior, "bayes_noisy": prior}
+    kept: list[Example] = []
+    out: dict[str, Any] = {a: {"index": [], "seconds": []} for a in ALGORITHMS}
+    for _ in range(iterations):
+        sim = _sim(task, int(rng.integers(2**31)))
+        noisy = noisy_truth(sim, rng)
+        kept.append(Example(sim.inputs, sim.n_ticks, sim.truth))
+
+        started = time.perf_counter()
+        total = np.zeros(engine.grid.size)
+        for ex in kept:
+            total += engine.run(ex.inputs, ex.n_ticks).overlap(ex.target)
+        out["search"]["index"].append(int(np.argmax(total)))
+        out["search"]["seconds"].append(time.perf_counter() - started)
+
+        for algo, target in (("bayes", sim.truth), ("bayes_noisy", noisy)):
+            started = time.perf_counter()
+            likelihood = engine.run(sim.inputs, sim.n_ticks).overlap(target)
+            post[algo] = bayes_update(post[algo], likelihood)
+            out[algo]["index"].append(int(np.argmax(post[algo])))
+            out[algo]["seconds"].append(time.perf_counter() - started)
+    return out
+
+
+def _initial_index(task: str) -> int:
+    program = load(task)
+    engine = VectorizedEngine(program)
+    index = engine.grid.index_of(program.initial_holes())
+    if index is None:
+        raise UsageError(f"{task}: the initial holes are not a grid point")
+    return index
+
+
+def run_experiment(
+    config: Config, executor: Executor | None = None, progress: bool = True
+) -> dict[str, Any]:
+    """Run the whole experiment; returns the ``results.json`` structure."""
+    from tqdm import tqdm
+
+    own = executor is None
+    pool = executor or ProcessPoolExecutor(max_workers=os.cpu_count() or 1)
+    results: dict[str, Any] = {
+        "config": config.__dict__ | {"tasks": list(config.tasks)},
+        "tasks": {},
+    }
+    try:
+        test_seeds = {
+            t: [config.seed * 1_000_003 + 10_000 + i for i in range(config.test_traces)]
+            for t in config.tasks
+        }
+        test_jobs = {t: pool.submit(_test_overlap, t, test_seeds[t]) for t in config.tasks}
+        run_jobs = {
+            pool.submit(one_run, t, config.iterations, config.seed * 7919 + r): (t, r)
+            for t in config.tasks
+            for r in range(config.runs)
+        }
+        runs: dict[str, list[dict[str, Any]]] = {t: [] for t in config.tasks}
+        bar = tqdm(total=len(run_jobs) + len(test_jobs), desc="experiment", disable=not progress)
+        test = {}
+        for t, job in test_jobs.items():
+            test[t] = job.result()
+            bar.update()
+        for job in as_completed(run_jobs):
+            t, _ = run_jobs[job]
+            runs[t].append(job.result())
+            bar.update()
+        bar.close()
+    finally:
+        if own:
+            pool.shutdown()
+    for t in config.tasks:
+        start = float(test[t][_initial_index(t)])
+        per_task: dict[str, Any] = {"initial_overlap": start}
+        for algo in ALGORITHMS:
+            overl = np.array([[test[t][i] for i in r[algo]["index"]] for r in runs[t]])
+            secs = np.array([r[algo]["seconds"] for r in runs[t]])
+            per_task[algo] = {
+                "overlap_mean": overl.mean(axis=0).tolist(),
+                "overlap_sd": overl.std(axis=0).tolist(),
+                "seconds_mean": secs.mean(axis=0).tolist(),
+                "seconds_sd": secs.std(axis=0).tolist(),
+            }
+        results["tasks"][t] = per_task
+    return results
+
+
+def markdown_table(results: dict[str, Any]) -> str:
+    """Mean and SD of test overlap and seconds per task, algorithm and iteration."""
+    lines = [
+        "| task | algorithm | "
+        + " | ".join(f"iter {i + 1}" for i in range(_iterations(results)))
+        + " |",
+        "| --- | --- | " + " | ".join("---" for _ in range(_iterations(results))) + " |",
+    ]
+    for task, per in results["tasks"].items():
+        for algo in ALGORITHMS:
+            r = per[algo]
+            cells = [
+                f"{m:.3f} ± {s:.3f} ({sec * 1000:.0f} ms)"
+                for m, s, sec in zip(
+                    r["overlap_mean"], r["overlap_sd"], r["seconds_mean"], strict=True
+                )
+            ]
+            lines.append(f"| {task} | {algo} | " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append(
+        "Cells: mean ± SD of the test overlap, and the mean repair time of that iteration."
+    )
+    lines.append("")
+    lines.append("Against the paper's Fig. 5 claims:")
+    lines.append("")
+    lines.append(
+        "| task | initial | clean, iter 3 (paper > 0.95) | SD, last iter (paper < 0.09 at 5) | noisy, last iter (paper >= 0.91 at 5) | noisy SD, last iter (paper < 0.14 at 5) |"
+    )
+    lines.append("| --- | --- | --- | --- | --- | --- |")
+    for task, per in results["tasks"].items():
+        i3 = min(2, _iterations(results) - 1)
+        clean3 = min(per["search"]["overlap_mean"][i3], per["bayes"]["overlap_mean"][i3])
+        sd5 = max(per["search"]["overlap_sd"][-1], per["bayes"]["overlap_sd"][-1])
+        noisy = per["bayes_noisy"]["overlap_mean"][-1]
+        noisy_sd = per["bayes_noisy"]["overlap_sd"][-1]
+        lines.append(
+            f"| {task} | {per['initial_overlap']:.3f} | {clean3:.3f} {_ok(clean3 > 0.95)} | "
+            f"{sd5:.3f} {_ok(sd5 < 0.09)} | {noisy:.3f} {_ok(noisy >= 0.91)} | "
+            f"{noisy_sd:.3f} {_ok(noisy_sd < 0.14)} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _ok(flag: bool) -> str:
+    return "(meets)" if flag else "(short)"
+
+
+def _iterations(results: dict[str, Any]) -> int:
+    first = next(iter(results["tasks"].values()))
+    return len(first["bayes"]["overlap_mean"])
+
+
+def plot(results: dict[str, Any], out: Path) -> list[Path]:
+    """Fig. 5: overlap vs iteration, compute time vs iteration, clean vs noisy."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    tasks = list(results["tasks"])
+    its = np.arange(1, _iterations(results) + 1)
+    panels = (
+        ("overlap", ("search", "bayes"), "overlap_mean", "overlap_sd", "mean test overlap"),
+        ("time", ("search", "bayes"), "seconds_mean", "seconds_sd", "repair time (s)"),
+        ("noise", ("bayes", "bayes_noisy"), "overlap_mean", "overlap_sd", "mean test overlap"),
+    )
+    for name, algos, mean_key, sd_key, ylabel in panels:
+        fig, axes = plt.subplots(1, len(tasks), figsize=(4 * len(tasks), 3.2), squeeze=False)
+        for ax, task in zip(axes[0], tasks, strict=True):
+            for algo in algos:
+                r = results["tasks"][task][algo]
+                ax.errorbar(its, r[mean_key], yerr=r[sd_key], capsize=3, marker="o", label=algo)
+            ax.set_title(task)
+            ax.set_xlabel("iteration")
+            ax.set_ylabel(ylabel)
+            ax.set_xticks(its)
+            ax.legend()
+        fig.tight_layout()
+        path = out / f"fig5_{name}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def write_results(results: dict[str, Any], out: Path) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out / "results.json", json.dumps(results, indent=2) + "\n")
+    write_text_atomic(out / "results.md", markdown_table(results))
+    return [out / "results.json", out / "results.md", *plot(results, out)]
+
+
+def quick_config(tasks: Sequence[str]) -> Config:
+    """A run small enough for CI: the same code, fewer runs and test traces."""
+    return Config(tuple(tasks), runs=4, iterations=3, test_traces=8)
+
+
+def check_tasks(tasks: Sequence[str]) -> tuple[str, ...]:
+    bad = [t for t in tasks if t not in ("storytelling", "neck", "qa")]
+    if bad:
+        raise UsageError(f"unknown task '{bad[0]}' (tasks: storytelling, neck, qa)")
+    return tuple(tasks)
