@@ -1,0 +1,51 @@
+"""A small simulation experiment: repair must lift the test overlap over the initial holes."""
+
+from __future__ import annotations
+
+import json
+from concurrent.futures import ThreadPoolExecutor
+
+from sortsketch import experiments
+from sortsketch.cli import main
+
+
+def test_a_small_experiment_raises_the_overlap_over_iterations():
+    config = experiments.Config(("neck",), runs=2, iterations=2, test_traces=4, seed=3)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        results = experiments.run_experiment(config, pool, progress=False)
+    neck = results["tasks"]["neck"]
+    for algo in experiments.ALGORITHMS:
+        assert len(neck[algo]["overlap_mean"]) == 2
+        assert neck[algo]["overlap_mean"][-1] > neck["initial_overlap"] + 0.3
+        assert all(s > 0 for s in neck[algo]["seconds_mean"])
+
+
+def test_the_experiment_command_writes_results_table_and_plots(tmp_path, capsys):
+    out = tmp_path / "exp"
+    code = main(
+        [
+            "experiment",
+            "simulation",
+            "--tasks",
+            "neck",
+            "--runs",
+            "1",
+            "--iterations",
+            "2",
+            "--test-traces",
+            "2",
+            "--out",
+            str(out),
+        ]
+    )
+    assert code == 0
+    results = json.loads((out / "results.json").read_text())
+    assert set(results["tasks"]["neck"]) >= {"search", "bayes", "bayes_noisy", "initial_overlap"}
+    for name in ("overlap", "time", "noise"):
+        assert (out / f"fig5_{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "| neck | bayes |" in capsys.readouterr().out
+
+
+def test_an_unknown_task_is_a_usage_error(capsys):
+    assert main(["experiment", "simulation", "--tasks", "chess", "--quick"]) == 2
+    assert "unknown task 'chess'" in capsys.readouterr().err
