@@ -136,12 +136,12 @@ def run_experiment(
         runs: dict[str, list[dict[str, Any]]] = {t: [] for t in config.tasks}
         bar = tqdm(total=len(run_jobs) + len(test_jobs), desc="experiment", disable=not progress)
         test = {}
-        for t, job in test_jobs.items():
-            test[t] = job.result()
+        for t, test_job in test_jobs.items():
+            test[t] = test_job.result()
             bar.update()
-        for job in as_completed(run_jobs):
-            t, _ = run_jobs[job]
-            runs[t].append(job.result())
+        for run_job in as_completed(run_jobs):
+            t, _ = run_jobs[run_job]
+            runs[t].append(run_job.result())
             bar.update()
         bar.close()
     finally:
