@@ -1,0 +1,281 @@
+"""Tests of the open-loop human simulators (sortsketch.simulation.humans)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sortsketch.corrections import overlap
+from sortsketch.engine.interpreter import run_trace
+from sortsketch.errors import SortsketchError, UsageError
+from sortsketch.language import load
+from sortsketch.simulation import Simulation, noisy_truth, simulate, write_simulation
+from sortsketch.simulation.humans import (
+    INTENTIONS,
+    sketch_for,
+    truth_changes,
+)
+from sortsketch.traces import load_trace, read_recording
+from sortsketch.traces.sampling import sample_states
+
+TASKS = ("storytelling", "neck", "qa")
+SEEDS = range(50)
+
+# Hand-picked holes inside each sketch's best region (see the humans module
+# docstring); the initial holes sit outside it.
+GOOD_HOLES: dict[str, dict[str, float | bool]] = {
+    "storytelling": {
+        "maxEngagedAngle": 20,
+        "engagedWindow": 0,
+        "minSpeakingLevel": -70,
+        "speakingWindow": 200,
+        "useAvgOp": False,
+    },
+    "neck": {"minTiltAngle": 10, "tiltWindow": 1000, "useAvgOp": False},
+    "qa": {
+        "minVoiceLevel": -70,
+        "voiceWindow": 200,
+        "silenceTimeout": 500,
+        "maxEngagedAngle": 15,
+        "engagedWindow": 500,
+        "minDisengagedAngle": 20,
+        "disengagedTimeout": 0,
+    },
+}
+
+# task: (truth changes per run, the paper's typical duration in s)
+EXPECTED = {"storytelling": (5, 27.0), "neck": (6, 53.0), "qa": (6, 62.0)}
+
+
+def sims(task: str, seeds: range = SEEDS) -> list[Simulation]:
+    return [simulate(task, np.random.default_rng(seed)) for seed in seeds]
+
+
+def mean_overlap(task: str, holes: dict[str, float | bool] | None, n: int = 20) -> float:
+    program = sketch_for(task)
+    return float(
+        np.mean(
+            [
+                overlap(run_trace(program, s.inputs, s.n_ticks, holes).states, s.truth)
+                for s in sims(task, range(n))
+            ]
+        )
+    )
+
+
+def assert_same(a: Simulation, b: Simulation) -> None:
+    assert (a.task, a.tick_ms, a.n_ticks) == (b.task, b.tick_ms, b.n_ticks)
+    assert a.truth == b.truth and a.intentions == b.intentions
+    assert a.inputs.keys() == b.inputs.keys()
+    for name in a.inputs:
+        assert np.array_equal(a.inputs[name], b.inputs[name]), name
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_a_seed_fixes_the_whole_simulation(task: str) -> None:
+    assert_same(simulate(task, np.random.default_rng(7)), simulate(task, np.random.default_rng(7)))
+    other = simulate(task, np.random.default_rng(8))
+    assert other.truth != simulate(task, np.random.default_rng(7)).truth
+
+
+def test_unknown_task_and_bad_tick_are_usage_errors() -> None:
+    with pytest.raises(
+        UsageError, match="unknown task 'dance' \\(tasks: storytelling, neck, qa\\)"
+    ):
+        simulate("dance", np.random.default_rng(0))
+    with pytest.raises(UsageError, match="positive"):
+        simulate("neck", np.random.default_rng(0), tick_ms=0)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_inputs_are_the_sketches_inputs_with_their_dtypes_and_no_taps(task: str) -> None:
+    program = load(task)
+    sim = simulate(task, np.random.default_rng(1))
+    assert list(sim.inputs) == list(program.inputs)
+    for name, kind in program.inputs.items():
+        values = sim.inputs[name]
+        assert values.shape == (sim.n_ticks,)
+        assert values.dtype == (np.float64 if kind == "number" else np.bool_), name
+    assert not sim.inputs["goBackTapped"].any() and not sim.inputs["nextTapped"].any()
+    assert len(sim.truth) == sim.n_ticks and set(sim.truth) <= set(program.states)
+    assert sim.truth[0] == program.states[0]
+    assert sim.intentions[0][0] == 0 and all(name in INTENTIONS for _, name in sim.intentions)
+    times = [t for t, _ in sim.intentions]
+    assert times == sorted(times) and all(t % sim.tick_ms == 0 for t in times)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_runs_have_the_exact_number_of_truth_changes_and_paper_like_durations(task: str) -> None:
+    changes, paper_s = EXPECTED[task]
+    runs = sims(task)
+    assert {len(truth_changes(s.truth)) for s in runs} == {changes}
+    assert {s.truth[-1] for s in runs} == {load(task).states[-1]}
+    mean_s = np.mean([s.n_ticks * s.tick_ms / 1000 for s in runs])
+    assert 0.7 * paper_s <= mean_s <= 1.3 * paper_s, mean_s
+
+
+def test_sensor_values_follow_the_documented_per_intention_distributions() -> None:
+    # condition:        yaw range of |yaw|, voice range (or None if speech)
+    expected_yaw = {True: (0, 10), False: (30, 80)}
+    for task in ("storytelling", "qa"):
+        for sim in sims(task, range(10)):
+            per_tick = intention_per_tick(sim)
+            yaw = np.abs(sim.inputs["faceYawAngle"])
+            voice = sim.inputs["voiceLevel"]
+            for t, name in enumerate(per_tick):
+                posture = INTENTIONS[name]
+                low, high = expected_yaw[posture.looking]
+                assert low <= yaw[t] <= high, (task, t, name)
+                if not posture.speaking:
+                    assert -90 <= voice[t] <= -75, (task, t, name)
+                else:
+                    assert -90 <= voice[t] <= -75 or -65 <= voice[t] <= -45
+            speaking = np.array([INTENTIONS[n].speaking for n in per_tick])
+            voiced = voice > -70
+            assert not voiced[~speaking].any()
+            if speaking.any():  # pauses: mostly voiced, at most 4 quiet ticks in a row
+                assert 0.6 < voiced[speaking].mean() < 0.97
+                assert longest_run(~voiced & speaking) <= 4
+
+
+def test_neck_tilts_match_the_intention_and_the_truth_advances_after_a_one_second_hold() -> None:
+    ranges = {"left": (-40, -15), "centre": (-5, 5), "right": (15, 40)}
+    for sim in sims("neck", range(10)):
+        tilt = sim.inputs["headTiltAngle"]
+        per_tick = intention_per_tick(sim)
+        for t, name in enumerate(per_tick):
+            low, high = ranges[name]
+            assert low <= tilt[t] <= high
+        for k, change in enumerate(truth_changes(sim.truth)):
+            direction = "left" if k % 2 == 0 else "right"
+            assert per_tick[change - 10 : change + 1] == [direction] * 11
+            assert per_tick[change - 11] == "centre"
+
+
+def test_storytelling_sentences_end_only_while_reading_and_the_sixth_ends_the_story() -> None:
+    for sim in sims("storytelling", range(10)):
+        ends = np.flatnonzero(sim.inputs["sayFinished"]).tolist()
+        assert len(ends) == 6
+        assert all(sim.truth[t] == "read" for t in ends[:-1])
+        assert sim.truth[ends[-1]] == "stop" and sim.truth[ends[-1] - 1] == "read"
+        gaps = np.diff([0, *ends])
+        assert gaps.min() >= 25  # a sentence lasts 2.5-3.5 s
+
+
+def test_qa_prompts_end_after_each_truth_transition() -> None:
+    for sim in sims("qa", range(10)):
+        ends = np.flatnonzero(sim.inputs["sayFinished"]).tolist()
+        changes = truth_changes(sim.truth)
+        assert ends[0] == changes[0]  # the greeting's end moves the truth to q1
+        for change, end in zip(changes[:-1], ends[1:], strict=False):
+            assert 15 <= end - change <= 25
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_good_holes_reproduce_the_truth_and_the_initial_holes_do_not(task: str) -> None:
+    good = mean_overlap(task, GOOD_HOLES[task])
+    initial = mean_overlap(task, None)
+    assert good > 0.9
+    assert initial < 0.6
+
+
+@pytest.mark.parametrize(
+    ("task", "hole", "bad"),
+    [
+        ("storytelling", "maxEngagedAngle", 5),
+        ("storytelling", "minSpeakingLevel", -85),
+        ("storytelling", "engagedWindow", 2000),
+        ("neck", "minTiltAngle", 20),
+        ("neck", "tiltWindow", 0),
+        ("qa", "silenceTimeout", 0),
+        ("qa", "silenceTimeout", 3000),
+        ("qa", "minVoiceLevel", -55),
+        ("qa", "maxEngagedAngle", 5),
+    ],
+)
+def test_leaving_a_holes_best_region_costs_overlap(task: str, hole: str, bad: float) -> None:
+    good = mean_overlap(task, GOOD_HOLES[task], n=10)
+    assert mean_overlap(task, {**GOOD_HOLES[task], hole: bad}, n=10) < good - 0.05
+
+
+def test_noisy_truth_moves_each_change_by_at_most_the_noise_and_keeps_the_states() -> None:
+    for sim in sims("storytelling", range(10)) + sims("qa", range(10)):
+        changes = truth_changes(sim.truth)
+        noisy = noisy_truth(sim, np.random.default_rng(3), noise_ms=2000)
+        moved = truth_changes(noisy)
+        assert len(noisy) == sim.n_ticks and noisy[0] == sim.truth[0]
+        assert [noisy[m] for m in moved] == [sim.truth[c] for c in changes]
+        assert max(abs(m - c) for m, c in zip(moved, changes, strict=True)) <= 21
+        assert noisy == noisy_truth(sim, np.random.default_rng(3), noise_ms=2000)
+    sim = simulate("neck", np.random.default_rng(0))
+    shifts = [
+        m - c
+        for seed in range(20)
+        for m, c in zip(
+            truth_changes(noisy_truth(sim, np.random.default_rng(seed))),
+            truth_changes(sim.truth),
+            strict=True,
+        )
+    ]
+    assert min(shifts) < -10 and max(shifts) > 10  # both directions, seconds apart
+    assert noisy_truth(sim, np.random.default_rng(0), noise_ms=0) == sim.truth
+    with pytest.raises(UsageError, match=">= 0 ms"):
+        noisy_truth(sim, np.random.default_rng(0), noise_ms=-1)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_a_written_simulation_loads_back_as_exactly_its_inputs(task: str, tmp_path: Path) -> None:
+    program = load(task)
+    sim = simulate(task, np.random.default_rng(5))
+    path = tmp_path / f"{task}.jsonl"
+    write_simulation(sim, path, program)
+    trace = load_trace(path, program.inputs, program.tick_ms)
+    assert trace.n_ticks == sim.n_ticks and trace.states is None  # no robot state stream
+    for name in program.inputs:
+        assert trace.inputs[name].dtype == sim.inputs[name].dtype
+        assert np.array_equal(trace.inputs[name], sim.inputs[name]), name
+    recording = read_recording(path)
+    assert recording.header["program"] == task and recording.header["tick_ms"] == 100
+    assert recording.header["holes"] == {} and recording.header["started"]
+    assert sample_states(recording, sim.n_ticks, sim.tick_ms, stream="truth") == sim.truth
+    intention = recording.stream("intention")
+    assert list(zip(intention.times.tolist(), intention.values, strict=True)) == sim.intentions
+    assert "state" not in recording.stream_names
+    first = json.loads(path.read_text().splitlines()[1])
+    assert first == {"t": 0, "stream": "truth", "value": program.states[0]}
+
+
+def test_writing_is_byte_identical_per_seed_and_never_overwrites(tmp_path: Path) -> None:
+    program = load("qa")
+    a, b = tmp_path / "a.jsonl", tmp_path / "b.jsonl"
+    write_simulation(simulate("qa", np.random.default_rng(2)), a, program)
+    write_simulation(simulate("qa", np.random.default_rng(2)), b, program)
+    assert a.read_bytes() == b.read_bytes()
+    with pytest.raises(SortsketchError, match="refusing to overwrite"):
+        write_simulation(simulate("qa", np.random.default_rng(2)), a, program)
+
+
+def test_writing_with_a_program_of_other_inputs_is_a_usage_error(tmp_path: Path) -> None:
+    sim = simulate("neck", np.random.default_rng(0))
+    with pytest.raises(UsageError, match="program qa has inputs faceYawAngle"):
+        write_simulation(sim, tmp_path / "x.jsonl", load("qa"))
+    assert not (tmp_path / "x.jsonl").exists()
+
+
+def intention_per_tick(sim: Simulation) -> list[str]:
+    starts = [round(t / sim.tick_ms) for t, _ in sim.intentions] + [sim.n_ticks]
+    out: list[str] = []
+    for k, (_, name) in enumerate(sim.intentions):
+        out.extend([name] * (starts[k + 1] - starts[k]))
+    return out
+
+
+def longest_run(mask: np.ndarray) -> int:
+    best = run = 0
+    for x in mask.tolist():
+        run = run + 1 if x else 0
+        best = max(best, run)
+    return best
