@@ -1,0 +1,226 @@
+"""Tests of the closed-loop simulated user (sortsketch.simulation.user)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sortsketch.corrections import implicit_correction, overlap, window_ticks
+from sortsketch.errors import UsageError
+from sortsketch.language import Program, load
+from sortsketch.simulation import ClosedLoopRun, SimulatedUser, run_closed_loop
+from sortsketch.simulation.humans import sketch_for
+
+TASKS = ("storytelling", "neck", "qa")
+SEEDS = range(12)
+
+GOOD_HOLES: dict[str, dict[str, float | bool]] = {
+    "storytelling": {
+        "maxEngagedAngle": 20,
+        "engagedWindow": 0,
+        "minSpeakingLevel": -70,
+        "speakingWindow": 200,
+        "useAvgOp": False,
+    },
+    "neck": {"minTiltAngle": 10, "tiltWindow": 1000, "useAvgOp": False},
+    "qa": {
+        "minVoiceLevel": -70,
+        "voiceWindow": 200,
+        "silenceTimeout": 500,
+        "maxEngagedAngle": 15,
+        "engagedWindow": 500,
+        "minDisengagedAngle": 20,
+        "disengagedTimeout": 0,
+    },
+}
+
+# The correction window matching how long the user waits before tapping Next:
+# the reaction delay (0.7-1.5 s) in storytelling, the patience (1.5-3 s) else.
+WINDOW_MS = {"storytelling": 1000.0, "neck": 2000.0, "qa": 2000.0}
+
+
+def run(task: str, seed: int, holes: dict[str, float | bool] | None = None) -> ClosedLoopRun:
+    return run_closed_loop(
+        sketch_for(task), SimulatedUser(task, np.random.default_rng(seed)), holes
+    )
+
+
+def corrected(program: Program, r: ClosedLoopRun, window_ms: float) -> list[str]:
+    feedback = [(kind, r.inputs[name].astype(bool)) for name, kind in program.feedback]
+    return implicit_correction(r.states, feedback, window_ticks(window_ms, program.tick_ms))
+
+
+def fired(r: ClosedLoopRun, name: str) -> list[int]:
+    return np.flatnonzero(r.inputs[name]).tolist()
+
+
+def test_construction_checks_its_configuration() -> None:
+    rng = np.random.default_rng(0)
+    with pytest.raises(UsageError, match="unknown task 'dance'"):
+        SimulatedUser("dance", rng)
+    with pytest.raises(UsageError, match="reaction_ms must be"):
+        SimulatedUser("neck", rng, reaction_ms=(1500, 700))
+    with pytest.raises(UsageError, match="tick must be"):
+        SimulatedUser("neck", rng, tick_ms=-5)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_sense_gives_every_input_of_the_sketch_with_its_type(task: str) -> None:
+    program = load(task)
+    user = SimulatedUser(task, np.random.default_rng(0))
+    inputs = user.sense(0)
+    assert list(inputs) == list(program.inputs)
+    for name, kind in program.inputs.items():
+        assert isinstance(inputs[name], float if kind == "number" else bool), name
+    assert inputs["nextTapped"] is False and inputs["goBackTapped"] is False
+
+
+def test_ticks_must_be_sensed_and_observed_in_order() -> None:
+    user = SimulatedUser("neck", np.random.default_rng(0))
+    with pytest.raises(ValueError, match="expected tick 0"):
+        user.sense(1)
+    with pytest.raises(ValueError, match="expected sense\\(0\\) first"):
+        user.observe(0, "left1", [])
+    user.sense(0)
+    with pytest.raises(ValueError, match="unknown state 'nowhere'"):
+        user.observe(0, "nowhere", [])
+    user.observe(0, "left1", [])
+    with pytest.raises(ValueError, match="observe\\(-1\\)"):
+        user.observe(-1, "left1", [])
+
+
+def test_the_speaker_stand_in_queues_utterances_of_60_ms_per_character_at_least_800_ms() -> None:
+    user = SimulatedUser("qa", np.random.default_rng(0))
+    # init says 50 characters (3000 ms, ends in tick 30) then 5 (800 ms, queued: ends at 3800 ms)
+    user.observe(-1, "greet", [("say", "x" * 50), ("say", "hello")])
+    finished = []
+    for t in range(60):
+        if user.sense(t)["sayFinished"]:
+            finished.append(t)
+        outputs = [("say", "y" * 20)] if t == 40 else []  # 1200 ms from tick 41: ends at 5300 ms
+        user.observe(t, "greet", outputs)
+    assert finished == [30, 38, 53]
+
+
+def test_a_seed_fixes_a_closed_loop_run() -> None:
+    for task in TASKS:
+        a, b = run(task, 3), run(task, 3)
+        assert a.states == b.states and a.truth == b.truth and a.taps == b.taps
+        assert all(np.array_equal(a.inputs[n], b.inputs[n]) for n in a.inputs)
+
+
+def test_storytelling_user_taps_next_a_reaction_delay_after_a_pause_the_robot_missed() -> None:
+    # A robot that reads on whatever happens: each disengagement the user
+    # notices after 0.7-1.5 s and taps Next (it failed to follow them).
+    user = SimulatedUser("storytelling", np.random.default_rng(4))
+    user.observe(-1, "read", [("buttons", "Go back,Next")])
+    taps = []
+    for t in range(150):
+        inputs = user.sense(t)
+        assert not inputs["goBackTapped"]
+        if inputs["nextTapped"]:
+            taps.append(t)
+        user.observe(t, "read", [])
+    away = round(user.intentions[1][0] / 100)
+    assert user.intentions[1][1] in ("looking_away", "speaking")
+    assert user.truth()[away - 1 : away + 1] == ["read", "wait"]
+    assert away + 7 <= taps[0] <= away + 16
+    assert user.taps == len(taps) >= 2
+
+
+def test_storytelling_user_taps_go_back_after_a_wrong_pause() -> None:
+    # The robot pauses on tick 5 while the user listens (engaged for >= 3 s).
+    user = SimulatedUser("storytelling", np.random.default_rng(0))
+    user.observe(-1, "read", [("buttons", "Go back,Next")])
+    state, taps = "read", []
+    for t in range(25):
+        inputs = user.sense(t)
+        if inputs["goBackTapped"]:
+            taps.append(t)
+            state = "read"
+        assert not inputs["nextTapped"]
+        state = "wait" if t == 5 else state
+        user.observe(t, state, [])
+    assert len(taps) == 1 and 5 + 7 <= taps[0] <= 5 + 16
+    assert set(user.truth()) == {"read"}
+
+
+def test_no_taps_without_buttons() -> None:
+    user = SimulatedUser("storytelling", np.random.default_rng(4))
+    user.observe(-1, "read", [])  # no buttons(...) output
+    for t in range(150):
+        inputs = user.sense(t)
+        assert not inputs["nextTapped"] and not inputs["goBackTapped"]
+        user.observe(t, "read", [])
+
+
+def test_neck_user_tilts_as_instructed_then_taps_next_when_the_robot_does_not_advance() -> None:
+    user = SimulatedUser("neck", np.random.default_rng(1))
+    init = [("buttons", "Go back,Next"), ("show", "Tilt your head LEFT"), ("say", "x" * 20)]
+    user.observe(-1, "left1", init)  # speech ends at 1200 ms; reaction 0.7-1.5 s
+    tilt, next_at = [], None
+    for t in range(120):
+        inputs = user.sense(t)
+        tilt.append(inputs["headTiltAngle"])
+        if inputs["nextTapped"] and next_at is None:
+            next_at = t
+        user.observe(t, "left1", [])
+    start = next(t for t, a in enumerate(tilt) if a < -10)
+    assert 12 + 7 <= start <= 12 + 16
+    assert all(-40 <= a <= -15 for a in tilt[start : start + 30])
+    assert all(-5 <= a <= 5 for a in tilt[:start])
+    truth = user.truth()
+    assert truth.index("right1") == start + 10  # held one second
+    assert next_at is not None and start + 10 + 15 <= next_at <= start + 10 + 31
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_initial_holes_draw_corrective_taps_and_good_holes_few(task: str) -> None:
+    initial = [run(task, seed).taps for seed in SEEDS]
+    good = [run(task, seed, GOOD_HOLES[task]).taps for seed in SEEDS]
+    assert np.mean(initial) >= 4
+    assert np.mean(good) <= 1 and np.mean(good) < np.mean(initial) / 4
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_implicit_correction_moves_the_robots_trace_toward_the_users_truth(task: str) -> None:
+    program = sketch_for(task)
+    raw, fixed = [], []
+    for seed in SEEDS:
+        r = run(task, seed)
+        assert len(r.truth) == r.n_ticks
+        raw.append(overlap(r.states, r.truth))
+        fixed.append(overlap(corrected(program, r, WINDOW_MS[task]), r.truth))
+    assert np.mean(fixed) > np.mean(raw) + 0.05
+    assert np.mean(fixed) > 0.85
+
+
+def test_go_back_taps_undo_early_moves_in_qa() -> None:
+    # Holes that make the robot move on at the first silent tick: the user
+    # taps Go back while still answering, and correction repairs those runs.
+    early = {**GOOD_HOLES["qa"], "silenceTimeout": 0, "engagedWindow": 0}
+    program = sketch_for("qa")
+    backs, raw, fixed = 0, [], []
+    for seed in range(6):
+        r = run("qa", seed, early)
+        backs += len(fired(r, "goBackTapped"))
+        raw.append(overlap(r.states, r.truth))
+        fixed.append(overlap(corrected(program, r, WINDOW_MS["qa"]), r.truth))
+    assert backs >= 6
+    assert np.mean(fixed) > np.mean(raw) + 0.03
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_good_holes_follow_the_user_and_the_run_ends_in_the_final_state(task: str) -> None:
+    r = run(task, 2, GOOD_HOLES[task])
+    final = load(task).states[-1]
+    assert overlap(r.states, r.truth) > 0.9
+    assert r.states[-20:] == [final] * 20 and r.truth[-1] == final
+
+
+def test_done_at_the_duration_cap() -> None:
+    user = SimulatedUser("neck", np.random.default_rng(0), max_ms=1000)
+    for t in range(10):
+        user.sense(t)
+        user.observe(t, "left1", [])
+        assert user.done(t) == (t == 9)
