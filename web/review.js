@@ -111,7 +111,7 @@ function layout() {
   add("states", "state", "band", 26);
   add("corrected", "corrected ✎", "band", 26);
   if (review.repair && repairedFor(d.name)) add("repaired", "repaired", "band", 26);
-  add("outputs", "outputs", "outputs", 46);
+  add("outputs", "outputs", "outputs", 14 * Math.max(1, new Set(d.outputs.map((o) => o.output)).size));
   review.rows = rows;
   const cssHeight = y + 4;
   const ratio = window.devicePixelRatio || 1;
@@ -212,16 +212,24 @@ function draw() {
         for (const t of inp.t) ctx.fillRect(review.xOf(t) - 1, row.y + 4, 2, row.h - 8);
       }
     } else if (row.kind === "outputs") {
-      let lastX = -1e9, lane = 0;
-      for (const o of d.outputs) {
-        const x = review.xOf(o.t_ms);
-        lane = x - lastX < 120 ? (lane + 1) % 3 : 0;
-        lastX = x;
-        ctx.fillStyle = "#9c755f";
-        ctx.fillRect(x, row.y, 1.5, row.h);
-        ctx.fillStyle = "#1d2330";
-        ctx.fillText(`${o.output}: ${fmt(o.value)}`.slice(0, 40), x + 3, row.y + 11 + lane * 14);
-      }
+      // One lane per output; each label is clipped where the lane's next event starts.
+      const lanes = [...new Set(d.outputs.map((o) => o.output))];
+      const laneH = row.h / Math.max(1, lanes.length);
+      lanes.forEach((name, lane) => {
+        const events = d.outputs.filter((o) => o.output === name);
+        const y0 = row.y + lane * laneH;
+        events.forEach((o, i) => {
+          const x = review.xOf(o.t_ms);
+          const next = i + 1 < events.length ? review.xOf(events[i + 1].t_ms) : W;
+          ctx.fillStyle = "#9c755f";
+          ctx.fillRect(x, y0 + 1, 1.5, laneH - 2);
+          ctx.save();
+          ctx.beginPath(); ctx.rect(x, y0, Math.max(0, next - x - 3), laneH); ctx.clip();
+          ctx.fillStyle = "#1d2330";
+          ctx.fillText(`${o.output}: ${fmt(o.value)}`, x + 3, y0 + laneH - 3);
+          ctx.restore();
+        });
+      });
     }
   }
   if (review.drag && review.drag.kind === "mark") {

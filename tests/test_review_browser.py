@@ -1,0 +1,139 @@
+"""The review page in Debian's headless chromium: bands, drag-to-correct, repair, screenshot."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import pytest
+from browser import screenshot, serve_in_thread
+from test_review_api import write_neck_recording
+
+from sortsketch.corrections import load_corrections
+from sortsketch.review.api import ReviewSession
+from sortsketch.review.server import make_app
+
+pytest_plugins = ["browser"]  # the chromium and browser_page fixtures
+
+DOCS_SCREENSHOT = Path(__file__).resolve().parent.parent / "docs" / "screenshots" / "review.png"
+
+
+@pytest.fixture
+def served(tmp_path: Path) -> Any:
+    write_neck_recording(tmp_path / "session1.jsonl")
+    write_neck_recording(tmp_path / "session2.jsonl", back_tap_ms=3800)
+    session = ReviewSession([tmp_path])
+    session.setup()
+    with serve_in_thread(make_app(session)) as url:
+        yield url, tmp_path
+
+
+def band_point(page: Any, key: str, ms: float) -> tuple[float, float]:
+    """Page coordinates of time ``ms`` in the middle of the canvas row ``key``."""
+    x, y = page.evaluate(
+        """([key, ms]) => {
+            const row = review.rows.find((r) => r.key === key);
+            const box = document.getElementById("timeline").getBoundingClientRect();
+            return [box.left + review.xOf(ms), box.top + row.y + row.h / 2];
+        }""",
+        [key, ms],
+    )
+    return float(x), float(y)
+
+
+def test_the_page_loads_a_recording_and_draws_its_state_bands(
+    browser_page: Any, served: Any
+) -> None:
+    url, _ = served
+    page = browser_page
+    page.goto(url)
+    page.wait_for_function("review.data !== null && review.rows.length > 0")
+    assert page.locator("#recording option").all_inner_texts() == [
+        "session1.jsonl (neck)", "session2.jsonl (neck)"
+    ]
+    rows = page.evaluate("review.rows.map((r) => r.key)")
+    assert rows == ["headTiltAngle", "taps", "states", "corrected", "outputs"]
+    # The band pixels really are painted in the state's colour: left1 at 1 s, right1 at 3.2 s.
+    colours = page.evaluate(
+        """() => {
+            const c = document.getElementById("timeline"), g = c.getContext("2d");
+            const r = window.devicePixelRatio || 1;
+            const row = review.rows.find((x) => x.key === "states");
+            const px = (ms) => Array.from(g.getImageData(
+                Math.round(review.xOf(ms) * r), Math.round((row.y + 3) * r), 1, 1).data);
+            return [px(1000), px(3200)];
+        }"""
+    )
+    assert colours[0][:3] == [0x4E, 0x79, 0xA7]  # left1: first palette colour
+    assert colours[1][:3] == [0xF2, 0x8E, 0x2B]  # right1: second
+    # Scrubbing to 3.5 s explains the Go-back transition.
+    x, y = band_point(page, "states", 3550)
+    page.mouse.move(x, y)
+    page.wait_for_function("document.getElementById('tick-title').textContent.startsWith('35 ')")
+    assert "right1 → left1" in page.locator("#tick-title").inner_text()
+    held = page.locator("#branches li .held + code").all_inner_texts()
+    assert held == ['if (curState == "right1")', "if (goBackTapped)"]
+
+
+def test_dragging_on_the_corrected_band_saves_the_interval(
+    browser_page: Any, served: Any
+) -> None:
+    url, folder = served
+    page = browser_page
+    page.goto(url)
+    page.wait_for_function("review.data !== null")
+    page.select_option("#correction-state", "right1")
+    x0, y = band_point(page, "corrected", 8000)
+    x1, _ = band_point(page, "corrected", 10000)
+    page.mouse.move(x0, y)
+    page.mouse.down()
+    page.mouse.move((x0 + x1) / 2, y, steps=3)
+    page.mouse.move(x1, y, steps=3)
+    page.mouse.up()
+    page.wait_for_function("review.data.corrections.length === 1")
+    page.locator("#corrections li.correction").wait_for()
+    saved = load_corrections(folder / "session1.corrections.json")
+    assert len(saved) == 1
+    c = saved[0]
+    assert c.state == "right1"
+    assert abs(c.from_ms - 8000) <= 100 and abs(c.to_ms - 10000) <= 100
+    assert c.from_ms % 100 == 0 and c.to_ms % 100 == 0
+    # Reloading the page shows the saved correction again.
+    page.reload()
+    page.wait_for_function("review.data !== null && review.data.corrections.length === 1")
+    assert "right1" in page.locator("#corrections li.correction select").input_value()
+
+
+def test_repair_shows_the_repaired_holes_and_bands_and_saves_them(
+    browser_page: Any, served: Any
+) -> None:
+    url, folder = served
+    page = browser_page
+    page.goto(url)
+    page.wait_for_function("review.data !== null")
+    page.click("#repair")
+    page.locator("#repaired-holes").wait_for()
+    rows = page.locator("#repaired-holes tr").all_inner_texts()
+    assert rows[0].split() == ["hole", "old", "new"]
+    cells = {r.split()[0]: r.split() for r in rows[1:]}
+    assert cells["minTiltAngle"][1] == "40"
+    assert float(cells["minTiltAngle"][3]) >= 45 or cells["useAvgOp"][3] == "true"
+    overlaps = page.locator("#overlaps tr").all_inner_texts()[1:]
+    for line in overlaps:
+        _, before, after = line.split()
+        assert float(after) > float(before)
+    assert page.locator(".marginal canvas").count() == 3
+    assert "repaired" in page.evaluate("review.rows.map((r) => r.key)")
+    x, y = band_point(page, "states", 3050)
+    page.mouse.move(x, y)
+    page.wait_for_function("document.getElementById('tick-title').textContent.startsWith('30 ')")
+    shot = screenshot(page, "review")
+    DOCS_SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(shot, DOCS_SCREENSHOT)
+    page.click("#save")
+    page.wait_for_function("document.getElementById('status').textContent.startsWith('saved holes')")
+    holes = json.loads((folder / "neck.holes.json").read_text())
+    assert holes["minTiltAngle"] == float(cells["minTiltAngle"][3])
+    assert (folder / "neck.posterior.npz").exists()
