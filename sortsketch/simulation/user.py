@@ -560,7 +560,7 @@ def run_closed_loop(
     states: list[str] = []
     rows: list[dict[str, float | bool]] = []
     t = 0
-    while t == 0 or not user.done(t - 1):
+    while not user.done(t - 1):
         row = user.sense(t)
         result = interp.step(row)
         user.observe(t, result.state, result.outputs)
