@@ -471,6 +471,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dask", metavar="ADDRESS", help="run on a Dask cluster")
     p.set_defaults(run=cmd_experiment)
 
+    from sortsketch.review import add_review_command
+
+    add_review_command(sub)
     return parser
 
 
