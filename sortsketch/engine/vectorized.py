@@ -214,6 +214,7 @@ class _Static:
         self.n_ticks = n_ticks
         self.rank = len(grid.names) + 1
         self.cache: dict[ast.NodeKey, np.ndarray] = {}
+        self.poisons: dict[ast.NodeKey, np.ndarray | None] = {}
         self.inputs = {}
         for name, kind in program.inputs.items():
             arr = np.asarray(inputs[name], dtype=np.float64 if kind == "number" else bool)
@@ -259,14 +260,10 @@ class _Static:
         if isinstance(e, ast.Index):
             seq = self.list_array(e.target)
             idx = self.eval(e.index)
+            # invalid indices read element 0 here; poison() marks them, and the
+            # error is raised only where the interpreter would evaluate them
             ok = _valid_index(idx, len(seq))
-            if not ok.all():
-                tick = int(np.argwhere(~ok)[0][-1]) if ok.shape[-1] > 1 else 0
-                raise SketchRuntimeError(
-                    f"{self.program.filename}:{e.span.line}:{e.span.column}: error: at tick "
-                    f"{tick}: list index is not a whole number in 0..{len(seq) - 1}"
-                )
-            return seq[idx.astype(np.int64)]
+            return seq[np.where(ok, idx, 0).astype(np.int64)]
         if isinstance(e, ast.Call):
             if e.func == "abs":
                 return np.abs(self.eval(e.args[0]))
@@ -275,12 +272,64 @@ class _Static:
             return self.temporal(e)
         raise AssertionError(f"unknown expression {e!r}")
 
+    def poison(self, e: ast.Expr) -> np.ndarray | None:
+        """Where evaluating ``e`` (lazily, as the interpreter does) reads a bad list index.
+
+        Broadcast layout like :meth:`eval`, or None when it never does. The
+        arguments of temporal operators are excluded: they are evaluated every
+        tick whatever the control flow, and :meth:`check_always` covers them.
+        """
+        key = ast.node_key(e)
+        if key in self.poisons:
+            return self.poisons[key]
+        r: np.ndarray | None
+        if isinstance(e, ast.Name):
+            p = self.program
+            r = self.poison(p.lets[e.id].expr) if e.id in p.lets else None
+        elif isinstance(e, ast.Index):
+            seq = self.list_array(e.target)
+            bad = ~_valid_index(self.eval(e.index), len(seq))
+            r = _union(self.poison(e.index), bad if bad.any() else None)
+        elif isinstance(e, ast.Ternary):
+            c = self.eval(e.cond)
+            pt, pe = self.poison(e.then), self.poison(e.orelse)
+            branch = None if pt is None and pe is None else np.where(
+                c, False if pt is None else pt, False if pe is None else pe
+            )
+            r = _union(self.poison(e.cond), branch)
+        elif isinstance(e, ast.Binary) and e.op in ("&&", "||"):
+            left = self.eval(e.left)
+            pr = self.poison(e.right)
+            reached = None if pr is None else (left if e.op == "&&" else ~left) & pr
+            r = _union(self.poison(e.left), reached)
+        elif isinstance(e, ast.Call) and e.func in ("average", "delay", "debounce"):
+            r = None
+        else:
+            r = None
+            for child in _children(e):
+                r = _union(r, self.poison(child))
+        self.poisons[key] = r
+        return r
+
+    def check_always(self, e: ast.Expr) -> None:
+        """Raise if ``e``, evaluated at every tick for every point, ever reads a bad index."""
+        self.eval(e)
+        bad = self.poison(e)
+        if bad is not None and bad.any():
+            tick = int(np.argwhere(bad)[0][-1]) if bad.shape[-1] > 1 else 0
+            raise SketchRuntimeError(
+                f"{self.program.filename}:{e.span.line}:{e.span.column}: error: at tick "
+                f"{tick}: a list index is not a whole number in range"
+            )
+
     def list_array(self, target: ast.Expr) -> np.ndarray:
         assert isinstance(target, ast.Name) and target.id in self.program.consts
         return self.codes.array(self.program.consts[target.id])
 
     def temporal(self, e: ast.Call) -> np.ndarray:
         x = self.eval(e.args[0])
+        # a constant argument still has a history: give it the time axis
+        x = np.broadcast_to(x, x.shape[:-1] + (self.n_ticks,))
         duration = self.eval(e.args[1])
         tick = self.program.tick_ms
         ks = np.vectorize(lambda d: window_ticks(float(d), tick), otypes=[np.int64])(duration)
@@ -295,6 +344,15 @@ class _Static:
                 np.copyto(result, np.broadcast_to(r, result.shape), where=np.broadcast_to(ks == k, result.shape))
         assert result is not None
         return result
+
+
+def _union(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
+    """``a | b`` where None means nowhere."""
+    if a is None:
+        return b
+    if b is None:
+        return a
+    return a | b
 
 
 def _valid_index(idx: np.ndarray, n: int) -> np.ndarray:
@@ -384,6 +442,7 @@ class _Guard:
     expr: ast.Expr
     ids: np.ndarray  # (N,) per grid point: which distinct trace
     table: np.ndarray  # (n_distinct, T or 1)
+    poison: np.ndarray | None = None  # (n_distinct, T or 1): reads a bad list index
 
 
 class _Fsm:
@@ -395,6 +454,7 @@ class _Fsm:
         codes: _Codes,
         static: _Static,
         leaves: Mapping[ast.NodeKey, np.ndarray],
+        poisons: Mapping[ast.NodeKey, np.ndarray],
         analysis: _Analysis,
         n: int,
     ):
@@ -402,6 +462,7 @@ class _Fsm:
         self.codes = codes
         self.static = static
         self.leaves = leaves  # per guard: (n, T or 1)
+        self.poisons = poisons  # per guard that can read a bad list index: (n, T or 1)
         self.analysis = analysis
         self.n = n
         self.t = 0
@@ -454,6 +515,14 @@ class _Fsm:
         key = ast.node_key(e)
         leaf = self.leaves.get(key)
         if leaf is not None:
+            bad = self.poisons.get(key)
+            if bad is not None:
+                hit = mask & (bad[:, self.t] if bad.shape[1] > 1 else bad[:, 0])
+                if hit.any():
+                    raise SketchRuntimeError(
+                        f"{self.p.filename}:{e.span.line}:{e.span.column}: error: at tick "
+                        f"{self.t}: a list index is not a whole number in range"
+                    )
             return leaf[:, self.t] if leaf.shape[1] > 1 else leaf[:, 0]
         if isinstance(e, ast.Number | ast.Bool | ast.String):
             return self.codes.array(e.value)
@@ -601,17 +670,34 @@ class VectorizedEngine:
         static = _Static(self.program, self.grid, self.codes, inputs, n_ticks)
         n_points = self.grid.size
         full = self.grid.shape
+        # the interpreter evaluates every let and every temporal argument at every tick
+        for name in self.program.let_order:
+            if not self.program.lets[name].dynamic:
+                static.check_always(self.program.lets[name].expr)
+        for op in self.program.temporal:
+            static.check_always(op.arg)
         guards: list[_Guard] = []
         for e in self._guards:
             arr = static.eval(e)
-            if self.analysis.holes(e) and arr.ndim > 1:
-                axes = arr.shape[:-1]
-            else:
-                axes = (1,) * len(full)
+            bad = static.poison(e)
+            if bad is not None:
+                shape = np.broadcast_shapes(arr.shape, bad.shape)
+                arr, bad = np.broadcast_to(arr, shape), np.broadcast_to(bad, shape)
+            hole_axes = self.analysis.holes(e) and arr.ndim > 1
+            axes = arr.shape[:-1] if hole_axes else (1,) * len(full)
             flat = arr.reshape(-1, arr.shape[-1]) if arr.ndim > 1 else arr.reshape(1, -1)
             table, ids = _unique_rows(flat)
+            poison_table = None
+            if bad is not None:
+                flat_bad = bad.reshape(flat.shape)
+                _, bad_ids = _unique_rows(flat_bad)
+                _, first, ids = np.unique(
+                    ids * (int(bad_ids.max()) + 1) + bad_ids, return_index=True, return_inverse=True
+                )
+                ids = ids.reshape(-1)
+                table, poison_table = flat[first], flat_bad[first]
             ids_full = np.broadcast_to(ids.reshape(axes), full).reshape(-1) if full else ids
-            guards.append(_Guard(e, ids_full, table))
+            guards.append(_Guard(e, ids_full, table, poison_table))
         key = np.zeros(n_points, dtype=np.int64)
         radix = 1
         for g in guards:
@@ -628,7 +714,10 @@ class VectorizedEngine:
         for lo in range(0, len(first), CHUNK_POINTS):
             reps = first[lo : lo + CHUNK_POINTS]
             leaves = {ast.node_key(g.expr): g.table[g.ids[reps]] for g in guards}
-            fsm = _Fsm(self.program, self.codes, static, leaves, self.analysis, len(reps))
+            poisons = {
+                ast.node_key(g.expr): g.poison[g.ids[reps]] for g in guards if g.poison is not None
+            }
+            fsm = _Fsm(self.program, self.codes, static, leaves, poisons, self.analysis, len(reps))
             states[lo : lo + len(reps)] = fsm.run(n_ticks)
         return GridRun(self.program, self.grid, inverse.reshape(-1), states)
 
