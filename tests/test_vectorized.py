@@ -1,0 +1,471 @@
+"""The vectorized engine against the scalar interpreter (the executable spec).
+
+For every grid point the vectorized engine must give exactly the interpreter's
+state trace. Checked on randomly generated, well-typed sketches (hypothesis
+builds their source text), random inputs with NaN, random small grids; and on
+the three bundled sketches over their full default grids on realistic inputs
+(a seeded sample of points). ``GridRun.overlap`` is checked against
+:func:`sortsketch.corrections.overlap` point by point.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from sortsketch.corrections import overlap
+from sortsketch.engine.interpreter import run_trace
+from sortsketch.engine.vectorized import GridRun, HoleGrid, VectorizedEngine
+from sortsketch.errors import SketchRuntimeError
+from sortsketch.language import Program, compile_source, load
+
+TICK_MS = 100.0
+LIST_LEN = 3
+
+# ---------------------------------------------------------------------------
+# A generator of well-typed sketches, as source text.
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class _Ctx:
+    """What names a generated expression may use, by type."""
+
+    draw: st.DrawFn
+    states: list[str]
+    inputs: dict[str, str]  # name -> number | bool | event
+    holes: dict[str, str]  # name -> number | bool | string
+    duration_holes: list[str]
+    vars: dict[str, str] = field(default_factory=dict)  # name -> type
+    static_lets: dict[str, str] = field(default_factory=dict)
+    dynamic_lets: dict[str, str] = field(default_factory=dict)
+    num_lists: list[str] = field(default_factory=list)
+    str_lists: list[str] = field(default_factory=list)
+    safe_index: str | None = None
+
+
+NUM_LITERALS = ["0", "1", "2", "3", "0.5", "10", "100", "-1", "1e308"]
+DURATIONS = ["0", "50", "100", "149", "150", "250", "400", "1000"]
+STRINGS = ['"a"', '"b"', '"c"']
+
+
+def _pick(ctx: _Ctx, options: list[str]) -> str:
+    return str(ctx.draw(st.sampled_from(options)))
+
+
+def _duration(ctx: _Ctx) -> str:
+    """A static duration: literals and holes, sometimes with arithmetic."""
+    kind = ctx.draw(st.integers(0, 4))
+    if kind == 0 or not ctx.duration_holes:
+        return _pick(ctx, DURATIONS)
+    h = _pick(ctx, ctx.duration_holes)
+    if kind == 1:
+        return h
+    if kind == 2:
+        return f"{h} * 2"
+    if kind == 3:
+        return f"{h} + 100"
+    return f"min({h}, 300)"
+
+
+def _names(ctx: _Ctx, t: str, dynamic: bool) -> list[str]:
+    out: list[str] = []
+    if t == "number":
+        out += [n for n, k in ctx.inputs.items() if k == "number"]
+    if t == "bool":
+        out += [n for n, k in ctx.inputs.items() if k in ("bool", "event")]
+    out += [n for n, k in ctx.holes.items() if k == t]
+    out += [n for n, k in ctx.static_lets.items() if k == t]
+    if dynamic:
+        out += [n for n, k in ctx.vars.items() if k == t]
+        out += [n for n, k in ctx.dynamic_lets.items() if k == t]
+    return out
+
+
+def _index(ctx: _Ctx, dynamic: bool) -> str:
+    """A list index: a literal, the safe counter var, or (rarely) anything."""
+    kind = ctx.draw(st.integers(0, 9))
+    if kind <= 3 or (kind <= 8 and not (dynamic and ctx.safe_index)):
+        return str(ctx.draw(st.integers(0, LIST_LEN - 1)))
+    if kind <= 8:
+        assert ctx.safe_index is not None
+        return ctx.safe_index
+    return _expr(ctx, "number", 1, dynamic, temporal=False)
+
+
+def _expr(ctx: _Ctx, t: str, depth: int, dynamic: bool, temporal: bool = True) -> str:
+    """A well-typed expression of type ``t``.
+
+    ``dynamic``: may read vars, curState and dynamic lets. ``temporal``: may use
+    average/delay/debounce (their argument is always static).
+    """
+    leaves = _names(ctx, t, dynamic)
+    if depth <= 0 or ctx.draw(st.integers(0, 3)) == 0:
+        if t == "number":
+            leaves = leaves + [_pick(ctx, NUM_LITERALS)]
+        elif t == "bool":
+            leaves = leaves + ["true", "false"]
+            if dynamic:
+                leaves.append(f'curState == "{_pick(ctx, ctx.states)}"')
+        else:
+            leaves = leaves + [_pick(ctx, STRINGS)]
+        return _pick(ctx, leaves)
+    d = depth - 1
+    if t == "number":
+        kind = ctx.draw(st.integers(0, 9))
+        if kind == 0:
+            return f"-({_expr(ctx, 'number', d, dynamic, temporal)})"
+        if kind in (1, 2):
+            op = _pick(ctx, ["+", "-", "*", "/", "%"])
+            a = _expr(ctx, "number", d, dynamic, temporal)
+            b = _expr(ctx, "number", d, dynamic, temporal)
+            return f"({a} {op} {b})"
+        if kind == 3:
+            return f"abs({_expr(ctx, 'number', d, dynamic, temporal)})"
+        if kind == 4:
+            f = _pick(ctx, ["min", "max"])
+            a = _expr(ctx, "number", d, dynamic, temporal)
+            b = _expr(ctx, "number", d, dynamic, temporal)
+            return f"{f}({a}, {b})"
+        if kind == 5:
+            c = _expr(ctx, "bool", d, dynamic, temporal)
+            a = _expr(ctx, "number", d, dynamic, temporal)
+            b = _expr(ctx, "number", d, dynamic, temporal)
+            return f"({c} ? {a} : {b})"
+        if kind == 6 and ctx.num_lists:
+            return f"{_pick(ctx, ctx.num_lists)}[{_index(ctx, dynamic)}]"
+        if kind in (7, 8) and temporal:
+            op = _pick(ctx, ["average", "delay", "debounce"])
+            arg = _expr(ctx, "number", d, False, temporal)
+            return f"{op}({arg}, {_duration(ctx)})"
+        return _expr(ctx, "number", 0, dynamic, temporal)
+    if t == "bool":
+        kind = ctx.draw(st.integers(0, 9))
+        if kind == 0:
+            return f"!({_expr(ctx, 'bool', d, dynamic, temporal)})"
+        if kind in (1, 2):
+            op = _pick(ctx, ["&&", "||"])
+            a = _expr(ctx, "bool", d, dynamic, temporal)
+            b = _expr(ctx, "bool", d, dynamic, temporal)
+            return f"({a} {op} {b})"
+        if kind in (3, 4):
+            op = _pick(ctx, ["<", "<=", ">", ">=", "==", "!="])
+            a = _expr(ctx, "number", d, dynamic, temporal)
+            b = _expr(ctx, "number", d, dynamic, temporal)
+            return f"({a} {op} {b})"
+        if kind == 5:
+            op = _pick(ctx, ["==", "!="])
+            a = _expr(ctx, "string", d, dynamic, temporal)
+            b = _expr(ctx, "string", d, dynamic, temporal)
+            return f"({a} {op} {b})"
+        if kind == 6 and dynamic:
+            return f'curState {_pick(ctx, ["==", "!="])} "{_pick(ctx, ctx.states)}"'
+        if kind == 7:
+            c = _expr(ctx, "bool", d, dynamic, temporal)
+            a = _expr(ctx, "bool", d, dynamic, temporal)
+            b = _expr(ctx, "bool", d, dynamic, temporal)
+            return f"({c} ? {a} : {b})"
+        if kind in (8, 9) and temporal:
+            op = _pick(ctx, ["debounce", "delay"])
+            arg = _expr(ctx, "bool", d, False, temporal)
+            return f"{op}({arg}, {_duration(ctx)})"
+        return _expr(ctx, "bool", 0, dynamic, temporal)
+    kind = ctx.draw(st.integers(0, 2))
+    if kind == 0:
+        c = _expr(ctx, "bool", d, dynamic, temporal)
+        a = _expr(ctx, "string", d, dynamic, temporal)
+        b = _expr(ctx, "string", d, dynamic, temporal)
+        return f"({c} ? {a} : {b})"
+    if kind == 1 and ctx.str_lists:
+        return f"{_pick(ctx, ctx.str_lists)}[{_index(ctx, dynamic)}]"
+    return _expr(ctx, "string", 0, dynamic, temporal)
+
+
+def _block(ctx: _Ctx, depth: int, n_max: int) -> list[str]:
+    """Transition statements: assignments, emits, nested if/else, returns."""
+    out: list[str] = []
+    for _ in range(ctx.draw(st.integers(1 if depth > 1 else 0, n_max))):
+        kind = ctx.draw(st.integers(0, 5))
+        if kind == 0 and ctx.vars:
+            name = _pick(ctx, sorted(ctx.vars))
+            if name == ctx.safe_index:
+                value = _pick(ctx, [f"({name} + 1) % {LIST_LEN}", "0", f"{LIST_LEN - 1}"])
+            else:
+                value = _expr(ctx, ctx.vars[name], 2, True)
+            out.append(f"{name} = {value};")
+        elif kind == 1:
+            out.append(f"out({_expr(ctx, 'number', 1, True)});")
+        elif kind in (2, 3) and depth > 0:
+            cond = _expr(ctx, "bool", 2, True)
+            then = " ".join(_block(ctx, depth - 1, 3))
+            text = f"if ({cond}) {{ {then} }}"
+            more = ctx.draw(st.integers(0, 2))
+            if more == 1:
+                text += " else { " + " ".join(_block(ctx, depth - 1, 3)) + " }"
+            elif more == 2:
+                cond2 = _expr(ctx, "bool", 2, True)
+                text += f" else if ({cond2}) {{ " + " ".join(_block(ctx, depth - 1, 2)) + " }"
+            out.append(text)
+        elif kind == 4:
+            out.append(f'return "{_pick(ctx, ctx.states)}";')
+        else:
+            state = _pick(ctx, ctx.states)
+            body = " ".join(_block(ctx, max(depth - 1, 0), 2))
+            out.append(f'if (curState == "{state}") {{ {body} }}')
+    return out
+
+
+def _hole_decl(draw: st.DrawFn, name: str, kind: str) -> str:
+    """A hole of one of the distribution kinds, with a small grid."""
+    if kind == "duration":
+        step = draw(st.sampled_from([100, 150, 250]))
+        hi = step * draw(st.integers(1, 3))
+        return f"hole {name} ~ uniform(0, {hi}, step={step});"
+    if kind == "number":
+        form = draw(st.integers(0, 3))
+        if form == 0:
+            return f"hole {name} ~ uniform(-1, 2, step={draw(st.sampled_from(['1', '1.5']))});"
+        if form == 1:
+            return f"hole {name} ~ normal(0, 2, -2, 2, bins={draw(st.integers(2, 4))});"
+        if form == 2:
+            return f"hole {name} ~ categorical(0, 0.5, -3) = 0.5;"
+        return f"hole {name} ~ categorical(1: 1, 10: 3);"
+    if kind == "bool":
+        if draw(st.booleans()):
+            return f"hole {name} ~ bernoulli({draw(st.sampled_from(['0.5', '0.2', '1']))});"
+        return f"hole {name} ~ categorical(true, false);"
+    if draw(st.booleans()):
+        return f'hole {name} ~ categorical("a", "c");'
+    return f'hole {name} ~ categorical("b": 1, "a": 2);'
+
+
+@st.composite
+def sketches(draw: st.DrawFn) -> str:
+    """Source text of a random, well-typed SoRTSketch program."""
+    n_states = int(draw(st.integers(2, 4)))
+    states = [f"s{i}" for i in range(n_states)]
+    input_kinds = draw(st.lists(st.sampled_from(["number", "bool", "event"]), min_size=1, max_size=3))
+    inputs = {f"in{i}": k for i, k in enumerate(input_kinds)}
+    hole_kinds = draw(
+        st.lists(st.sampled_from(["duration", "number", "bool", "string"]), min_size=1, max_size=4)
+    )
+    holes: dict[str, str] = {}
+    lines = ["program gen;", "tick 100;", "states " + ", ".join(f'"{s}"' for s in states) + ";"]
+    lines += [f"input {n}: {k};" for n, k in inputs.items()]
+    lines += ["output out: number;", "const nums = [1, -2.5, 0];", 'const words = ["a", "b", "c"];']
+    duration_holes: list[str] = []
+    for i, k in enumerate(hole_kinds):
+        name = f"h{i}"
+        lines.append(_hole_decl(draw, name, str(k)))
+        holes[name] = "number" if k == "duration" else str(k)
+        if k in ("duration", "number"):
+            duration_holes.append(name)
+    ctx = _Ctx(draw, states, inputs, holes, duration_holes)
+    ctx.num_lists, ctx.str_lists = ["nums"], ["words"]
+    # vars: a number, a bool, a string and the safe list index
+    ctx.vars = {"vn": "number", "vb": "bool", "vs": "string", "vi": "number"}
+    ctx.safe_index = "vi"
+    lines += ["var vn = 0;", "var vb = false;", 'var vs = "a";', "var vi = 0;"]
+    for i in range(int(draw(st.integers(0, 3)))):
+        t = str(draw(st.sampled_from(["number", "bool"])))
+        lines.append(f"let st{i} = {_expr(ctx, t, 3, False)};")
+        ctx.static_lets[f"st{i}"] = t
+    for i in range(int(draw(st.integers(0, 2)))):
+        t = str(draw(st.sampled_from(["number", "bool", "string"])))
+        lines.append(f"let dy{i} = {_expr(ctx, t, 2, True)};")
+        ctx.dynamic_lets[f"dy{i}"] = t
+    init_hole = next((n for n, k in holes.items() if k == "number"), None)
+    lines.append("init { vn = " + (init_hole or "1") + "; out(2); }")
+    lines.append("transition { " + " ".join(_block(ctx, 3, 5)) + " }")
+    return "\n".join(lines)
+
+
+@st.composite
+def input_traces(draw: st.DrawFn, program: Program) -> tuple[dict[str, np.ndarray], int]:
+    """Random inputs for ``program``: numbers with NaN and inf, sparse events."""
+    n_ticks = int(draw(st.integers(1, 40)))
+    arrays: dict[str, np.ndarray] = {}
+    for name, kind in program.inputs.items():
+        if kind == "number":
+            values = st.one_of(
+                st.sampled_from([0.0, 1.0, -1.0, 2.0, 0.5, float("nan"), float("inf"), -3.0]),
+                st.floats(-5, 5, allow_nan=False),
+            )
+            arrays[name] = np.array(draw(st.lists(values, min_size=n_ticks, max_size=n_ticks)))
+        else:
+            p = 0.15 if kind == "event" else 0.5
+            seed = int(draw(st.integers(0, 2**32 - 1)))
+            arrays[name] = np.random.default_rng(seed).random(n_ticks) < p
+    return arrays, n_ticks
+
+
+# ---------------------------------------------------------------------------
+# Comparison helpers
+# ---------------------------------------------------------------------------
+
+
+def _scalar_states(program: Program, grid: HoleGrid, inputs: dict[str, np.ndarray], n: int,
+                   point: int) -> list[str] | None:
+    """The interpreter's trace at one grid point, or None if it raises a runtime error."""
+    try:
+        return run_trace(program, inputs, n, grid.point(point)).states
+    except SketchRuntimeError:
+        return None
+
+
+def assert_exact(
+    program: Program,
+    grid: HoleGrid,
+    inputs: dict[str, np.ndarray],
+    n_ticks: int,
+    points: np.ndarray,
+) -> GridRun | None:
+    """Vectorized == scalar on ``points``; runtime errors must agree too."""
+    scalar = {int(p): _scalar_states(program, grid, inputs, n_ticks, int(p)) for p in points}
+    engine = VectorizedEngine(program, grid)
+    if any(s is None for s in scalar.values()):
+        with pytest.raises(SketchRuntimeError):
+            engine.run(inputs, n_ticks)
+        return None
+    try:
+        run = engine.run(inputs, n_ticks)
+    except SketchRuntimeError:
+        if len(points) == grid.size:
+            raise
+        return None  # an unsampled point fails: the interpreter would fail there too
+    for p, states in scalar.items():
+        assert run.states_of(p) == states, f"grid point {p} {grid.point(p)}"
+    codes = run.state_codes(points)
+    assert codes.shape == (len(points), n_ticks)
+    return run
+
+
+@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_vectorized_equals_interpreter_on_generated_sketches(data: st.DataObject) -> None:
+    source = data.draw(sketches(), label="source")
+    program = compile_source(source, "gen.sks")
+    inputs, n_ticks = data.draw(input_traces(program), label="inputs")
+    grid = HoleGrid.of(program)
+    points = np.arange(grid.size)
+    if grid.size > 64:
+        seed = data.draw(st.integers(0, 2**32 - 1), label="sample seed")
+        points = np.sort(np.random.default_rng(seed).choice(grid.size, 64, replace=False))
+    assert_exact(program, grid, inputs, n_ticks, points)
+
+
+@st.composite
+def regrids(draw: st.DrawFn, program: Program) -> HoleGrid:
+    """A random sub-grid of a program's holes: values subsets in shuffled order."""
+    base = HoleGrid.of(program)
+    values = []
+    for vals in base.values:
+        chosen = draw(st.lists(st.sampled_from(vals), min_size=1, max_size=len(vals), unique=True))
+        values.append(tuple(chosen))
+    return HoleGrid(base.names, tuple(values))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_vectorized_equals_interpreter_on_random_grid_orders(data: st.DataObject) -> None:
+    source = data.draw(sketches(), label="source")
+    program = compile_source(source, "gen.sks")
+    inputs, n_ticks = data.draw(input_traces(program), label="inputs")
+    grid = data.draw(regrids(program), label="grid")
+    points = np.arange(grid.size)
+    if grid.size > 64:
+        points = np.arange(0, grid.size, grid.size // 64)
+    assert_exact(program, grid, inputs, n_ticks, points)
+
+
+def test_a_list_index_out_of_range_fails_in_both_engines() -> None:
+    program = compile_source(
+        'program p; tick 100; states "a", "b"; input x: number; const l = [1, 2];\n'
+        "var i = 0;\n"
+        'transition { i = i + 1; if (l[i] > 1) { return "b"; } }',
+        "p.sks",
+    )
+    inputs = {"x": np.zeros(5)}
+    with pytest.raises(SketchRuntimeError):
+        run_trace(program, inputs, 5)
+    with pytest.raises(SketchRuntimeError):
+        VectorizedEngine(program).run(inputs, 5)
+
+
+# ---------------------------------------------------------------------------
+# The bundled sketches on realistic inputs
+# ---------------------------------------------------------------------------
+
+
+def regimes(rng: np.random.Generator, n: int, levels: list[float], noise: float,
+            min_len: int = 5, max_len: int = 60) -> np.ndarray:
+    """Piecewise-constant regimes at random levels, plus Gaussian noise, shape ``(n,)``."""
+    out = np.empty(n)
+    t = 0
+    while t < n:
+        length = int(rng.integers(min_len, max_len))
+        out[t : t + length] = rng.choice(levels)
+        t += length
+    return out + rng.normal(0, noise, n)
+
+
+def events(rng: np.random.Generator, n: int, rate: float) -> np.ndarray:
+    """Sparse one-tick events (taps, sayFinished), shape ``(n,)``."""
+    return rng.random(n) < rate
+
+
+def realistic_inputs(program: Program, rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
+    """Inputs like a session's: gaze and tilt regimes, speech bursts, occasional taps."""
+    makers: dict[str, Callable[[], np.ndarray]] = {
+        "faceYawAngle": lambda: regimes(rng, n, [0, 3, 8, 25, 40, 60], 2.0),
+        "voiceLevel": lambda: regimes(rng, n, [-95, -80, -65, -55, -45, -35], 3.0),
+        "headTiltAngle": lambda: regimes(rng, n, [-40, -25, -10, 0, 10, 25, 40], 3.0),
+        "sayFinished": lambda: events(rng, n, 0.03),
+        "goBackTapped": lambda: events(rng, n, 0.01),
+        "nextTapped": lambda: events(rng, n, 0.015),
+    }
+    out = {name: makers[name]() for name in program.inputs}
+    if "faceYawAngle" in out:
+        out["faceYawAngle"][rng.random(n) < 0.02] = np.nan  # face lost
+    return out
+
+
+@pytest.mark.parametrize("name", ["qa", "neck", "storytelling"])
+def test_bundled_sketches_match_the_interpreter_on_realistic_inputs(name: str) -> None:
+    rng = np.random.default_rng(20200712)
+    program = load(name)
+    grid = HoleGrid.of(program)
+    n_ticks = 600
+    inputs = realistic_inputs(program, rng, n_ticks)
+    sample = np.sort(rng.choice(grid.size, min(100, grid.size), replace=False))
+    sample = np.union1d(sample, [0, grid.size - 1])
+    run = assert_exact(program, grid, inputs, n_ticks, sample)
+    assert run is not None
+    # the engine's behaviours are not trivial: several distinct traces, several states visited
+    assert run.n_distinct > 1
+    assert len({s for p in sample[:10] for s in run.states_of(int(p))}) > 1
+
+
+@pytest.mark.parametrize("name", ["qa", "neck", "storytelling"])
+def test_grid_overlap_equals_per_point_overlap(name: str) -> None:
+    rng = np.random.default_rng(7)
+    program = load(name)
+    grid = HoleGrid.of(program)
+    n_ticks = 300
+    inputs = realistic_inputs(program, rng, n_ticks)
+    run = VectorizedEngine(program, grid).run(inputs, n_ticks)
+    target = [str(s) for s in rng.choice(program.states, n_ticks)]
+    # a target close to a real behaviour, so overlaps are spread out
+    base = run.states_of(int(rng.integers(grid.size)))
+    near = [b if rng.random() < 0.8 else t for b, t in zip(base, target, strict=True)]
+    for tgt in (target, near):
+        ov = run.overlap(tgt)
+        assert ov.shape == (grid.size,)
+        for p in rng.choice(grid.size, 40, replace=False):
+            assert ov[p] == overlap(run.states_of(int(p)), tgt)
+    assert run.overlap(near).max() >= 0.8
