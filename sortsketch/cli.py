@@ -211,7 +211,7 @@ def cmd_correct(args: argparse.Namespace) -> int:
 
 def _examples(program: Program, args: argparse.Namespace, holes: dict[str, Any]) -> list[Any]:
     """Each INPUT with its desired trace: ``--target`` or the implicit correction."""
-    from sortsketch.repair import Example
+    from sortsketch.repair import Example, without_feedback
     from sortsketch.traces import load_target
 
     if args.target and len(args.target) != len(args.inputs):
@@ -228,9 +228,11 @@ def _examples(program: Program, args: argparse.Namespace, holes: dict[str, Any])
                 raise SortsketchError(
                     f"{args.target[i]}: state \"{unknown[0]}\" is not a state of {program.name}"
                 )
+            inputs = trace.inputs
         else:
             _, target = corrected_trace(program, trace, holes, args.window_ms, None)
-        examples.append(Example(trace.inputs, trace.n_ticks, target))
+            inputs = trace.inputs if args.keep_feedback else without_feedback(program, trace.inputs)
+        examples.append(Example(inputs, trace.n_ticks, target))
     return examples
 
 
@@ -370,6 +372,18 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
     from sortsketch import experiments
 
+    if args.which == "adaptation":
+        rows = experiments.adaptation(seed=args.seed)
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        table = experiments.adaptation_table(rows)
+        from sortsketch.atomic import write_text_atomic
+
+        write_text_atomic(out / "adaptation.json", json.dumps(rows, indent=2) + "\n")
+        write_text_atomic(out / "adaptation.md", table)
+        sys.stdout.write(table)
+        print(f"wrote {out / 'adaptation.json'}, {out / 'adaptation.md'}")
+        return 0
     tasks = experiments.check_tasks(args.tasks)
     if args.quick:
         config = experiments.quick_config(tasks)
@@ -436,6 +450,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--window-ms", type=float, default=2000.0, metavar="MS")
     p.add_argument("--prior", metavar="FILE", help="a saved posterior to start from")
     p.add_argument("--save-posterior", metavar="FILE")
+    p.add_argument(
+        "--keep-feedback",
+        action="store_true",
+        help="score candidates with the feedback taps still in the inputs (default: removed "
+        "when the target is the implicit correction)",
+    )
     add_set_flag(p)
     add_without_flag(p)
     p.add_argument("--json", action="store_true")
@@ -460,7 +480,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=cmd_simulate)
 
     p = sub.add_parser("experiment", help="the paper's experiments")
-    p.add_argument("which", choices=("simulation",))
+    p.add_argument("which", choices=("simulation", "adaptation"))
     p.add_argument("--runs", type=int, default=64)
     p.add_argument("--iterations", type=int, default=5)
     p.add_argument("--test-traces", type=int, default=100)

@@ -30,7 +30,7 @@ from sortsketch.atomic import write_text_atomic
 from sortsketch.engine.vectorized import VectorizedEngine
 from sortsketch.errors import UsageError
 from sortsketch.language import load
-from sortsketch.repair import Example, bayes_update, joint_prior
+from sortsketch.repair import Example, bayes_update, joint_prior, without_feedback
 
 ALGORITHMS = ("search", "bayes", "bayes_noisy")
 
@@ -266,3 +266,81 @@ def check_tasks(tasks: Sequence[str]) -> tuple[str, ...]:
     if bad:
         raise UsageError(f"unknown task '{bad[0]}' (tasks: storytelling, neck, qa)")
     return tuple(tasks)
+
+
+QUIET_ROOM_DB = None
+NOISY_ROOM_DB = (-78.0, -62.0)
+"""Background levels of the adaptation experiment: none, then a loud, variable room."""
+
+
+def adaptation(
+    iterations: int = 6, noisy_from: int = 3, seed: int = 0, window_ms: float = 2000.0
+) -> list[dict[str, Any]]:
+    """The behaviour-adaptation experiment (paper Table I) on the Q&A sketch.
+
+    The closed-loop simulated user answers the robot's questions; the first
+    ``noisy_from`` interactions happen in a quiet room, the rest in a loud,
+    variable one. Between interactions the holes are Bayes-repaired from the
+    implicit correction of the interaction just recorded. Per iteration: the
+    taps, the overlap of the robot's trace with the corrected trace before
+    repair and of the repaired program's trace on the same inputs (taps
+    removed, see :func:`~sortsketch.repair.without_feedback`) after it, and
+    both against the user's own truth.
+    """
+    from sortsketch.corrections import implicit_correction, overlap, window_ticks
+    from sortsketch.engine.interpreter import run_trace
+    from sortsketch.simulation.user import SimulatedUser, run_closed_loop
+
+    program = load("qa")
+    engine = VectorizedEngine(program)
+    prior = joint_prior(program)
+    holes = program.initial_holes()
+    rng = np.random.default_rng(seed)
+    window = window_ticks(window_ms, program.tick_ms)
+    rows = []
+    for i in range(iterations):
+        room = NOISY_ROOM_DB if i >= noisy_from else QUIET_ROOM_DB
+        user = SimulatedUser("qa", rng, program.tick_ms, background_db=room)
+        run = run_closed_loop(program, user, holes)
+        feedback = [(kind, run.inputs[name]) for name, kind in program.feedback]
+        corrected = implicit_correction(run.states, feedback, window)
+        inputs = without_feedback(program, run.inputs)
+        started = time.perf_counter()
+        prior = bayes_update(prior, engine.run(inputs, run.n_ticks).overlap(corrected))
+        repaired = engine.grid.point(int(np.argmax(prior)))
+        seconds = time.perf_counter() - started
+        after = run_trace(program, inputs, run.n_ticks, repaired).states
+        rows.append(
+            {
+                "iteration": i + 1,
+                "room": "noisy" if room else "quiet",
+                "taps": run.taps,
+                "overlap_before": overlap(run.states, corrected),
+                "overlap_after": overlap(after, corrected),
+                "truth_before": overlap(run.states, run.truth),
+                "truth_after": overlap(after, run.truth),
+                "seconds": seconds,
+                "holes": dict(repaired),
+            }
+        )
+        holes = repaired
+    return rows
+
+
+def adaptation_table(rows: Sequence[dict[str, Any]]) -> str:
+    lines = [
+        "| iteration | room | corrective taps | overlap before | overlap after | vs truth before | vs truth after | repair (s) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['iteration']} | {r['room']} | {r['taps']} | {r['overlap_before']:.3f} | "
+            f"{r['overlap_after']:.3f} | {r['truth_before']:.3f} | {r['truth_after']:.3f} | "
+            f"{r['seconds']:.3f} |"
+        )
+    lines.append("")
+    lines.append(
+        "Overlaps against the implicitly corrected trace of that interaction (what the robot "
+        "learns from) and against the simulated user's own truth (what it should have done)."
+    )
+    return "\n".join(lines) + "\n"

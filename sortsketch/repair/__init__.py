@@ -36,6 +36,19 @@ class Example:
     target: Sequence[str]
 
 
+def without_feedback(program: Program, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The inputs with every feedback tap removed.
+
+    A trace corrected from taps wants the program to make the transitions the
+    taps asked for *by itself*; evaluated with the taps still in its inputs, a
+    candidate that switches on time would be switched again by the tap. So
+    candidates are scored on the inputs without them (as the authors'
+    implementation does).
+    """
+    taps = {name for name, _ in program.feedback}
+    return {k: (np.zeros_like(v) if k in taps else v) for k, v in inputs.items()}
+
+
 def joint_prior(program: Program, grid: HoleGrid | None = None) -> np.ndarray:
     """The product of the holes' priors over the grid, shape ``(N,)``, in grid order."""
     grid = grid or HoleGrid.of(program)

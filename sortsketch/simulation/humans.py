@@ -175,12 +175,15 @@ class Body:
 
     Keeps the little state that makes consecutive ticks coherent: the side a
     person looks away to (fixed per look-away episode) and the remaining
-    ticks of a pause in their speech. Shared by the open-loop simulator and
+    ticks of a pause in their speech. ``background_db``, if given, is the
+    bounds of a uniform room level (dB, the microphone's scale) that the
+    microphone hears on top of the person. Shared by the open-loop simulator and
     the closed-loop :class:`~sortsketch.simulation.user.SimulatedUser`.
     """
 
-    def __init__(self, tick_ms: float):
+    def __init__(self, tick_ms: float, background_db: tuple[float, float] | None = None):
         self.tick_ms = float(tick_ms)
+        self.background_db = background_db
         self._side = 1.0
         self._was_looking = True
         self._pause_ticks = 0
@@ -196,9 +199,14 @@ class Body:
                 self._side = 1.0 if rng.random() < 0.5 else -1.0
             yaw = self._side * _uniform(rng, YAW_AWAY)
         self._was_looking = posture.looking
+        voice = self._voice(posture.speaking, rng)
+        if self.background_db is not None:
+            # the microphone hears the person and the room: powers add
+            room = _uniform(rng, self.background_db)
+            voice = 10.0 * math.log10(10.0 ** (voice / 10.0) + 10.0 ** (room / 10.0))
         return {
             "faceYawAngle": yaw,
-            "voiceLevel": self._voice(posture.speaking, rng),
+            "voiceLevel": voice,
             "headTiltAngle": _uniform(rng, TILT[posture.tilt]),
         }
 

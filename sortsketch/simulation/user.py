@@ -340,6 +340,8 @@ class SimulatedUser:
             robot does not move on (neck and Q&A; storytelling uses the
             reaction delay, as its Next also pauses the story).
         max_ms: the cap on the duration; defaults to :data:`MAX_MS`.
+        background_db: bounds of a uniform background sound level (dB) heard
+            with the user's voice, e.g. a noisy room; None for a quiet one.
 
     Raises:
         UsageError: unknown task, or non-positive / reversed intervals.
@@ -354,6 +356,7 @@ class SimulatedUser:
         *,
         patience_ms: tuple[float, float] = (1500, 3000),
         max_ms: float | None = None,
+        background_db: tuple[float, float] | None = None,
     ):
         if task not in TASKS:
             raise UsageError(f"unknown task '{task}' (tasks: {', '.join(TASKS)})")
@@ -373,7 +376,7 @@ class SimulatedUser:
         self.instruction: str | None = None
         self._program: Program | None = None
         self._behaviour: _Behaviour | None = None
-        self._body = Body(self.tick_ms)
+        self._body = Body(self.tick_ms, background_db)
         self._speaker = _Speaker(self.tick_ms)
         self._sensed = -1
         self._observed = -2
