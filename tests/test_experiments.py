@@ -49,3 +49,14 @@ def test_the_experiment_command_writes_results_table_and_plots(tmp_path, capsys)
 def test_an_unknown_task_is_a_usage_error(capsys):
     assert main(["experiment", "simulation", "--tasks", "chess", "--quick"]) == 2
     assert "unknown task 'chess'" in capsys.readouterr().err
+
+
+def test_adaptation_cuts_the_taps_after_a_repair_in_each_environment():
+    rows = experiments.adaptation(iterations=4, noisy_from=2, seed=0)
+    assert [r["room"] for r in rows] == ["quiet", "quiet", "noisy", "noisy"]
+    first, second, third, fourth = rows
+    assert first["taps"] > second["taps"]
+    assert third["taps"] > fourth["taps"]
+    for r in (first, third):
+        assert r["overlap_after"] > r["overlap_before"]
+        assert r["truth_after"] > r["truth_before"]
