@@ -325,7 +325,8 @@ class Interpreter:
         self._histories: list[_Temporal] = []
 
     def _window(self, op: TemporalOp) -> int:
-        return window_ticks(static_value(op.duration, self.program, self.holes), self.program.tick_ms)
+        duration = static_value(op.duration, self.program, self.holes)
+        return window_ticks(duration, self.program.tick_ms)
 
     @property
     def state(self) -> str:
