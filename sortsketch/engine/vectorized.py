@@ -411,11 +411,12 @@ def temporal_op(op: str, x: np.ndarray, k: int) -> np.ndarray:
     if op == "delay":
         return x[..., np.where(t >= k, t - k, 0)]
     if op == "average":
-        # summed oldest first, as the interpreter does, so results agree to the bit
-        total = np.zeros(x.shape, dtype=np.float64)
+        # summed oldest first from -0.0, as the interpreter does, so results agree to
+        # the bit; ticks before 0 add -0.0, which leaves any sum unchanged
+        total = np.full(x.shape, -0.0)
         with np.errstate(all="ignore"):
             for j in range(min(k, n - 1), -1, -1):
-                shifted = np.zeros(x.shape, dtype=np.float64)
+                shifted = np.full(x.shape, -0.0)
                 shifted[..., j:] = x[..., : n - j]
                 total += shifted
             return total / (np.minimum(t, k) + 1)
