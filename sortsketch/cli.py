@@ -69,6 +69,11 @@ def json_value(v: Any) -> Any:
     return v
 
 
+def json_number(x: float) -> int | float:
+    """A whole float as a JSON integer (``100``, not ``100.0``)."""
+    return int(x) if float(x).is_integer() else x
+
+
 def print_json(obj: Any) -> None:
     sys.stdout.write(json.dumps(obj, separators=(",", ":"), allow_nan=False) + "\n")
 
@@ -149,7 +154,7 @@ def cmd_trace(args: argparse.Namespace) -> int:
     if args.json:
         print_json(
             {
-                "tick_ms": program.tick_ms,
+                "tick_ms": json_number(program.tick_ms),
                 "holes": {k: json_value(v) for k, v in holes.items()},
                 "states": states,
             }
@@ -203,7 +208,7 @@ def cmd_correct(args: argparse.Namespace) -> int:
     trace = load_input(program, args.input, args.without)
     states, corrected = corrected_trace(program, trace, holes, args.window_ms, args.corrections)
     if args.json:
-        print_json({"tick_ms": program.tick_ms, "states": states, "corrected": corrected})
+        print_json({"tick_ms": json_number(program.tick_ms), "states": states, "corrected": corrected})
     else:
         print_timeline(program, corrected)
     return 0
