@@ -1,0 +1,82 @@
+"""Simulated-user driver: a :class:`~sortsketch.simulation.user.SimulatedUser` as every sensor.
+
+The sink is ``main``'s ``user`` stream (a
+:class:`~sortsketch.runtime.main.TickOutput` per tick, ``t = -1`` for
+``init``). On each one the user observes what the robot did and at once senses
+the next tick, so the values are stamped at the start of the tick they belong
+to: tick ``t + 1``'s sensor values (every tick), taps and ``sayFinished``
+(only when they fire, as events are) are emitted when tick ``t`` ends. Taps
+from the touchscreen page merge with these, since ``main`` merges streams of
+the same name.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from reactivex import Observable, Subject
+from reactivex.abc import DisposableBase
+
+from sortsketch.errors import UsageError
+from sortsketch.simulation.user import SimulatedUser
+
+
+class SimulatedUserSource:
+    """Streams named like the sketch's inputs, and how the interaction is going."""
+
+    def __init__(self, user: SimulatedUser):
+        self.user = user
+        self.last_tick = -1
+        self._subjects: dict[str, Subject[Any]] = {
+            name: Subject() for name in user.program.inputs
+        }
+        self._subscription: DisposableBase | None = None
+
+    def streams(self) -> dict[str, Observable[Any]]:
+        return dict(self._subjects)
+
+    @property
+    def done(self) -> bool:
+        """Whether the user considers the interaction over (after the last tick seen)."""
+        return self.last_tick >= 0 and self.user.done(self.last_tick)
+
+    def setup(self, sink: Observable[Any]) -> None:
+        self._subscription = sink.subscribe(self._on_tick)
+
+    def _on_tick(self, r: Any) -> None:
+        self.user.observe(r.t, r.state, r.outputs)
+        self.last_tick = r.t
+        if r.t >= 0 and self.user.done(r.t):
+            return
+        kinds = self.user.program.inputs
+        for name, value in self.user.sense(r.t + 1).items():
+            if kinds[name] != "event" or value:
+                self._subjects[name].on_next(value)
+
+    def dispose(self) -> None:
+        if self._subscription is not None:
+            self._subscription.dispose()
+            self._subscription = None
+
+
+def make_simulated_user_driver(
+    task: str, seed: int | np.random.Generator, tick_ms: float = 100
+) -> Callable[[Observable[Any]], SimulatedUserSource]:
+    """A driver for a simulated user of ``task`` (a bundled sketch's name).
+
+    Raises:
+        UsageError: an unknown task or a bad tick (checked now).
+    """
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    user = SimulatedUser(task, rng, tick_ms)
+    if isinstance(seed, bool):
+        raise UsageError(f"seed must be an integer, got {seed!r}")
+
+    def simulated_user_driver(sink: Observable[Any]) -> SimulatedUserSource:
+        source = SimulatedUserSource(user)
+        source.setup(sink)
+        return source
+
+    return simulated_user_driver

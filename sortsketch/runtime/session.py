@@ -1,0 +1,216 @@
+"""Interactions on virtual time, their replay, and the repair loop of the paper's Fig. 1.
+
+- :func:`interact` runs one interaction of a sketch with the simulated user,
+  recording it, on a virtual clock advanced tick by tick as fast as the CPU
+  allows (the same ``main`` and drivers a live run uses, minus the hardware).
+- :func:`replay` runs a recording's inputs back through ``main`` and returns
+  the state trace and outputs per tick.
+- :func:`repair_loop` is the loop: interact, derive the corrected trace from
+  the taps (implicit correction), Bayes-repair with the previous posterior as
+  prior, save the posterior atomically, interact again with the MAP holes.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Collection, Iterator, Mapping
+from dataclasses import dataclass, field
+from datetime import datetime, timedelta
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from reactivex.scheduler import HistoricalScheduler
+
+from sortsketch.corrections import implicit_correction, overlap, window_ticks
+from sortsketch.drivers.record import (
+    check_recording_dir,
+    free_path,
+    make_record_driver,
+    recording_header,
+)
+from sortsketch.drivers.replay import make_replay_driver
+from sortsketch.drivers.simulated_user import SimulatedUserSource, make_simulated_user_driver
+from sortsketch.engine.interpreter import Value
+from sortsketch.engine.vectorized import VectorizedEngine
+from sortsketch.language import Program
+from sortsketch.repair import Example, bayes, joint_prior
+from sortsketch.repair.posterior import Posterior, load_posterior, save_posterior
+from sortsketch.runtime.main import TickOutput, make_main
+from sortsketch.runtime.run import Driver, make_time_driver, run
+from sortsketch.traces.sampling import load_trace
+
+VIRTUAL_EPOCH = datetime(2020, 7, 12)
+CORRECTION_WINDOW_MS = 2000.0
+
+
+@dataclass
+class Interaction:
+    """One recorded interaction with the simulated user."""
+
+    path: Path | None
+    states: list[str]
+    truth: list[str]
+    taps: int
+    n_ticks: int
+
+
+def interact(
+    program: Program,
+    holes: Mapping[str, Value],
+    seed: int,
+    record_path: Path | None,
+    *,
+    extra_drivers: Mapping[str, Driver] | None = None,
+    header_extra: Mapping[str, Any] | None = None,
+) -> Interaction:
+    """Run ``program`` with the simulated user until they are done, on virtual time."""
+    scheduler = HistoricalScheduler(VIRTUAL_EPOCH)
+    bound = program.bind(holes)
+    drivers: dict[str, Driver] = {
+        "time": make_time_driver(scheduler),
+        "user": make_simulated_user_driver(program.name, seed, program.tick_ms),
+    }
+    if record_path is not None:
+        header = recording_header(program, bound, user="sim", seed=seed, **(header_extra or {}))
+        drivers["record"] = make_record_driver(record_path, header)
+    drivers.update(extra_drivers or {})
+    main = make_main(program, bound)
+    states: list[str] = []
+
+    def with_probe(sources: dict[str, Any]) -> dict[str, Any]:
+        sinks = main(sources)
+        sinks["ticks"].subscribe(lambda r: states.append(r.state))
+        return sinks
+
+    running = run(with_probe, drivers)
+    user: SimulatedUserSource = running.sources["user"]
+    step = timedelta(milliseconds=program.tick_ms)
+    try:
+        while not user.done:
+            scheduler.advance_by(step)
+    finally:
+        running.dispose()
+    return Interaction(record_path, states, user.user.truth(), user.user.taps, len(states))
+
+
+@dataclass
+class Replayed:
+    """A recording run back through ``main``: states and outputs per tick."""
+
+    states: list[str]
+    outputs: list[tuple[int, str, Value]]
+    n_ticks: int
+
+
+def replay(
+    program: Program,
+    recording: str | os.PathLike[str],
+    holes: Mapping[str, Value],
+    without: Collection[str] = (),
+) -> Replayed:
+    """Replay the recorded inputs through ``make_main(program, holes)`` on virtual time."""
+    scheduler = HistoricalScheduler(VIRTUAL_EPOCH)
+    replay_driver = make_replay_driver(
+        recording, program.inputs, scheduler, program.tick_ms, without
+    )
+    main = make_main(program, holes)
+    states: list[str] = []
+    outputs: list[tuple[int, str, Value]] = []
+
+    def probe(r: TickOutput) -> None:
+        if r.t >= 0:
+            states.append(r.state)
+        outputs.extend((r.t, name, value) for name, value in r.outputs)
+
+    def with_probe(sources: dict[str, Any]) -> dict[str, Any]:
+        sinks = main(sources)
+        sinks["user"].subscribe(probe)
+        return sinks
+
+    running = run(with_probe, {"time": make_time_driver(scheduler), "replay": replay_driver})
+    n_ticks = running.sources["replay"].n_ticks
+    try:
+        scheduler.advance_to(VIRTUAL_EPOCH + timedelta(milliseconds=n_ticks * program.tick_ms))
+    finally:
+        running.dispose()
+    return Replayed(states[:n_ticks], [o for o in outputs if o[0] < n_ticks], n_ticks)
+
+
+def recorded_outputs(
+    program: Program, recording: Any, n_ticks: int
+) -> list[tuple[int, str, Value]]:
+    """The outputs a recording holds, as ``(tick, name, value)`` (``-1`` for ``init``)."""
+    found: list[tuple[int, str, Value]] = []
+    for record in recording.records:
+        if record.stream in program.outputs:
+            tick = -1 if record.t == 0 else int(record.t // program.tick_ms)
+            if tick < n_ticks:
+                found.append((tick, record.stream, record.value))
+    return found
+
+
+@dataclass
+class Iteration:
+    """One turn of the loop; overlaps are against the corrected trace of this turn."""
+
+    index: int
+    recording: Path | None
+    holes: dict[str, Value]
+    taps: int
+    n_ticks: int
+    overlap_before: float
+    overlap_after: float
+    truth_overlap: float
+    repaired: dict[str, Value] = field(default_factory=dict)
+
+
+def example_from(program: Program, path: Path) -> tuple[Example, list[str]]:
+    """The recorded inputs and the implicitly corrected state trace of a recording."""
+    trace = load_trace(path, program.inputs, program.tick_ms)
+    if trace.states is None:
+        raise ValueError(f"{path}: the recording has no state stream")
+    feedback = [(kind, trace.inputs[name]) for name, kind in program.feedback]
+    corrected = implicit_correction(
+        trace.states, feedback, window_ticks(CORRECTION_WINDOW_MS, program.tick_ms)
+    )
+    return Example(trace.inputs, trace.n_ticks, corrected), list(trace.states)
+
+
+def repair_loop(
+    program: Program,
+    iterations: int,
+    seed: int,
+    record_dir: str | os.PathLike[str],
+    posterior_path: str | os.PathLike[str] | None = None,
+) -> Iterator[Iteration]:
+    """The paper's Fig. 1 loop, one :class:`Iteration` per interaction, lazily."""
+    directory = check_recording_dir(record_dir)
+    engine = VectorizedEngine(program)
+    if posterior_path is not None and Path(posterior_path).exists():
+        posterior = load_posterior(posterior_path)
+        posterior.check_for(program, os.fspath(posterior_path))
+        holes = posterior.map_holes()
+    else:
+        posterior = Posterior.prior_of(program, joint_prior(program))
+        holes = program.initial_holes()
+    for k in range(iterations):
+        path = free_path(directory, f"{program.name}-session-seed{seed}-iter{k + 1}")
+        run_seed = seed * 1000 + k
+        done = interact(program, holes, run_seed, path, header_extra={"iteration": k + 1})
+        example, states = example_from(program, path)
+        before = overlap(states, example.target)
+        repaired, probs = bayes(engine, [example], posterior.probs)
+        posterior = Posterior(
+            program.name, program.content_hash, posterior.grid, probs,
+            [*posterior.history, {"recording": path.name, "taps": done.taps}],
+        )
+        if posterior_path is not None:
+            save_posterior(posterior_path, posterior)
+        truth = done.truth[: len(states)]
+        truth_overlap = overlap(states[: len(truth)], truth)
+        yield Iteration(
+            k + 1, path, dict(holes), done.taps, example.n_ticks, before,
+            float(np.round(repaired.overlap[0], 6)), truth_overlap, dict(repaired.holes),
+        )
+        holes = repaired.holes
