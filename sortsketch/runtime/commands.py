@@ -1,0 +1,243 @@
+"""The runtime's sub-commands: ``run``, ``replay`` and ``session``.
+
+:func:`add_runtime_commands` registers them on the CLI's sub-parsers; each
+``cmd_*`` returns the exit status and raises :class:`SortsketchError` for bad
+input (the CLI prints it in one line, exit 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import sys
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from sortsketch.errors import SortsketchError, UsageError
+from sortsketch.language import Program, load
+
+DEFAULT_RECORD_DIR = "recordings"
+
+
+def _holes(program: Program, args: argparse.Namespace) -> dict[str, Any]:
+    from sortsketch.cli import read_holes_file
+
+    source = getattr(args, "holes", None) or getattr(args, "posterior", None)
+    return read_holes_file(program, source) if source else program.initial_holes()
+
+
+def _screen(spec: str) -> tuple[str, int]:
+    host, _, port = spec.rpartition(":")
+    if not host or not port.isdigit():
+        raise UsageError(f"--screen must be HOST:PORT, got '{spec}'")
+    return host, int(port)
+
+
+def _record_path(program: Program, directory: str, label: str) -> Path:
+    from sortsketch.drivers.record import check_recording_dir, free_path
+
+    return free_path(check_recording_dir(directory), f"{program.name}-{label}")
+
+
+def _robot_drivers(args: argparse.Namespace, scheduler: Any) -> dict[str, Any]:
+    from sortsketch.drivers.arm import make_arm_driver
+    from sortsketch.drivers.camera import make_camera_driver
+    from sortsketch.drivers.microphone import make_microphone_driver
+    from sortsketch.drivers.speech import make_speech_driver
+
+    camera = int(args.camera) if args.camera.isdigit() else args.camera
+    drivers: dict[str, Any] = {
+        "camera": make_camera_driver(camera, scheduler=scheduler),
+        "microphone": make_microphone_driver(args.mic, scheduler=scheduler),
+        "speech": make_speech_driver(scheduler=scheduler),
+    }
+    if args.arm:
+        drivers["arm"] = make_arm_driver(args.arm, scheduler=scheduler)
+    return drivers
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """Run a sketch with the simulated user (default) or the robot's sensors."""
+    from sortsketch.drivers.record import make_record_driver, recording_header
+    from sortsketch.drivers.simulated_user import make_simulated_user_driver
+    from sortsketch.drivers.touchscreen import make_touchscreen_driver
+
+    program = load(args.sketch)
+    holes = _holes(program, args)
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError(f"--duration must be > 0 seconds, got {args.duration}")
+    if args.fast and args.user == "robot":
+        raise UsageError("--fast needs the simulated user (a robot runs in real time)")
+    drivers: dict[str, Any] = {}
+    if args.user == "sim":
+        drivers["user"] = make_simulated_user_driver(program.name, args.seed, program.tick_ms)
+    path = None
+    if args.record != "off":
+        path = _record_path(program, args.record, f"{args.user}-seed{args.seed}")
+        header = recording_header(
+            program, holes, user=args.user, seed=args.seed, started=datetime.now().isoformat()
+        )
+        drivers["record"] = make_record_driver(path, header)
+    taps = [n for n, k in program.inputs.items() if k == "event" and n.endswith("Tapped")]
+    if args.fast:
+        from sortsketch.runtime.session import interact
+
+        del drivers["user"]
+        result = interact(program, holes, args.seed, None, extra_drivers=drivers)
+        print(f"{result.n_ticks} ticks, {result.taps} taps" + (f"; recorded {path}" if path else ""))
+        return 0
+    host, port = _screen(args.screen)
+    drivers["screen"] = make_touchscreen_driver(
+        taps, host, port, allow_remote=args.allow_remote
+    )
+    try:
+        asyncio.run(_run_live(program, holes, drivers, args))
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+    if path is not None:
+        print(f"recorded {path}")
+    return 0
+
+
+async def _run_live(
+    program: Program, holes: dict[str, Any], drivers: dict[str, Any], args: argparse.Namespace
+) -> None:
+    from reactivex.scheduler.eventloop import AsyncIOScheduler
+
+    from sortsketch.runtime.main import make_main
+    from sortsketch.runtime.run import make_time_driver, run
+
+    loop = asyncio.get_running_loop()
+    scheduler = AsyncIOScheduler(loop)
+    if args.user == "robot":
+        drivers.update(_robot_drivers(args, scheduler))
+    running = run(make_main(program, holes), {"time": make_time_driver(scheduler), **drivers})
+    screen = running.sources["screen"]
+    try:
+        await screen.start()
+        print(f"face page: {screen.url}", flush=True)
+        elapsed = 0.0
+        user = running.sources.get("user")
+        while args.duration is None or elapsed < args.duration:
+            await asyncio.sleep(0.1)
+            elapsed += 0.1
+            if user is not None and user.done:
+                break
+    finally:
+        running.dispose()
+        with contextlib.suppress(Exception):
+            await screen.stop()
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Replay a recording; exit 0 if it reproduces exactly, 1 if not."""
+    from sortsketch.cli import parse_sets
+    from sortsketch.corrections import overlap
+    from sortsketch.runtime.session import recorded_outputs, replay
+    from sortsketch.traces import read_recording
+    from sortsketch.traces.sampling import sample_states
+
+    recording = read_recording(args.recording)
+    name = args.sketch or recording.header.get("program")
+    if not name:
+        raise UsageError(f"{args.recording}: the header names no program; give SKETCH")
+    program = load(name)
+    recorded_holes = program.bind(recording.header.get("holes") or {})
+    holes = {**recorded_holes, **parse_sets(program, args.sets)}
+    result = replay(program, args.recording, holes, args.without)
+    states = sample_states(recording, result.n_ticks, program.tick_ms)
+    if states is None:
+        raise SortsketchError(f"{args.recording}: no state stream to compare with")
+    outputs = recorded_outputs(program, recording, result.n_ticks)
+    diff = [t for t, (a, b) in enumerate(zip(states, result.states, strict=True)) if a != b]
+    same = not diff and outputs == result.outputs
+    if recording.header.get("sketch_hash") not in (None, program.content_hash):
+        print("note: the sketch changed since this recording was made")
+    print(f"{result.n_ticks} ticks; overlap with the recorded states "
+          f"{overlap(states, result.states):.3f}")
+    if same:
+        print("reproduces the recording exactly")
+        return 0
+    if diff:
+        t = diff[0]
+        print(f"first differing tick: {t} ({t * program.tick_ms / 1000:g} s): "
+              f"recorded {states[t]}, replayed {result.states[t]}")
+    else:
+        print("states agree; outputs differ")
+    return 1
+
+
+def cmd_session(args: argparse.Namespace) -> int:
+    """The repair loop with the simulated user: interact, correct, repair, repeat."""
+    from tqdm import tqdm
+
+    from sortsketch.runtime.session import repair_loop
+
+    if args.iterations < 1:
+        raise UsageError(f"--iterations must be >= 1, got {args.iterations}")
+    if args.realtime:
+        raise UsageError("session --realtime is not supported yet; use `run` for real time")
+    from sortsketch.drivers.record import check_recording_dir
+
+    program = load(args.sketch)
+    check_recording_dir(args.record)
+    loop = repair_loop(program, args.iterations, args.seed, args.record, args.posterior)
+    print("iter  taps  ticks  overlap-before  overlap-after  with-user-wish")
+    bar = tqdm(loop, total=args.iterations, unit="interaction", file=sys.stderr, leave=False)
+    for it in bar:
+        tqdm.write(f"{it.index:>4}  {it.taps:>4}  {it.n_ticks:>5}  {it.overlap_before:>14.3f}"
+                   f"  {it.overlap_after:>13.3f}  {it.truth_overlap:>14.3f}", file=sys.stdout)
+    holes = ", ".join(f"{k}={v}" for k, v in it.repaired.items())
+    print(f"repaired holes: {holes}")
+    if args.posterior:
+        print(f"posterior saved to {args.posterior}")
+    return 0
+
+
+def add_runtime_commands(sub: Any) -> None:
+    """Register ``run``, ``replay`` and ``session`` on the CLI's sub-parsers."""
+    from sortsketch.cli import add_set_flag, add_without_flag
+
+    p = sub.add_parser("run", help="run a sketch on the robot or with the simulated user")
+    p.add_argument("sketch", metavar="SKETCH")
+    p.add_argument("--user", choices=("sim", "robot"), default="sim")
+    p.add_argument("--camera", default="0", metavar="SPEC", help="device index, file or URL")
+    p.add_argument("--mic", default=None, metavar="SPEC", help="device name/index or wav:PATH")
+    p.add_argument("--arm", default=None, metavar="PORT", help="serial port of the neck arm")
+    p.add_argument("--screen", default="127.0.0.1:8080", metavar="HOST:PORT")
+    p.add_argument("--allow-remote", action="store_true",
+                   help="serve the face page beyond loopback (prints an access token)")
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--holes", metavar="FILE")
+    group.add_argument("--posterior", metavar="FILE")
+    p.add_argument("--record", default=DEFAULT_RECORD_DIR, metavar="DIR",
+                   help="recording folder ('off' for none)")
+    p.add_argument("--duration", type=float, default=None, metavar="S")
+    p.add_argument("--seed", type=int, default=0)
+    speed = p.add_mutually_exclusive_group()
+    speed.add_argument("--realtime", action="store_true", help="real time (the default)")
+    speed.add_argument("--fast", action="store_true", help="virtual time, no face page")
+    p.set_defaults(run=cmd_run)
+
+    p = sub.add_parser("replay", help="replay a recording; does it reproduce?")
+    p.add_argument("recording", metavar="RECORDING")
+    p.add_argument("sketch", metavar="SKETCH", nargs="?")
+    add_set_flag(p)
+    add_without_flag(p)
+    p.set_defaults(run=cmd_replay)
+
+    p = sub.add_parser("session", help="interact, correct and repair, N times (paper Fig. 1)")
+    p.add_argument("sketch", metavar="SKETCH")
+    p.add_argument("--iterations", type=int, default=5, metavar="N")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--record", default=DEFAULT_RECORD_DIR, metavar="DIR")
+    p.add_argument("--posterior", metavar="FILE")
+    speed = p.add_mutually_exclusive_group()
+    speed.add_argument("--fast", action="store_true", help="virtual time (the default)")
+    speed.add_argument("--realtime", action="store_true")
+    p.set_defaults(run=cmd_session)
+
+
+__all__ = ["add_runtime_commands", "cmd_replay", "cmd_run", "cmd_session"]
