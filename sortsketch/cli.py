@@ -499,6 +499,7 @@ def build_parser() -> argparse.ArgumentParser:
     from sortsketch.review import add_review_command
 
     add_review_command(sub)
+    __import__("sortsketch.runtime.commands").runtime.commands.add_runtime_commands(sub)
     return parser
 
 
