@@ -1,0 +1,52 @@
+"""Touchscreen driver with aiohttp's test client: page, websocket pushes, taps, token."""
+
+from typing import Any
+
+import pytest
+from reactivex import Subject
+
+from sortsketch.drivers.touchscreen import make_touchscreen_driver, tap_input
+from sortsketch.errors import UsageError
+
+
+def test_labels_become_lower_camel_tapped_inputs() -> None:
+    assert tap_input("Go back") == "goBackTapped"
+    assert tap_input("Next") == "nextTapped"
+
+
+def test_binding_beyond_loopback_needs_the_flag() -> None:
+    with pytest.raises(UsageError):
+        make_touchscreen_driver(["nextTapped"], "0.0.0.0", 8080)
+
+
+async def test_page_gets_screen_and_taps_become_events(aiohttp_client: Any) -> None:
+    sink: Subject[dict[str, Any]] = Subject()
+    source = make_touchscreen_driver(["goBackTapped", "nextTapped"])(sink)
+    taps: list[str] = []
+    for name, stream in source.streams().items():
+        stream.subscribe(lambda _v, name=name: taps.append(name))
+    client = await aiohttp_client(source.app)
+    page = await client.get("/")
+    assert page.status == 200 and 'id="message"' in await page.text()
+    assert (await client.get("/face.js")).status == 200
+    ws = await client.ws_connect("/ws")
+    assert (await ws.receive_json())["type"] == "screen"
+    sink.on_next({"show": "Story time", "buttons": ["Go back", "Next"], "state": "read"})
+    pushed = await ws.receive_json()
+    assert pushed == {"type": "screen", "show": "Story time", "buttons": ["Go back", "Next"],
+                      "state": "read"}
+    await ws.send_str("not json")
+    await ws.send_json({"type": "tap", "label": "Elsewhere"})
+    await ws.send_json({"type": "tap", "label": "Go back"})
+    await ws.send_json({"type": "tap", "label": "Next"})
+    await ws.close()
+    assert taps == ["goBackTapped", "nextTapped"]
+    source.dispose()
+
+
+async def test_remote_binding_requires_the_token(aiohttp_client: Any) -> None:
+    source = make_touchscreen_driver(["nextTapped"], "0.0.0.0", 8080, allow_remote=True)(Subject())
+    assert source.token and f"token={source.token}" in source.url
+    client = await aiohttp_client(source.app)
+    assert (await client.get("/")).status == 403
+    assert (await client.get(f"/?token={source.token}")).status == 200
