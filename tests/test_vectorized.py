@@ -10,8 +10,11 @@ the three bundled sketches over their full default grids on realistic inputs
 
 from __future__ import annotations
 
+import os
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import pytest
@@ -23,6 +26,9 @@ from sortsketch.engine.interpreter import run_trace
 from sortsketch.engine.vectorized import GridRun, HoleGrid, VectorizedEngine
 from sortsketch.errors import SketchRuntimeError
 from sortsketch.language import Program, compile_source, load
+
+# generated sketches compile kernels of their own: keep them out of the user's cache
+os.environ.setdefault("SORTSKETCH_CACHE", tempfile.mkdtemp(prefix="sortsketch-test-cache-"))
 
 TICK_MS = 100.0
 LIST_LEN = 3
@@ -324,10 +330,11 @@ def assert_exact(
     inputs: dict[str, np.ndarray],
     n_ticks: int,
     points: np.ndarray,
+    fsm: Literal["auto", "numpy", "numba"] = "auto",
 ) -> GridRun | None:
     """Vectorized == scalar on ``points``; runtime errors must agree too."""
     scalar = {int(p): _scalar_states(program, grid, inputs, n_ticks, int(p)) for p in points}
-    engine = VectorizedEngine(program, grid)
+    engine = VectorizedEngine(program, grid, fsm=fsm)
     if any(s is None for s in scalar.values()):
         with pytest.raises(SketchRuntimeError):
             engine.run(inputs, n_ticks)
@@ -357,6 +364,22 @@ def test_vectorized_equals_interpreter_on_generated_sketches(data: st.DataObject
         seed = data.draw(st.integers(0, 2**32 - 1), label="sample seed")
         points = np.sort(np.random.default_rng(seed).choice(grid.size, 64, replace=False))
     assert_exact(program, grid, inputs, n_ticks, points)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_the_compiled_kernel_equals_interpreter_on_generated_sketches(
+    data: st.DataObject,
+) -> None:
+    source = data.draw(sketches(), label="source")
+    program = compile_source(source, "gen.sks")
+    inputs, n_ticks = data.draw(input_traces(program), label="inputs")
+    grid = HoleGrid.of(program)
+    points = np.arange(grid.size)
+    if grid.size > 64:
+        seed = data.draw(st.integers(0, 2**32 - 1), label="sample seed")
+        points = np.sort(np.random.default_rng(seed).choice(grid.size, 64, replace=False))
+    assert_exact(program, grid, inputs, n_ticks, points, fsm="numba")
 
 
 @st.composite
@@ -393,8 +416,9 @@ def test_a_list_index_out_of_range_fails_in_both_engines() -> None:
     inputs = {"x": np.zeros(5)}
     with pytest.raises(SketchRuntimeError):
         run_trace(program, inputs, 5)
-    with pytest.raises(SketchRuntimeError):
-        VectorizedEngine(program).run(inputs, 5)
+    for fsm in ("numpy", "numba"):
+        with pytest.raises(SketchRuntimeError, match="at tick 1"):
+            VectorizedEngine(program, fsm=fsm).run(inputs, 5)
 
 
 # ---------------------------------------------------------------------------
@@ -435,8 +459,9 @@ def realistic_inputs(program: Program, rng: np.random.Generator, n: int) -> dict
     return out
 
 
+@pytest.mark.parametrize("fsm", ["numpy", "numba"])
 @pytest.mark.parametrize("name", ["qa", "neck", "storytelling"])
-def test_bundled_sketches_match_the_interpreter_on_realistic_inputs(name: str) -> None:
+def test_bundled_sketches_match_the_interpreter_on_realistic_inputs(name: str, fsm: str) -> None:
     rng = np.random.default_rng(20200712)
     program = load(name)
     grid = HoleGrid.of(program)
@@ -444,7 +469,7 @@ def test_bundled_sketches_match_the_interpreter_on_realistic_inputs(name: str) -
     inputs = realistic_inputs(program, rng, n_ticks)
     sample = np.sort(rng.choice(grid.size, min(100, grid.size), replace=False))
     sample = np.union1d(sample, [0, grid.size - 1])
-    run = assert_exact(program, grid, inputs, n_ticks, sample)
+    run = assert_exact(program, grid, inputs, n_ticks, sample, fsm)  # type: ignore[arg-type]
     assert run is not None
     # the engine's behaviours are not trivial: several distinct traces, several states visited
     assert run.n_distinct > 1

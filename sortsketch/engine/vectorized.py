@@ -17,7 +17,9 @@ faster, by using the structure of the problem:
    whose guard traces are all identical are evaluated once: each guard's
    distinct traces get ids, and a point's key is its tuple of ids.
 3. **The FSM** is stepped over time for all distinct keys at once, with masks
-   for control flow, in chunks so that memory stays bounded.
+   for control flow, in chunks so that memory stays bounded; when there are
+   many distinct keys, a numba kernel generated from the program
+   (:mod:`sortsketch.engine.kernel`) steps them with scalar code instead.
 
 Axes: ``T`` ticks; ``N`` grid points (holes in declaration order, each hole's
 values in grid order, the last hole varying fastest); ``U`` distinct keys.
@@ -28,10 +30,12 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
-from sortsketch.engine.interpreter import window_ticks
+from sortsketch.engine import kernel
+from sortsketch.engine.interpreter import run_trace, window_ticks
 from sortsketch.errors import SketchRuntimeError, UsageError
 from sortsketch.language import ast
 from sortsketch.language.program import ListType, Program
@@ -40,7 +44,10 @@ GUARD_ELEMENTS = 1 << 24
 """The most elements (combinations x ticks) one guard's table may have."""
 
 CHUNK_POINTS = 1 << 15
-"""Distinct keys stepped through the FSM at once."""
+"""Distinct keys stepped through the numpy FSM at once."""
+
+KERNEL_MIN_WORK = 1 << 21
+"""Distinct keys x ticks from which the compiled kernel beats numpy masks (measured)."""
 
 
 @dataclass(frozen=True)
@@ -622,8 +629,14 @@ class VectorizedEngine:
     input trace over the whole grid.
     """
 
-    def __init__(self, program: Program, grid: HoleGrid | None = None):
+    def __init__(
+        self,
+        program: Program,
+        grid: HoleGrid | None = None,
+        fsm: Literal["auto", "numpy", "numba"] = "auto",
+    ):
         self.program = program
+        self.fsm = fsm
         self.grid = grid or HoleGrid.of(program)
         if len(self.program.states) >= np.iinfo(np.int16).max:
             raise UsageError("too many states for the vectorized engine")
@@ -711,6 +724,9 @@ class VectorizedEngine:
             key = key * m + g.ids
             radix *= m
         _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+        if self._use_kernel(guards, len(first) * n_ticks):
+            states = self._run_kernel(guards, first, inputs, n_ticks)
+            return GridRun(self.program, self.grid, inverse.reshape(-1), states)
         states = np.empty((len(first), n_ticks), dtype=np.int16)
         for lo in range(0, len(first), CHUNK_POINTS):
             reps = first[lo : lo + CHUNK_POINTS]
@@ -722,18 +738,78 @@ class VectorizedEngine:
             states[lo : lo + len(reps)] = fsm.run(n_ticks)
         return GridRun(self.program, self.grid, inverse.reshape(-1), states)
 
+    def _use_kernel(self, guards: Sequence[_Guard], work: int) -> bool:
+        if self.fsm == "numpy" or any(g.poison is not None for g in guards):
+            return False
+        if self.fsm == "numba":
+            return True
+        return work >= KERNEL_MIN_WORK and kernel.available()
+
+    def _run_kernel(
+        self,
+        guards: Sequence[_Guard],
+        first: np.ndarray,
+        inputs: Mapping[str, np.ndarray],
+        n_ticks: int,
+    ) -> np.ndarray:
+        """The FSM over the distinct keys with the compiled kernel, shape ``(U, T)``."""
+        leaves = [(ast.node_key(g.expr), g.table.shape[1] > 1) for g in guards]
+        run, lists = kernel.compile_kernel(self.program, self.codes.codes, leaves)
+        args: list[np.ndarray] = []
+        for g in guards:
+            args += [np.ascontiguousarray(g.table), np.ascontiguousarray(g.ids[first])]
+        for name in lists:
+            args.append(np.ascontiguousarray(self.codes.array(self.program.consts[name])))
+        states = np.zeros((len(first), n_ticks), dtype=np.int16)
+        err = np.zeros(len(first), dtype=np.int64)
+        run(*args, states, err)
+        if err.any():
+            # the interpreter raises its own error for the point that fails first
+            bad = np.flatnonzero(err)
+            u = int(bad[np.argmin(err[bad])])
+            run_trace(self.program, inputs, n_ticks, self.grid.point(int(first[u])))
+            raise AssertionError("the kernel saw a bad list index the interpreter did not")
+        return states
+
 
 def _is_list(program: Program, e: ast.Expr) -> bool:
     return isinstance(program.type_of(e), ListType) if ast.node_key(e) in program.types else False
 
 
 def _unique_rows(flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distinct rows of a 2-D array (NaN equal to NaN) and each row's id."""
+    """Distinct rows of a 2-D array (NaNs equal to each other) and each row's id.
+
+    Rows are hashed to 64-bit words and grouped by hash, then checked equal to
+    their group's first row, so a hash collision can only cost the exact (and
+    slower) path, never a wrong answer. -0.0 and 0.0 stay distinct: ``1/x``
+    tells them apart.
+    """
     if flat.shape[0] == 1:
         return flat, np.zeros(1, dtype=np.int64)
-    view = np.ascontiguousarray(flat)
-    if view.dtype == np.float64:
-        view = np.where(np.isnan(view), np.nan, view + 0.0)  # one NaN pattern, -0.0 -> 0.0
-    raw = view.view(np.dtype((np.void, view.dtype.itemsize * view.shape[1])))
-    _, first, ids = np.unique(raw.reshape(-1), return_index=True, return_inverse=True)
-    return flat[first], ids.reshape(-1)
+    words = _row_words(flat)
+    weights = np.random.default_rng(20200712).integers(
+        1, 2**63, size=words.shape[1], dtype=np.uint64
+    )
+    hashes = (words * weights).sum(axis=1, dtype=np.uint64)
+    _, first, ids = np.unique(hashes, return_index=True, return_inverse=True)
+    ids = ids.reshape(-1)
+    if not np.array_equal(words[first][ids], words):
+        raw = np.ascontiguousarray(words).view(np.dtype((np.void, 8 * words.shape[1])))
+        _, first, ids = np.unique(raw.reshape(-1), return_index=True, return_inverse=True)
+        ids = ids.reshape(-1)
+    return flat[first], ids
+
+
+def _row_words(flat: np.ndarray) -> np.ndarray:
+    """Each row's bits as 64-bit words, shape ``(n, W)``; NaNs made one pattern."""
+    if flat.dtype == bool:
+        raw = np.packbits(flat, axis=1)
+    else:
+        view = flat
+        if view.dtype == np.float64:
+            view = np.where(np.isnan(view), np.nan, view)
+        raw = np.ascontiguousarray(view).view(np.uint8).reshape(flat.shape[0], -1)
+    pad = (-raw.shape[1]) % 8
+    if pad:
+        raw = np.concatenate([raw, np.zeros((raw.shape[0], pad), dtype=np.uint8)], axis=1)
+    return np.ascontiguousarray(raw).view(np.uint64)
