@@ -4,4 +4,4 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
-exec .venv/bin/sortsketch trace storytelling recordings/storytelling-sample.jsonl "$@"
+exec .venv/bin/sortsketch session storytelling "$@"

@@ -34,7 +34,7 @@ from sortsketch.drivers.simulated_user import SimulatedUserSource, make_simulate
 from sortsketch.engine.interpreter import Value
 from sortsketch.engine.vectorized import VectorizedEngine
 from sortsketch.language import Program
-from sortsketch.repair import Example, bayes, joint_prior
+from sortsketch.repair import Example, bayes, joint_prior, without_feedback
 from sortsketch.repair.posterior import Posterior, load_posterior, save_posterior
 from sortsketch.runtime.main import TickOutput, make_main
 from sortsketch.runtime.run import Driver, make_time_driver, run
@@ -166,7 +166,10 @@ class Iteration:
 
 
 def example_from(program: Program, path: Path) -> tuple[Example, list[str]]:
-    """The recorded inputs and the implicitly corrected state trace of a recording."""
+    """The recorded inputs (taps removed) and the implicitly corrected state trace.
+
+    Candidates are scored without the taps: see :func:`sortsketch.repair.without_feedback`.
+    """
     trace = load_trace(path, program.inputs, program.tick_ms)
     if trace.states is None:
         raise ValueError(f"{path}: the recording has no state stream")
@@ -174,7 +177,9 @@ def example_from(program: Program, path: Path) -> tuple[Example, list[str]]:
     corrected = implicit_correction(
         trace.states, feedback, window_ticks(CORRECTION_WINDOW_MS, program.tick_ms)
     )
-    return Example(trace.inputs, trace.n_ticks, corrected), list(trace.states)
+    return Example(without_feedback(program, trace.inputs), trace.n_ticks, corrected), list(
+        trace.states
+    )
 
 
 def repair_loop(
