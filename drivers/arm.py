@@ -62,8 +62,8 @@ from reactivex import Observable, abc
 from reactivex.disposable import SerialDisposable
 from reactivex.scheduler import EventLoopScheduler
 from reactivex.subject import Subject
-from sortsketch.drivers.arm_trajectory import GESTURES, TrajectoryPlanner, gesture_commands
 
+from sortsketch.drivers.arm_trajectory import GESTURES, TrajectoryPlanner, gesture_commands
 from sortsketch.errors import SortsketchError, UsageError
 
 log = logging.getLogger(__name__)

@@ -35,8 +35,8 @@ from reactivex import operators as ops
 from reactivex.abc import DisposableBase, SchedulerBase
 from reactivex.scheduler import TimeoutScheduler
 from reactivex.subject import Subject
-from sortsketch.drivers.face_pose import NO_FACE, FacePose, FacePoseEstimator
 
+from sortsketch.drivers.face_pose import NO_FACE, FacePose, FacePoseEstimator
 from sortsketch.errors import UsageError
 
 log = logging.getLogger(__name__)

@@ -51,7 +51,7 @@ class SketchError(SortsketchError):
         return f"{head}\n{text}\n{caret}"
 
 
-class SketchErrors(SortsketchError):
+class SketchErrors(SortsketchError):  # noqa: N818 (several errors, named for what it holds)
     """Several sketch errors found in one pass of the checker, in source order."""
 
     def __init__(self, errors: list[SketchError]):

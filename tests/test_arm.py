@@ -15,6 +15,7 @@ from typing import Any
 import pytest
 from reactivex.subject import Subject
 from reactivex.testing import TestScheduler
+
 from sortsketch.drivers.arm import (
     ArmDriver,
     ArmPortError,
@@ -24,7 +25,6 @@ from sortsketch.drivers.arm import (
     rad_to_ticks,
 )
 from sortsketch.drivers.dynamixel_emulator import DynamixelEmulator
-
 from sortsketch.errors import UsageError
 
 IDS = (11, 12, 13, 14, 15)

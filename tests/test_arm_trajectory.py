@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from reactivex.testing import ReactiveTest, TestScheduler
 from reactivex.testing.recorded import Recorded
+
 from sortsketch.drivers.arm_trajectory import (
     GESTURES,
     JointState,

@@ -18,6 +18,7 @@ import pytest
 import reactivex
 from face_testset import base_faces, render_pose
 from reactivex.testing import ReactiveTest, TestScheduler
+
 from sortsketch.drivers.camera import (
     CameraHealth,
     CameraSource,
@@ -27,7 +28,6 @@ from sortsketch.drivers.camera import (
     track_camera,
 )
 from sortsketch.drivers.face_pose import NO_FACE, FacePose, FacePoseEstimator
-
 from sortsketch.errors import UsageError
 
 on_next = ReactiveTest.on_next

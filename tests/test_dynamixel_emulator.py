@@ -15,6 +15,7 @@ from dynamixel_sdk import (
     GroupSyncWrite,
     PacketHandler,
 )
+
 from sortsketch.drivers.arm import ExclusivePortHandler
 from sortsketch.drivers.dynamixel_emulator import (
     ERR_ACCESS,

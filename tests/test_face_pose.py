@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 from face_testset import PoseSample, base_faces, pose_samples, render_pose
+
 from sortsketch.drivers.face_pose import NO_FACE, FacePose, FacePoseEstimator
 
 

@@ -17,6 +17,7 @@ import reactivex
 import sounddevice
 from reactivex import Notification
 from reactivex.testing import TestScheduler
+
 from sortsketch.drivers.microphone import (
     FLOOR_DB,
     MicrophoneSource,
@@ -28,7 +29,6 @@ from sortsketch.drivers.microphone import (
     make_microphone_driver,
     read_wav,
 )
-
 from sortsketch.errors import SortsketchError, TraceFormatError, UsageError
 
 needs_sox = pytest.mark.skipif(shutil.which("sox") is None, reason="needs sox (Debian: sox)")

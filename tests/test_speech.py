@@ -19,6 +19,7 @@ from reactivex.abc import DisposableBase, ObserverBase, SchedulerBase
 from reactivex.disposable import Disposable
 from reactivex.subject import Subject
 from reactivex.testing import ReactiveTest, TestScheduler
+
 from sortsketch.drivers.microphone import read_wav
 from sortsketch.drivers.speech import (
     EspeakRunner,
@@ -29,7 +30,6 @@ from sortsketch.drivers.speech import (
     make_speech_driver,
     wav_duration,
 )
-
 from sortsketch.errors import SortsketchError, UsageError
 
 on_next = ReactiveTest.on_next
