@@ -149,16 +149,24 @@ def _model(
     return reactivex.create(subscribe)
 
 
-def _output(model: Observable[TickOutput], name: str) -> Observable[Any]:
-    return model.pipe(
-        ops.flat_map(lambda r: reactivex.from_iterable([v for n, v in r.outputs if n == name])),
-    )
+def _output(model: Observable[TickOutput], name: str) -> Observable[Value]:
+    """The values of output ``name``, in emission order (several per tick possible)."""
+
+    def values(r: TickOutput) -> Observable[Value]:
+        return reactivex.from_iterable([v for n, v in r.outputs if n == name])
+
+    flat: Callable[[Observable[TickOutput]], Observable[Value]] = ops.flat_map(values)
+    return model.pipe(flat)
+
+
+_RecordsAcc = tuple[str | None, list[Record]]
+"""The records fold: the last state recorded, and the records of the latest tick."""
 
 
 def _records(model: Observable[TickOutput]) -> Observable[Record]:
     """Per tick, in time order: the inputs received, the outputs, the state if it changed."""
 
-    def fold(acc: tuple[str | None, list[Record]], r: TickOutput) -> tuple[str | None, list[Record]]:
+    def fold(acc: _RecordsAcc, r: TickOutput) -> _RecordsAcc:
         previous = acc[0]
         out = list(r.received)
         out.extend(Record(r.stamp_ms, name, value) for name, value in r.outputs)
@@ -167,10 +175,13 @@ def _records(model: Observable[TickOutput]) -> Observable[Record]:
             previous = r.state
         return previous, out
 
-    return model.pipe(
-        ops.scan(fold, (None, [])),
-        ops.flat_map(lambda acc: reactivex.from_iterable(acc[1])),
-    )
+    def records_of(acc: _RecordsAcc) -> Observable[Record]:
+        return reactivex.from_iterable(acc[1])
+
+    start: _RecordsAcc = (None, [])
+    scan: Callable[[Observable[TickOutput]], Observable[_RecordsAcc]] = ops.scan(fold, start)
+    flat: Callable[[Observable[_RecordsAcc]], Observable[Record]] = ops.flat_map(records_of)
+    return model.pipe(scan, flat)
 
 
 def _screen(model: Observable[TickOutput]) -> Observable[dict[str, Any]]:
@@ -189,14 +200,22 @@ def _screen(model: Observable[TickOutput]) -> Observable[dict[str, Any]]:
     )
 
 
+def _is_tick(r: TickOutput) -> bool:
+    """A tick's result, not ``init``'s."""
+    return r.t >= 0
+
+
+def _state_of(r: TickOutput) -> str:
+    return r.state
+
+
 def _view(model: Observable[TickOutput]) -> Sinks:
-    states = model.pipe(
-        ops.filter(lambda r: r.t >= 0),
-        ops.map(lambda r: r.state),
-        ops.distinct_until_changed(),
-    )
+    ticks: Observable[TickOutput] = model.pipe(ops.filter(_is_tick))
+    to_state: Callable[[Observable[TickOutput]], Observable[str]] = ops.map(_state_of)
+    changes: Callable[[Observable[str]], Observable[str]] = ops.distinct_until_changed()
+    states: Observable[str] = ticks.pipe(to_state, changes)
     return {
-        "ticks": model.pipe(ops.filter(lambda r: r.t >= 0)),
+        "ticks": ticks,
         "state": states,
         "speech": _output(model, "say"),
         "arm": _output(model, "gesture"),
