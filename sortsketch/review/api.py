@@ -534,7 +534,7 @@ class ReviewSession:
         """
         from sortsketch.engine.interpreter import run_trace
         from sortsketch.engine.vectorized import HoleGrid, VectorizedEngine
-        from sortsketch.repair import Example, bayes, joint_prior, search
+        from sortsketch.repair import Example, bayes, joint_prior, search, without_feedback
         from sortsketch.repair.posterior import Posterior
 
         if method not in ("bayes", "search"):
@@ -556,7 +556,10 @@ class ReviewSession:
         before_holes = loaded[0][2]
         started = time.perf_counter()
         engine = VectorizedEngine(program)
-        examples = [Example(tr.inputs, tr.n_ticks, tg) for _, tr, _, tg in loaded]
+        # candidates are scored without the taps (see sortsketch.repair.without_feedback)
+        examples = [
+            Example(without_feedback(program, tr.inputs), tr.n_ticks, tg) for _, tr, _, tg in loaded
+        ]
         posterior = None
         if method == "search":
             repaired = search(engine, examples)
@@ -579,7 +582,9 @@ class ReviewSession:
         per_recording = []
         for e, tr, holes, target in loaded:
             old = run_trace(program, tr.inputs, tr.n_ticks, holes).states
-            new = run_trace(program, tr.inputs, tr.n_ticks, repaired.holes).states
+            new = run_trace(
+                program, without_feedback(program, tr.inputs), tr.n_ticks, repaired.holes
+            ).states
             per_recording.append(
                 {
                     "name": e.name,
