@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 from typing import Any
@@ -130,8 +131,9 @@ def test_repair_shows_the_repaired_holes_and_bands_and_saves_them(
     page.mouse.move(x, y)
     page.wait_for_function("document.getElementById('tick-title').textContent.startsWith('30 ')")
     shot = screenshot(page, "review")
-    DOCS_SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(shot, DOCS_SCREENSHOT)
+    if os.environ.get("SORTSKETCH_UPDATE_SCREENSHOTS") == "1":  # docs/ only when asked
+        DOCS_SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(shot, DOCS_SCREENSHOT)
     page.click("#save")
     page.wait_for_function("document.getElementById('status').textContent.startsWith('saved holes')")
     holes = json.loads((folder / "neck.holes.json").read_text())
