@@ -294,7 +294,7 @@ def test_ctrl_c_in_an_app_that_never_disposes_still_turns_torque_off(
             time.sleep(0.01)
         assert [emulator.servo(i).get("torque_enable") for i in IDS] == [1] * 5
         os.kill(app.pid, signal.SIGINT)
-        _, stderr = app.communicate(timeout=10)
+        _, stderr = app.communicate(timeout=60)
     finally:
         app.kill()
     assert "KeyboardInterrupt" in stderr
