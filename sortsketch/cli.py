@@ -19,6 +19,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from sortsketch.errors import SortsketchError, UsageError
+from sortsketch.jsonvalues import json_number, json_value
 from sortsketch.language import Program, load
 
 EXIT_USAGE = 2
@@ -58,20 +59,6 @@ def fmt_value(v: object) -> str:
 
 def fmt_ms(t: float) -> str:
     return str(int(t)) if float(t).is_integer() else f"{t:g}"
-
-
-def json_value(v: Any) -> Any:
-    """A value as JSON: NaN/inf become null; numpy scalars become Python ones."""
-    if isinstance(v, np.generic):
-        v = v.item()
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    return v
-
-
-def json_number(x: float) -> int | float:
-    """A whole float as a JSON integer (``100``, not ``100.0``)."""
-    return int(x) if float(x).is_integer() else x
 
 
 def print_json(obj: Any) -> None:

@@ -29,6 +29,7 @@ from sortsketch.corrections import (
     window_ticks,
 )
 from sortsketch.errors import SortsketchError
+from sortsketch.jsonvalues import json_value
 from sortsketch.language import Program, ast, load
 from sortsketch.traces import Trace, load_trace, read_recording
 
@@ -42,15 +43,6 @@ class ReviewRequestError(SortsketchError):
 
 class NotFoundError(SortsketchError):
     """A request for a recording the session does not know (HTTP 404)."""
-
-
-def json_value(v: Any) -> Any:
-    """A value as JSON: NaN/inf become null, numpy scalars become Python ones."""
-    if isinstance(v, np.generic):
-        v = v.item()
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    return v
 
 
 def segments(states: Sequence[str]) -> list[dict[str, Any]]:
