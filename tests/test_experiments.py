@@ -20,27 +20,14 @@ def test_a_small_experiment_raises_the_overlap_over_iterations():
         assert all(s > 0 for s in neck[algo]["seconds_mean"])
 
 
-def test_the_experiment_command_writes_results_table_and_plots(tmp_path, capsys):
+def test_the_quick_experiment_writes_results_table_and_plots(tmp_path, capsys):
     out = tmp_path / "exp"
-    code = main(
-        [
-            "experiment",
-            "simulation",
-            "--tasks",
-            "neck",
-            "--runs",
-            "1",
-            "--iterations",
-            "2",
-            "--test-traces",
-            "2",
-            "--out",
-            str(out),
-        ]
-    )
-    assert code == 0
+    assert main(["experiment", "simulation", "--quick", "--tasks", "neck", "--out", str(out)]) == 0
     results = json.loads((out / "results.json").read_text())
-    assert set(results["tasks"]["neck"]) >= {"search", "bayes", "bayes_noisy", "initial_overlap"}
+    assert results["config"]["runs"] == experiments.quick_config(["neck"]).runs
+    neck = results["tasks"]["neck"]
+    assert set(neck) >= {"search", "bayes", "bayes_noisy", "initial_overlap"}
+    assert neck["bayes"]["overlap_mean"][-1] > neck["initial_overlap"]
     for name in ("overlap", "time", "noise"):
         assert (out / f"fig5_{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "| neck | bayes |" in capsys.readouterr().out
