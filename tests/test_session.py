@@ -1,13 +1,20 @@
-"""The repair loop end to end with the simulated user, and the CLI commands."""
+"""The repair loop end to end with the simulated user (virtual and real time), replay
+``--without``, and the CLI commands."""
 
+import asyncio
+import json
+import socket
+from collections.abc import Callable
 from pathlib import Path
 
+import aiohttp
 import pytest
 
 from sortsketch.cli import main
 from sortsketch.language import load
 from sortsketch.repair.posterior import load_posterior
-from sortsketch.runtime.session import repair_loop
+from sortsketch.runtime.session import RealtimeInteraction, repair_loop, replay
+from sortsketch.traces import read_recording
 
 
 def test_storytelling_session_repairs_taps_fall_and_overlap_rises(tmp_path: Path) -> None:
@@ -40,3 +47,134 @@ def test_unwritable_recording_folder_is_a_one_line_error(
     assert main(["session", "neck", "--record", str(blocker / "sub")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "recording folder" in err
+
+
+BUNDLED_NECK = Path(__file__).resolve().parent.parent / "recordings" / "neck-sim-seed1.jsonl"
+
+
+def test_replay_without_an_input_equals_replaying_the_recording_stripped_of_it(
+    tmp_path: Path,
+) -> None:
+    program = load("neck")
+    holes = program.initial_holes()
+    taps = ("nextTapped", "goBackTapped")
+    stripped = tmp_path / "no-taps.jsonl"
+    lines = BUNDLED_NECK.read_text().splitlines(keepends=True)
+    kept = [ln for ln in lines if json.loads(ln).get("stream") not in taps]
+    assert len(kept) < len(lines)  # the recording has taps to drop
+    stripped.write_text("".join(kept))
+    full = replay(program, BUNDLED_NECK, holes)
+    without = replay(program, BUNDLED_NECK, holes, taps)
+    assert without.states == replay(program, stripped, holes).states
+    assert without.states != full.states
+    assert without.n_ticks == full.n_ticks == 390
+    # The robot of the recording never saw a tilt (minTiltAngle 40): only the taps moved it.
+    assert set(without.states) == {"left1"}
+
+
+def test_cli_replay_without_is_repeatable_and_checks_names(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    rec = str(BUNDLED_NECK)
+    assert main(["replay", rec, "--without", "headTiltAngle"]) == 0
+    assert "reproduces the recording exactly" in capsys.readouterr().out
+    assert main(["replay", rec, "--without", "nextTapped", "--without", "goBackTapped"]) == 1
+    out = capsys.readouterr().out
+    assert "first differing tick: 74 (7.4 s): recorded right1, replayed left1" in out
+    assert main(["replay", rec, "--without", "nope"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "'nope'" in err
+
+
+def page_client(seen: list[str]) -> Callable[[str], None]:
+    """An ``on_start`` that opens the served page's websocket, taps "Next" and collects
+    the states the page is shown until the state changes."""
+    tasks: list[asyncio.Task[None]] = []
+
+    async def tap_next(url: str) -> None:
+        ws_url = url.replace("http://", "ws://").rstrip("/") + "/ws"
+        async with aiohttp.ClientSession() as http, http.ws_connect(ws_url) as ws:
+            first = await ws.receive_json(timeout=5)
+            seen.append(first["state"])
+            await ws.send_json({"type": "tap", "label": "Next"})
+            while seen[-1] == first["state"]:
+                seen.append((await ws.receive_json(timeout=5))["state"])
+
+    def on_start(url: str) -> None:
+        tasks.append(asyncio.get_running_loop().create_task(tap_next(url)))
+
+    return on_start
+
+
+def test_realtime_interaction_serves_the_page_and_its_taps_reach_the_program(
+    tmp_path: Path,
+) -> None:
+    program = load("neck")
+    seen: list[str] = []
+    live = RealtimeInteraction(port=0, max_ms=1500, on_start=page_client(seen))
+    path = tmp_path / "live.jsonl"
+    done = live(program, program.initial_holes(), 3, path)
+    assert live.port != 0  # kept for the next interaction of a loop
+    assert done.n_ticks == 15 and len(done.states) == 15
+    # A 2 s tilt window: the robot cannot advance on its own within 1.5 s, so the
+    # page's tap (made as soon as the page showed init's state) did it.
+    assert seen == ["left1", "right1"]
+    assert done.states[0] == "right1"
+    # The simulated user had not tilted yet: they tap "Go back" to undo the early advance.
+    assert done.states[-1] == "left1" and done.taps == 1
+    recording = read_recording(path)
+    assert recording.header["clock"] == "real"
+    assert {"nextTapped", "goBackTapped"} <= {r.stream for r in recording.records}
+    again = replay(program, path, program.initial_holes())
+    assert again.states == done.states
+
+
+def test_cli_session_realtime_serves_the_page_repairs_and_replays(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["session", "neck", "--realtime", "--iterations", "1", "--duration", "1",
+            "--screen", "127.0.0.1:0", "--record", str(tmp_path),
+            "--posterior", str(tmp_path / "p.npz")]
+    assert main(args) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].split() == ["iter", "taps", "ticks", "overlap-before", "overlap-after",
+                              "with-user-wish"]
+    assert out[1].startswith("face page: http://127.0.0.1:")
+    assert out[2].split()[:3] == ["1", "0", "10"]
+    assert out[3].startswith("repaired holes: minTiltAngle=")
+    recording = sorted(tmp_path.glob("*.jsonl"))
+    assert [p.name for p in recording] == ["neck-session-seed0-iter1.jsonl"]
+    assert load_posterior(tmp_path / "p.npz").history[0]["recording"] == recording[0].name
+    assert main(["replay", str(recording[0])]) == 0
+    assert "reproduces the recording exactly" in capsys.readouterr().out
+
+
+def test_cli_session_realtime_on_a_taken_port_is_a_one_line_error_leaving_no_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        args = ["session", "neck", "--realtime", "--iterations", "1",
+                "--screen", f"127.0.0.1:{port}", "--record", str(tmp_path)]
+        assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"cannot listen on 127.0.0.1:{port}" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--duration", "0"], "--duration must be > 0 seconds"),
+        (["--realtime", "--screen", "nowhere"], "--screen must be HOST:PORT"),
+        (["--realtime", "--screen", "0.0.0.0:0"], "without --allow-remote"),
+    ],
+)
+def test_cli_session_bad_realtime_flags_are_one_line_errors(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], flags: list[str], message: str
+) -> None:
+    assert main(["session", "neck", "--record", str(tmp_path), *flags]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err

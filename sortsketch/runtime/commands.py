@@ -169,6 +169,29 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 1
 
 
+def _session_interaction(args: argparse.Namespace) -> Any:
+    """The loop's interaction: virtual time (``--fast``, the default) or real time with
+    the face page (``--realtime``); either capped by ``--duration`` seconds if given."""
+    from functools import partial
+
+    from sortsketch.drivers.touchscreen import make_touchscreen_driver
+    from sortsketch.runtime.session import RealtimeInteraction, interact
+
+    max_ms = None if args.duration is None else args.duration * 1000
+    if not args.realtime:
+        return partial(interact, max_ms=max_ms)
+    host, port = _screen(args.screen)
+    make_touchscreen_driver([], host, port, allow_remote=args.allow_remote)  # checks now
+    shown: list[str] = []
+
+    def announce(url: str) -> None:
+        if url not in shown:
+            shown.append(url)
+            print(f"face page: {url}", flush=True)
+
+    return RealtimeInteraction(host, port, args.allow_remote, max_ms=max_ms, on_start=announce)
+
+
 def cmd_session(args: argparse.Namespace) -> int:
     """The repair loop with the simulated user: interact, correct, repair, repeat."""
     from tqdm import tqdm
@@ -177,18 +200,28 @@ def cmd_session(args: argparse.Namespace) -> int:
 
     if args.iterations < 1:
         raise UsageError(f"--iterations must be >= 1, got {args.iterations}")
-    if args.realtime:
-        raise UsageError("session --realtime is not supported yet; use `run` for real time")
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError(f"--duration must be > 0 seconds, got {args.duration}")
     from sortsketch.drivers.record import check_recording_dir
 
     program = load(args.sketch)
     check_recording_dir(args.record)
-    loop = repair_loop(program, args.iterations, args.seed, args.record, args.posterior)
-    print("iter  taps  ticks  overlap-before  overlap-after  with-user-wish")
+    interaction = _session_interaction(args)
+    loop = repair_loop(
+        program, args.iterations, args.seed, args.record, args.posterior, interaction
+    )
+    print("iter  taps  ticks  overlap-before  overlap-after  with-user-wish", flush=True)
     bar = tqdm(loop, total=args.iterations, unit="interaction", file=sys.stderr, leave=False)
-    for it in bar:
-        tqdm.write(f"{it.index:>4}  {it.taps:>4}  {it.n_ticks:>5}  {it.overlap_before:>14.3f}"
-                   f"  {it.overlap_after:>13.3f}  {it.truth_overlap:>14.3f}", file=sys.stdout)
+    done = 0
+    try:
+        for it in bar:
+            done += 1
+            tqdm.write(f"{it.index:>4}  {it.taps:>4}  {it.n_ticks:>5}  {it.overlap_before:>14.3f}"
+                       f"  {it.overlap_after:>13.3f}  {it.truth_overlap:>14.3f}", file=sys.stdout)
+    except KeyboardInterrupt:
+        bar.close()
+        print(f"interrupted after {done} interaction(s)", file=sys.stderr)
+        return 130
     holes = ", ".join(f"{k}={v}" for k, v in it.repaired.items())
     print(f"repaired holes: {holes}")
     if args.posterior:
@@ -234,9 +267,16 @@ def add_runtime_commands(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--record", default=DEFAULT_RECORD_DIR, metavar="DIR")
     p.add_argument("--posterior", metavar="FILE")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="cap each interaction at S seconds (default: until the user is done)")
     speed = p.add_mutually_exclusive_group()
     speed.add_argument("--fast", action="store_true", help="virtual time (the default)")
-    speed.add_argument("--realtime", action="store_true")
+    speed.add_argument("--realtime", action="store_true",
+                       help="real time, serving the face page so a person can watch and tap")
+    p.add_argument("--screen", default="127.0.0.1:8080", metavar="HOST:PORT",
+                   help="where --realtime serves the face page (port 0: any free port)")
+    p.add_argument("--allow-remote", action="store_true",
+                   help="serve the face page beyond loopback (prints an access token)")
     p.set_defaults(run=cmd_session)
 
 

@@ -5,6 +5,10 @@
   allows (the same ``main`` and drivers a live run uses, minus the hardware).
 - :func:`replay` runs a recording's inputs back through ``main`` and returns
   the state trace and outputs per tick.
+- :class:`RealtimeInteraction` runs one on real time instead: an asyncio
+  loop and its scheduler, the face page served so that a person can watch and
+  tap (their taps merge with the simulated user's), until the user is done or
+  a duration cap.
 - :func:`repair_loop` is the loop: interact, derive the corrected trace from
   the taps (implicit correction), Bayes-repair with the previous posterior as
   prior, save the posterior atomically, interact again with the MAP holes.
@@ -12,15 +16,18 @@
 
 from __future__ import annotations
 
+import asyncio
+import math
 import os
-from collections.abc import Collection, Iterator, Mapping
+from collections.abc import Callable, Collection, Iterator, Mapping
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from reactivex.scheduler import HistoricalScheduler
+from reactivex.scheduler.eventloop import AsyncIOScheduler
 
 from sortsketch.corrections import implicit_correction, overlap, window_ticks
 from sortsketch.drivers.record import (
@@ -31,8 +38,10 @@ from sortsketch.drivers.record import (
 )
 from sortsketch.drivers.replay import make_replay_driver
 from sortsketch.drivers.simulated_user import SimulatedUserSource, make_simulated_user_driver
+from sortsketch.drivers.touchscreen import TouchscreenSource, make_touchscreen_driver
 from sortsketch.engine.interpreter import Value
 from sortsketch.engine.vectorized import VectorizedEngine
+from sortsketch.errors import SortsketchError
 from sortsketch.language import Program
 from sortsketch.repair import Example, bayes, joint_prior, without_feedback
 from sortsketch.repair.posterior import Posterior, load_posterior, save_posterior
@@ -55,6 +64,61 @@ class Interaction:
     n_ticks: int
 
 
+class Interact(Protocol):
+    """One interaction of the loop: :func:`interact` or a :class:`RealtimeInteraction`."""
+
+    def __call__(
+        self,
+        program: Program,
+        holes: Mapping[str, Value],
+        seed: int,
+        record_path: Path | None,
+        *,
+        header_extra: Mapping[str, Any] | None = None,
+    ) -> Interaction: ...
+
+
+def max_ticks_of(max_ms: float | None, tick_ms: float) -> float:
+    """The number of ticks a cap of ``max_ms`` allows (at least one; ``inf`` for no cap)."""
+    if max_ms is None:
+        return math.inf
+    if not max_ms > 0:
+        raise ValueError(f"max_ms must be > 0, got {max_ms}")
+    return max(1, math.ceil(max_ms / tick_ms - 1e-9))
+
+
+def _interaction_drivers(
+    program: Program,
+    holes: Mapping[str, Value],
+    seed: int,
+    record_path: Path | None,
+    header_extra: Mapping[str, Any],
+    scheduler: Any,
+) -> dict[str, Driver]:
+    """The clock, the simulated user and (with a path) the record driver of one interaction."""
+    drivers: dict[str, Driver] = {
+        "time": make_time_driver(scheduler),
+        "user": make_simulated_user_driver(program.name, seed, program.tick_ms),
+    }
+    if record_path is not None:
+        header = recording_header(program, holes, user="sim", seed=seed, **header_extra)
+        drivers["record"] = make_record_driver(record_path, header)
+    return drivers
+
+
+def _probed(program: Program, holes: Mapping[str, Value],
+            on_tick: Callable[[TickOutput], None]) -> Callable[[dict[str, Any]], Any]:
+    """``make_main(program, holes)`` with ``on_tick`` subscribed to its ``ticks`` sink."""
+    main = make_main(program, holes)
+
+    def with_probe(sources: dict[str, Any]) -> dict[str, Any]:
+        sinks = main(sources)
+        sinks["ticks"].subscribe(on_tick)
+        return sinks
+
+    return with_probe
+
+
 def interact(
     program: Program,
     holes: Mapping[str, Value],
@@ -63,35 +127,119 @@ def interact(
     *,
     extra_drivers: Mapping[str, Driver] | None = None,
     header_extra: Mapping[str, Any] | None = None,
+    max_ms: float | None = None,
 ) -> Interaction:
-    """Run ``program`` with the simulated user until they are done, on virtual time."""
+    """Run ``program`` with the simulated user until they are done (or ``max_ms``),
+    on virtual time."""
     scheduler = HistoricalScheduler(VIRTUAL_EPOCH)
     bound = program.bind(holes)
-    drivers: dict[str, Driver] = {
-        "time": make_time_driver(scheduler),
-        "user": make_simulated_user_driver(program.name, seed, program.tick_ms),
-    }
-    if record_path is not None:
-        header = recording_header(program, bound, user="sim", seed=seed, **(header_extra or {}))
-        drivers["record"] = make_record_driver(record_path, header)
+    max_ticks = max_ticks_of(max_ms, program.tick_ms)
+    drivers = _interaction_drivers(
+        program, bound, seed, record_path, header_extra or {}, scheduler
+    )
     drivers.update(extra_drivers or {})
-    main = make_main(program, bound)
     states: list[str] = []
-
-    def with_probe(sources: dict[str, Any]) -> dict[str, Any]:
-        sinks = main(sources)
-        sinks["ticks"].subscribe(lambda r: states.append(r.state))
-        return sinks
-
-    running = run(with_probe, drivers)
+    running = run(_probed(program, bound, lambda r: states.append(r.state)), drivers)
     user: SimulatedUserSource = running.sources["user"]
     step = timedelta(milliseconds=program.tick_ms)
     try:
-        while not user.done:
+        while not user.done and len(states) < max_ticks:
             scheduler.advance_by(step)
     finally:
         running.dispose()
     return Interaction(record_path, states, user.user.truth(), user.user.taps, len(states))
+
+
+@dataclass
+class RealtimeInteraction:
+    """Interactions on real time with the face page served, as an :class:`Interact`.
+
+    Each call runs one interaction on a fresh asyncio loop: the
+    :class:`~reactivex.scheduler.eventloop.AsyncIOScheduler` is the run's clock,
+    the simulated user plays the user, and the touchscreen page is served on
+    ``host:port`` for the length of the interaction, so a person can watch and
+    tap (their taps reach the program as the simulated user's do). The port
+    and the access token found by the first call are kept, so a page left open
+    reconnects by itself to the next interaction after the repair in between.
+
+    Attributes:
+        host, port: where to serve the face page (port 0: a free port, once).
+        allow_remote: serve beyond loopback (then a token is required).
+        token: the page's access token (generated by the driver when remote).
+        max_ms: cap on each interaction's length (``None``: until the user is done).
+        on_start: called with the page's URL once it is served.
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 8080
+    allow_remote: bool = False
+    token: str | None = None
+    max_ms: float | None = None
+    on_start: Callable[[str], None] | None = None
+
+    def __call__(
+        self,
+        program: Program,
+        holes: Mapping[str, Value],
+        seed: int,
+        record_path: Path | None,
+        *,
+        header_extra: Mapping[str, Any] | None = None,
+    ) -> Interaction:
+        """Run one interaction to its end; blocks for as long as it takes in real time."""
+        return asyncio.run(
+            self.interact(program, holes, seed, record_path, header_extra=header_extra)
+        )
+
+    async def interact(
+        self,
+        program: Program,
+        holes: Mapping[str, Value],
+        seed: int,
+        record_path: Path | None,
+        *,
+        header_extra: Mapping[str, Any] | None = None,
+    ) -> Interaction:
+        """The interaction on the running loop: serve, run until done or the cap, stop."""
+        scheduler = AsyncIOScheduler(asyncio.get_running_loop())
+        bound = program.bind(holes)
+        max_ticks = max_ticks_of(self.max_ms, program.tick_ms)
+        taps = [n for n, k in program.inputs.items() if k == "event" and n.endswith("Tapped")]
+        drivers = _interaction_drivers(
+            program, bound, seed, record_path, {"clock": "real", **(header_extra or {})},
+            scheduler,
+        )
+        drivers["screen"] = make_touchscreen_driver(
+            taps, self.host, self.port, allow_remote=self.allow_remote, token=self.token
+        )
+        states: list[str] = []
+        over = asyncio.Event()
+        user: SimulatedUserSource | None = None
+
+        def on_tick(r: TickOutput) -> None:
+            states.append(r.state)
+            if len(states) >= max_ticks or (user is not None and user.done):
+                over.set()
+
+        running = run(_probed(program, bound, on_tick), drivers)
+        user = running.sources["user"]
+        screen: TouchscreenSource = running.sources["screen"]
+        try:
+            try:
+                await screen.start()
+            except SortsketchError:
+                if record_path is not None and not states:
+                    running.dispose()
+                    record_path.unlink(missing_ok=True)  # nothing ran: leave no empty file
+                raise
+            self.port, self.token = screen.port, screen.token
+            if self.on_start is not None:
+                self.on_start(screen.url)
+            await over.wait()
+        finally:
+            running.dispose()
+            await screen.stop()
+        return Interaction(record_path, states, user.user.truth(), user.user.taps, len(states))
 
 
 @dataclass
@@ -188,8 +336,13 @@ def repair_loop(
     seed: int,
     record_dir: str | os.PathLike[str],
     posterior_path: str | os.PathLike[str] | None = None,
+    interaction: Interact = interact,
 ) -> Iterator[Iteration]:
-    """The paper's Fig. 1 loop, one :class:`Iteration` per interaction, lazily."""
+    """The paper's Fig. 1 loop, one :class:`Iteration` per interaction, lazily.
+
+    ``interaction`` runs each interaction: :func:`interact` (virtual time, the
+    default) or a :class:`RealtimeInteraction`.
+    """
     directory = check_recording_dir(record_dir)
     engine = VectorizedEngine(program)
     if posterior_path is not None and Path(posterior_path).exists():
@@ -202,7 +355,7 @@ def repair_loop(
     for k in range(iterations):
         path = free_path(directory, f"{program.name}-session-seed{seed}-iter{k + 1}")
         run_seed = seed * 1000 + k
-        done = interact(program, holes, run_seed, path, header_extra={"iteration": k + 1})
+        done = interaction(program, holes, run_seed, path, header_extra={"iteration": k + 1})
         example, states = example_from(program, path)
         before = overlap(states, example.target)
         repaired, probs = bayes(engine, [example], posterior.probs)
