@@ -340,17 +340,14 @@ class _Static:
         duration = self.eval(e.args[1])
         tick = self.program.tick_ms
         ks = np.vectorize(lambda d: window_ticks(float(d), tick), otypes=[np.int64])(duration)
-        result: np.ndarray | None = None
-        for k in np.unique(ks):
-            r = temporal_op(e.func, x, int(k))
-            if result is None:
-                shape = np.broadcast_shapes(r.shape, ks.shape)
-                result = np.empty(shape, dtype=r.dtype)
-                result[...] = r
-            else:
-                np.copyto(result, np.broadcast_to(r, result.shape), where=np.broadcast_to(ks == k, result.shape))
-        assert result is not None
-        return result
+        windows = np.unique(ks)
+        # one result per distinct window, then each element picks its own window's
+        stack = np.stack([temporal_op(e.func, x, int(k)) for k in windows])
+        pick = np.searchsorted(windows, ks)[np.newaxis]
+        ndim = max(stack.ndim, pick.ndim)
+        stack = stack.reshape((stack.shape[0],) + (1,) * (ndim - stack.ndim) + stack.shape[1:])
+        pick = pick.reshape((1,) * (ndim - pick.ndim) + pick.shape)
+        return np.take_along_axis(stack, pick, axis=0)[0]
 
 
 def _union(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
