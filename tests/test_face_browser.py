@@ -60,11 +60,11 @@ class LiveApp:
     """``neck`` running on its own asyncio loop in a thread, its face page on a free port."""
 
     def __init__(self) -> None:
-        self.loop = asyncio.new_event_loop()
         self.states: list[str] = []
         self.state_changed = threading.Condition()
         self.running: Running | None = None
-        self._thread = threading.Thread(target=self.loop.run_forever, name="face-app", daemon=True)
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
 
     @property
     def screen(self) -> TouchscreenSource:
@@ -74,10 +74,13 @@ class LiveApp:
 
     def call(self, coroutine: Coroutine[Any, Any, Any]) -> Any:
         """Run ``coroutine`` on the app's loop and wait for its result."""
+        assert self.loop is not None
         return asyncio.run_coroutine_threadsafe(coroutine, self.loop).result(WAIT_MS / 1000)
 
     def start(self) -> str:
         """Start the loop, the run and the server; return the page's URL."""
+        self.loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self.loop.run_forever, name="face-app", daemon=True)
         self._thread.start()
         self.call(self._start())
         return self.screen.url
@@ -117,6 +120,7 @@ class LiveApp:
 
     def stop(self) -> None:
         """Stop the server and the run, then the loop."""
+        assert self.loop is not None and self._thread is not None
         self.call(self._stop())
         self.loop.call_soon_threadsafe(self.loop.stop)
         self._thread.join(WAIT_MS / 1000)

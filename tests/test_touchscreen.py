@@ -1,8 +1,11 @@
-"""Touchscreen driver with aiohttp's test client: page, websocket pushes, taps, token."""
+"""Touchscreen driver with aiohttp's test client: page, websocket pushes, taps, token,
+and a real server stopped and started again on its port."""
 
 from typing import Any
 
+import aiohttp
 import pytest
+from aiohttp import WSMsgType
 from reactivex import Subject
 
 from sortsketch.drivers.touchscreen import make_touchscreen_driver, tap_input
@@ -50,3 +53,34 @@ async def test_remote_binding_requires_the_token(aiohttp_client: Any) -> None:
     client = await aiohttp_client(source.app)
     assert (await client.get("/")).status == 403
     assert (await client.get(f"/?token={source.token}")).status == 200
+
+
+async def test_the_server_restarts_on_the_same_port_and_a_new_socket_gets_the_last_screen(
+) -> None:
+    sink: Subject[dict[str, Any]] = Subject()
+    source = make_touchscreen_driver(["nextTapped"], port=0)(sink)
+    taps: list[bool] = []
+    source.streams()["nextTapped"].subscribe(taps.append)
+    await source.start()
+    port = source.port
+    assert port != 0 and source.url == f"http://127.0.0.1:{port}/"
+    async with aiohttp.ClientSession() as http:
+        ws = await http.ws_connect(f"ws://127.0.0.1:{port}/ws")
+        await ws.receive_json()
+        await source.stop()
+        assert (await ws.receive()).type in (WSMsgType.CLOSE, WSMsgType.CLOSED)
+        with pytest.raises(aiohttp.ClientConnectionError):
+            await http.get(source.url)
+        sink.on_next({"show": "While down", "buttons": ["Next"], "state": "wait"})
+        await source.start()
+        assert source.port == port
+        assert (await http.get(source.url)).status == 200
+        async with http.ws_connect(f"ws://127.0.0.1:{port}/ws") as again:
+            assert await again.receive_json() == {
+                "type": "screen", "show": "While down", "buttons": ["Next"], "state": "wait"
+            }
+            await again.send_json({"type": "tap", "label": "Next"})
+        # Closing waited for the server's close frame, sent after it handled the tap.
+    await source.stop()
+    source.dispose()
+    assert taps == [True]
