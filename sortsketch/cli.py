@@ -384,14 +384,20 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             if getattr(args, flag) < 1:
                 raise UsageError(f"--{flag.replace('_', '-')} must be at least 1")
         config = experiments.Config(tasks, args.runs, args.iterations, args.test_traces, args.seed)
-    executor = None
+    progress = sys.stderr.isatty()
     if args.dask:
         try:
             from distributed import Client
         except ImportError:
             raise UsageError("--dask needs the dask extra: pip install 'sortsketch[dask]'") from None
-        executor = Client(args.dask).get_executor()
-    results = experiments.run_experiment(config, executor, progress=sys.stderr.isatty())
+        try:
+            client = Client(args.dask, timeout=10)
+        except OSError as e:
+            raise UsageError(f"cannot reach the Dask scheduler at {args.dask}: {e}") from None
+        with client:
+            results = experiments.run_experiment(config, client.get_executor(), progress)
+    else:
+        results = experiments.run_experiment(config, None, progress)
     paths = experiments.write_results(results, Path(args.out))
     sys.stdout.write(experiments.markdown_table(results))
     print("wrote " + ", ".join(str(p) for p in paths))

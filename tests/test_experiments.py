@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from concurrent.futures import ThreadPoolExecutor
 
+import pytest
+
 from sortsketch import experiments
 from sortsketch.cli import main
 
@@ -47,3 +49,37 @@ def test_adaptation_cuts_the_taps_after_a_repair_in_each_environment():
     for r in (first, third):
         assert r["overlap_after"] > r["overlap_before"]
         assert r["truth_after"] > r["truth_before"]
+
+
+def test_the_experiment_runs_on_a_dask_cluster(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    out = tmp_path / "exp"
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
+    ) as cluster:
+        argv = [
+            "experiment",
+            "simulation",
+            "--tasks",
+            "neck",
+            "--runs",
+            "2",
+            "--iterations",
+            "2",
+            "--test-traces",
+            "2",
+            "--out",
+            str(out),
+            "--dask",
+            cluster.scheduler_address,
+        ]
+        assert main(argv) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert len(results["tasks"]["neck"]["bayes"]["overlap_mean"]) == 2
+
+
+def test_an_unreachable_dask_scheduler_is_a_usage_error(capsys):
+    pytest.importorskip("distributed")
+    argv = ["experiment", "simulation", "--quick", "--dask", "tcp://127.0.0.1:9"]
+    assert main(argv) == 2
+    assert "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in capsys.readouterr().err
