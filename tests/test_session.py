@@ -119,9 +119,11 @@ def test_realtime_interaction_serves_the_page_and_its_taps_reach_the_program(
     # A 2 s tilt window: the robot cannot advance on its own within 1.5 s, so the
     # page's tap (made as soon as the page showed init's state) did it.
     assert seen == ["left1", "right1"]
-    assert done.states[0] == "right1"
     # The simulated user had not tilted yet: they tap "Go back" to undo the early advance.
-    assert done.states[-1] == "left1" and done.taps == 1
+    # (The page's tap lands in tick 0 or 1, depending on how fast the socket opened.)
+    runs = [s for i, s in enumerate(done.states) if i == 0 or done.states[i - 1] != s]
+    assert runs in (["right1", "left1"], ["left1", "right1", "left1"])
+    assert done.taps == 1
     recording = read_recording(path)
     assert recording.header["clock"] == "real"
     assert {"nextTapped", "goBackTapped"} <= {r.stream for r in recording.records}
