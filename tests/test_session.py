@@ -180,3 +180,12 @@ def test_cli_session_bad_realtime_flags_are_one_line_errors(
     assert main(["session", "neck", "--record", str(tmp_path), *flags]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err
+
+
+def test_cli_session_duration_caps_a_virtual_time_interaction(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["session", "neck", "--iterations", "1", "--duration", "2.05",
+                 "--record", str(tmp_path)]) == 0
+    rows = capsys.readouterr().out.splitlines()
+    assert rows[1].split()[:3] == ["1", "0", "21"]  # ceil(2.05 s / 100 ms) ticks
