@@ -41,7 +41,6 @@ from sortsketch.drivers.simulated_user import SimulatedUserSource, make_simulate
 from sortsketch.drivers.touchscreen import TouchscreenSource, make_touchscreen_driver
 from sortsketch.engine.interpreter import Value
 from sortsketch.engine.vectorized import VectorizedEngine
-from sortsketch.errors import SortsketchError
 from sortsketch.language import Program
 from sortsketch.repair import Example, bayes, joint_prior, without_feedback
 from sortsketch.repair.posterior import Posterior, load_posterior, save_posterior
@@ -224,14 +223,10 @@ class RealtimeInteraction:
         running = run(_probed(program, bound, on_tick), drivers)
         user = running.sources["user"]
         screen: TouchscreenSource = running.sources["screen"]
+        served = False
         try:
-            try:
-                await screen.start()
-            except SortsketchError:
-                if record_path is not None and not states:
-                    running.dispose()
-                    record_path.unlink(missing_ok=True)  # nothing ran: leave no empty file
-                raise
+            await screen.start()  # SortsketchError if the port is taken
+            served = True
             self.port, self.token = screen.port, screen.token
             if self.on_start is not None:
                 self.on_start(screen.url)
@@ -239,6 +234,8 @@ class RealtimeInteraction:
         finally:
             running.dispose()
             await screen.stop()
+            if not served and record_path is not None:
+                record_path.unlink(missing_ok=True)  # no interaction: leave no stub file
         return Interaction(record_path, states, user.user.truth(), user.user.taps, len(states))
 
 
