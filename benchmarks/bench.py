@@ -106,11 +106,17 @@ def measure(sketch: str, size: int, kind: str, n_traces: int) -> dict[str, Any]:
     base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     started = time.perf_counter()
     engine = VectorizedEngine(program, grid)
+    iterations: list[float] = []
     if kind == "bayes":
         run = engine.run(exs[0].inputs, N_TICKS)
         post = bayes_update(prior, run.overlap(exs[0].target))
         distinct = run.n_distinct
         best = int(np.argmax(post))
+        # later iterations of the filter, in the same process (as a session runs them)
+        for ex in exs[1:]:
+            t0 = time.perf_counter()
+            post = bayes_update(post, engine.run(ex.inputs, N_TICKS).overlap(ex.target))
+            iterations.append(time.perf_counter() - t0)
     else:
         repaired = search(engine, exs)
         distinct = -1
@@ -121,6 +127,7 @@ def measure(sketch: str, size: int, kind: str, n_traces: int) -> dict[str, Any]:
         "sketch": sketch, "kind": kind, "traces": n_traces, "grid_points": grid.size,
         "ticks": N_TICKS, "distinct": distinct, "seconds": seconds,
         "peak_rss_mb": peak / 1024, "rss_before_mb": base_rss / 1024, "best": best,
+        "later_iterations_s": iterations,
     }
     if kind == "bayes":
         rng = np.random.default_rng(0)
@@ -158,10 +165,11 @@ def main(argv: list[str] | None = None) -> int:
     max_traces = 2 if args.quick else 5
     rows = []
     print(f"{'sketch':<13}{'points':>9}{'ticks':>6}{'distinct':>9}{'kind':>8}{'traces':>7}"
-          f"{'seconds':>9}{'peak MB':>9}{'scalar s (extrap.)':>20}{'speedup':>10}")
+          f"{'seconds':>9}{'peak MB':>9}{'scalar s (extrap.)':>20}{'speedup':>10}"
+          f"  later Bayes updates (s)")
     for sketch in SKETCHES:
         for size in sizes:
-            jobs = [("bayes", 1)] + [("search", k) for k in range(1, max_traces + 1)]
+            jobs = [("bayes", max_traces)] + [("search", k) for k in range(1, max_traces + 1)]
             for kind, k in jobs:
                 r = _child(sketch, size, kind, k)
                 rows.append(r)
@@ -169,7 +177,8 @@ def main(argv: list[str] | None = None) -> int:
                 speed = f"{r['speedup']:.0f}x" if "speedup" in r else ""
                 distinct = str(r["distinct"]) if r["distinct"] >= 0 else ""
                 print(f"{sketch:<13}{r['grid_points']:>9}{N_TICKS:>6}{distinct:>9}{kind:>8}{k:>7}"
-                      f"{r['seconds']:>9.3f}{r['peak_rss_mb']:>9.0f}{scalar:>20}{speed:>10}",
+                      f"{r['seconds']:>9.3f}{r['peak_rss_mb']:>9.0f}{scalar:>20}{speed:>10}"
+                      f"  {' '.join(f'{x:.3f}' for x in r['later_iterations_s'])}",
                       flush=True)
     if args.out:
         with open(args.out, "w", encoding="utf-8") as f:

@@ -343,7 +343,7 @@ class _Static:
         windows = np.unique(ks)
         # one result per distinct window, then each element picks its own window's
         stack = np.stack([temporal_op(e.func, x, int(k)) for k in windows])
-        pick = np.searchsorted(windows, ks)[np.newaxis]
+        pick = np.asarray(np.searchsorted(windows, ks))[np.newaxis]
         ndim = max(stack.ndim, pick.ndim)
         stack = stack.reshape((stack.shape[0],) + (1,) * (ndim - stack.ndim) + stack.shape[1:])
         pick = pick.reshape((1,) * (ndim - pick.ndim) + pick.shape)
