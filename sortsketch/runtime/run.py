@@ -16,7 +16,7 @@ the scheduler and the origin of tick 0.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
@@ -32,7 +32,7 @@ class TimeSourceImpl:
     """The time source: a scheduler and the moment the run started on it."""
 
     scheduler: SchedulerBase
-    origin: datetime = field(default_factory=datetime.now)
+    origin: datetime
 
 
 def make_time_driver(scheduler: SchedulerBase) -> Driver:
