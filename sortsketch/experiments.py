@@ -235,11 +235,16 @@ def plot(results: dict[str, Any], out: Path) -> list[Path]:
         for ax, task in zip(axes[0], tasks, strict=True):
             for algo in algos:
                 r = results["tasks"][task][algo]
-                ax.errorbar(its, r[mean_key], yerr=r[sd_key], capsize=3, marker="o", label=algo)
+                x, mean, sd = its, list(r[mean_key]), list(r[sd_key])
+                if mean_key == "overlap_mean":  # iteration 0: the initial holes
+                    x = np.arange(0, len(its) + 1)
+                    mean = [results["tasks"][task]["initial_overlap"], *mean]
+                    sd = [0.0, *sd]
+                ax.errorbar(x, mean, yerr=sd, capsize=3, marker="o", label=algo)
             ax.set_title(task)
             ax.set_xlabel("iteration")
             ax.set_ylabel(ylabel)
-            ax.set_xticks(its)
+            ax.set_xticks(np.arange(0 if mean_key == "overlap_mean" else 1, len(its) + 1))
             ax.legend()
         fig.tight_layout()
         path = out / f"fig5_{name}.png"
