@@ -25,6 +25,8 @@ def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
     except OSError as e:
         raise SortsketchError(f"{target}: cannot write: {e.strerror}") from None
     try:
+        # mkstemp makes the file private; give it the mode a plain write would have
+        os.chmod(tmp, target.stat().st_mode & 0o7777 if target.exists() else 0o644)
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
             handle.flush()

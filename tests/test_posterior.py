@@ -125,3 +125,17 @@ def test_probabilities_that_do_not_sum_to_one_are_refused(tmp_path: Path) -> Non
     save_posterior(path, post)
     with pytest.raises(SortsketchError, match="sum to 2"):
         load_posterior(path)
+
+
+def test_atomic_writes_are_not_private_and_keep_an_existing_files_mode(tmp_path):
+    import os
+
+    from sortsketch.atomic import write_text_atomic
+
+    path = tmp_path / "holes.json"
+    write_text_atomic(path, "{}")
+    assert os.stat(path).st_mode & 0o777 == 0o644
+    os.chmod(path, 0o640)
+    write_text_atomic(path, "{}\n")
+    assert os.stat(path).st_mode & 0o777 == 0o640
+    assert path.read_text() == "{}\n"
