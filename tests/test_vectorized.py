@@ -494,3 +494,33 @@ def test_grid_overlap_equals_per_point_overlap(name: str) -> None:
         for p in rng.choice(grid.size, 40, replace=False):
             assert ov[p] == overlap(run.states_of(int(p)), tgt)
     assert run.overlap(near).max() >= 0.8
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    op=st.sampled_from(["<", "<=", ">", ">=", "==", "!="]),
+    flipped=st.booleans(),
+    values=st.lists(
+        st.one_of(
+            st.sampled_from([float("nan"), 0.0, -0.0, 1.0, -1.0, float("inf")]),
+            st.floats(-3, 3, allow_nan=False),
+        ),
+        min_size=1,
+        max_size=25,
+    ),
+    fsm=st.sampled_from(["numpy", "numba"]),
+)
+def test_debounced_comparisons_rewritten_as_window_bounds_stay_exact(
+    op: str, flipped: bool, values: list[float], fsm: str
+) -> None:
+    comparison = f"(-c * 0.5 {op} x)" if flipped else f"(x {op} -c * 0.5)"
+    source = (
+        'program p; tick 100; states "lo", "hi"; input x: number;\n'
+        "hole c ~ uniform(-4, 4, step=1); hole d ~ uniform(0, 500, step=100);\n"
+        f"let held = debounce({comparison}, d);\n"
+        'transition { if (held) { return "hi"; } return "lo"; }'
+    )
+    program = compile_source(source, "p.sks")
+    inputs = {"x": np.array(values, dtype=np.float64)}
+    grid = HoleGrid.of(program)
+    assert_exact(program, grid, inputs, len(values), np.arange(grid.size), fsm)  # type: ignore[arg-type]

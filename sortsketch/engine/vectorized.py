@@ -36,12 +36,13 @@ import numpy as np
 
 from sortsketch.engine import kernel
 from sortsketch.engine.interpreter import run_trace, window_ticks
+from sortsketch.engine.rewrite import with_window_bounds
 from sortsketch.errors import SketchRuntimeError, UsageError
 from sortsketch.language import ast
 from sortsketch.language.program import ListType, Program
 
-GUARD_ELEMENTS = 1 << 24
-"""The most elements (combinations x ticks) one guard's table may have."""
+GUARD_BYTES = 1 << 27
+"""The most bytes one guard's table may take before dedupe, reckoned at 1024 ticks."""
 
 CHUNK_POINTS = 1 << 15
 """Distinct keys stepped through the numpy FSM at once."""
@@ -320,6 +321,8 @@ class _Static:
 
     def check_always(self, e: ast.Expr) -> None:
         """Raise if ``e``, evaluated at every tick for every point, ever reads a bad index."""
+        if not _reads_list(self.program, e):
+            return  # nothing to check, and evaluating it whole could be large
         self.eval(e)
         bad = self.poison(e)
         if bad is not None and bad.any():
@@ -357,6 +360,15 @@ def _union(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
     if b is None:
         return a
     return a | b
+
+
+def _reads_list(program: Program, e: ast.Expr, seen: frozenset[str] = frozenset()) -> bool:
+    """Whether ``e`` (through its lets) indexes a list anywhere."""
+    if isinstance(e, ast.Index):
+        return True
+    if isinstance(e, ast.Name) and e.id in program.lets and e.id not in seen:
+        return _reads_list(program, program.lets[e.id].expr, seen | {e.id})
+    return any(_reads_list(program, c, seen) for c in _children(e))
 
 
 def _valid_index(idx: np.ndarray, n: int) -> np.ndarray:
@@ -622,8 +634,10 @@ def encode_states(program: Program, states: Sequence[str]) -> np.ndarray:
 class VectorizedEngine:
     """Runs one program over a hole grid, many input traces.
 
-    Construction analyses the program (no I/O); :meth:`run` evaluates one
-    input trace over the whole grid.
+    Construction analyses the program (no I/O) and rewrites it into an
+    equivalent one that is cheaper over a grid
+    (:func:`~sortsketch.engine.rewrite.with_window_bounds`); :meth:`run`
+    evaluates one input trace over the whole grid.
     """
 
     def __init__(
@@ -632,13 +646,14 @@ class VectorizedEngine:
         grid: HoleGrid | None = None,
         fsm: Literal["auto", "numpy", "numba"] = "auto",
     ):
-        self.program = program
+        self.source_program = program
+        self.program = with_window_bounds(program)
         self.fsm = fsm
         self.grid = grid or HoleGrid.of(program)
         if len(self.program.states) >= np.iinfo(np.int16).max:
             raise UsageError("too many states for the vectorized engine")
-        self.codes = _Codes(program, self.grid)
-        self.analysis = _Analysis(program, self.grid)
+        self.codes = _Codes(self.program, self.grid)
+        self.analysis = _Analysis(self.program, self.grid)
         self._guards = self._find_guards()
 
     def _find_guards(self) -> list[ast.Expr]:
@@ -657,7 +672,11 @@ class VectorizedEngine:
             if not self.analysis.dynamic(e) and not _is_list(self.program, e):
                 combos = math.prod(shape[axis[h]] for h in self.analysis.holes(e))
                 temporal = isinstance(e, ast.Call) and e.func in ("average", "delay", "debounce")
-                if combos * 1024 <= GUARD_ELEMENTS or temporal or not _children(e):
+                atom = not _children(e) and not (
+                    isinstance(e, ast.Name) and e.id in self.program.lets
+                )
+                itemsize = 1 if _is_bool(self.program, e) else 8
+                if combos * 1024 * itemsize <= GUARD_BYTES or temporal or atom:
                     guards[ast.node_key(e)] = e
                     return
             if isinstance(e, ast.Name) and e.id in self.program.lets:
@@ -764,9 +783,21 @@ class VectorizedEngine:
             # the interpreter raises its own error for the point that fails first
             bad = np.flatnonzero(err)
             u = int(bad[np.argmin(err[bad])])
-            run_trace(self.program, inputs, n_ticks, self.grid.point(int(first[u])))
+            run_trace(self.source_program, inputs, n_ticks, self.grid.point(int(first[u])))
             raise AssertionError("the kernel saw a bad list index the interpreter did not")
         return states
+
+
+def _is_bool(program: Program, e: ast.Expr) -> bool:
+    """Whether ``e`` is bool-valued (rewritten nodes carry no type: judged by their form)."""
+    key = ast.node_key(e)
+    if key in program.types:
+        return program.types[key] == "bool"
+    if isinstance(e, ast.Unary):
+        return e.op == "!"
+    return isinstance(e, ast.Bool) or (
+        isinstance(e, ast.Binary) and e.op not in ("+", "-", "*", "/", "%")
+    )
 
 
 def _is_list(program: Program, e: ast.Expr) -> bool:
