@@ -189,3 +189,15 @@ def test_cli_session_duration_caps_a_virtual_time_interaction(
                  "--record", str(tmp_path)]) == 0
     rows = capsys.readouterr().out.splitlines()
     assert rows[1].split()[:3] == ["1", "0", "21"]  # ceil(2.05 s / 100 ms) ticks
+
+
+def test_run_fast_stops_at_its_duration(tmp_path):
+    from sortsketch.cli import main
+
+    assert main(["run", "neck", "--fast", "--duration", "3", "--record", str(tmp_path)]) == 0
+    (recording,) = tmp_path.glob("*.jsonl")
+    from sortsketch.language import load
+    from sortsketch.traces import load_trace
+
+    program = load("neck")
+    assert load_trace(recording, program.inputs, program.tick_ms).n_ticks == 30

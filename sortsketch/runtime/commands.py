@@ -85,7 +85,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         from sortsketch.runtime.session import interact
 
         del drivers["user"]
-        result = interact(program, holes, args.seed, None, extra_drivers=drivers)
+        max_ms = None if args.duration is None else args.duration * 1000
+        result = interact(program, holes, args.seed, None, extra_drivers=drivers, max_ms=max_ms)
         print(f"{result.n_ticks} ticks, {result.taps} taps" + (f"; recorded {path}" if path else ""))
         return 0
     host, port = _screen(args.screen)
