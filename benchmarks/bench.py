@@ -112,6 +112,7 @@ def measure(sketch: str, size: int, kind: str, n_traces: int) -> dict[str, Any]:
         post = bayes_update(prior, run.overlap(exs[0].target))
         distinct = run.n_distinct
         best = int(np.argmax(post))
+        seconds = time.perf_counter() - started
         # later iterations of the filter, in the same process (as a session runs them)
         for ex in exs[1:]:
             t0 = time.perf_counter()
@@ -121,7 +122,7 @@ def measure(sketch: str, size: int, kind: str, n_traces: int) -> dict[str, Any]:
         repaired = search(engine, exs)
         distinct = -1
         best = repaired.index
-    seconds = time.perf_counter() - started
+        seconds = time.perf_counter() - started
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     result: dict[str, Any] = {
         "sketch": sketch, "kind": kind, "traces": n_traces, "grid_points": grid.size,

@@ -485,7 +485,7 @@ class _Fsm:
         self.t = 0
         self.vars: dict[str, np.ndarray] = {}
         self.lets: dict[str, np.ndarray] = {}
-        self.state = np.zeros(n, dtype=np.int16)
+        self.state = np.zeros(n, dtype=state_dtype(program))
 
     def run(self, n_ticks: int) -> np.ndarray:
         """State codes per point and tick, shape ``(n, T)``."""
@@ -494,7 +494,7 @@ class _Fsm:
         for name, (_, v) in self.p.vars.items():
             self.vars[name] = np.broadcast_to(self.codes.array(v), (n,)).copy()
         self.block(self.p.init, everyone)
-        out = np.empty((n, n_ticks), dtype=np.int16)
+        out = np.empty((n, n_ticks), dtype=state_dtype(self.p))
         dynamic_lets = [name for name in self.p.let_order if self.p.lets[name].dynamic]
         for t in range(n_ticks):
             self.t = t
@@ -599,7 +599,7 @@ class GridRun:
     program: Program
     grid: HoleGrid
     inverse: np.ndarray  # (N,)
-    states: np.ndarray  # (U, T) int16
+    states: np.ndarray  # (U, T) state codes (see state_dtype)
 
     @property
     def n_distinct(self) -> int:
@@ -619,14 +619,24 @@ class GridRun:
             raise UsageError(
                 f"the target has {codes.shape[0]} ticks but the input has {self.states.shape[1]}"
             )
-        per_key = (self.states == codes).mean(axis=1) if codes.size else np.ones(len(self.states))
+        if not codes.size:
+            return np.ones(len(self.inverse))
+        per_key = np.empty(len(self.states))
+        for lo in range(0, len(self.states), CHUNK_POINTS):  # bounded temporaries
+            hits = np.count_nonzero(self.states[lo : lo + CHUNK_POINTS] == codes, axis=1)
+            per_key[lo : lo + CHUNK_POINTS] = hits / codes.shape[0]
         return per_key[self.inverse]
+
+
+def state_dtype(program: Program) -> type[np.signedinteger]:
+    """The smallest integer type that holds the program's state codes (memory: (U, T))."""
+    return np.int8 if len(program.states) <= np.iinfo(np.int8).max else np.int16
 
 
 def encode_states(program: Program, states: Sequence[str]) -> np.ndarray:
     index = {s: i for i, s in enumerate(program.states)}
     try:
-        return np.array([index[s] for s in states], dtype=np.int16)
+        return np.array([index[s] for s in states], dtype=state_dtype(program))
     except KeyError as e:
         raise UsageError(f"state \"{e.args[0]}\" is not a state of {program.name}") from None
 
@@ -743,7 +753,7 @@ class VectorizedEngine:
         if self._use_kernel(guards, len(first) * n_ticks):
             states = self._run_kernel(guards, first, inputs, n_ticks)
             return GridRun(self.program, self.grid, inverse.reshape(-1), states)
-        states = np.empty((len(first), n_ticks), dtype=np.int16)
+        states = np.empty((len(first), n_ticks), dtype=state_dtype(self.program))
         for lo in range(0, len(first), CHUNK_POINTS):
             reps = first[lo : lo + CHUNK_POINTS]
             leaves = {ast.node_key(g.expr): g.table[g.ids[reps]] for g in guards}
@@ -776,7 +786,7 @@ class VectorizedEngine:
             args += [np.ascontiguousarray(g.table), np.ascontiguousarray(g.ids[first])]
         for name in lists:
             args.append(np.ascontiguousarray(self.codes.array(self.program.consts[name])))
-        states = np.zeros((len(first), n_ticks), dtype=np.int16)
+        states = np.zeros((len(first), n_ticks), dtype=state_dtype(self.program))
         err = np.zeros(len(first), dtype=np.int64)
         run(*args, states, err)
         if err.any():
