@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sim_holes import GOOD_HOLES
 
 from sortsketch.corrections import overlap
 from sortsketch.engine.interpreter import run_trace
@@ -24,27 +25,6 @@ from sortsketch.traces.sampling import sample_states
 TASKS = ("storytelling", "neck", "qa")
 SEEDS = range(50)
 
-# Hand-picked holes inside each sketch's best region (see the humans module
-# docstring); the initial holes sit outside it.
-GOOD_HOLES: dict[str, dict[str, float | bool]] = {
-    "storytelling": {
-        "maxEngagedAngle": 20,
-        "engagedWindow": 0,
-        "minSpeakingLevel": -70,
-        "speakingWindow": 200,
-        "useAvgOp": False,
-    },
-    "neck": {"minTiltAngle": 10, "tiltWindow": 1000, "useAvgOp": False},
-    "qa": {
-        "minVoiceLevel": -70,
-        "voiceWindow": 200,
-        "silenceTimeout": 500,
-        "maxEngagedAngle": 15,
-        "engagedWindow": 500,
-        "minDisengagedAngle": 20,
-        "disengagedTimeout": 0,
-    },
-}
 
 # task: (truth changes per run, the paper's typical duration in s)
 EXPECTED = {"storytelling": (5, 27.0), "neck": (6, 53.0), "qa": (6, 62.0)}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sim_holes import GOOD_HOLES
 
 from sortsketch.corrections import implicit_correction, overlap, window_ticks
 from sortsketch.errors import UsageError
@@ -14,25 +15,6 @@ from sortsketch.simulation.humans import sketch_for
 TASKS = ("storytelling", "neck", "qa")
 SEEDS = range(12)
 
-GOOD_HOLES: dict[str, dict[str, float | bool]] = {
-    "storytelling": {
-        "maxEngagedAngle": 20,
-        "engagedWindow": 0,
-        "minSpeakingLevel": -70,
-        "speakingWindow": 200,
-        "useAvgOp": False,
-    },
-    "neck": {"minTiltAngle": 10, "tiltWindow": 1000, "useAvgOp": False},
-    "qa": {
-        "minVoiceLevel": -70,
-        "voiceWindow": 200,
-        "silenceTimeout": 500,
-        "maxEngagedAngle": 15,
-        "engagedWindow": 500,
-        "minDisengagedAngle": 20,
-        "disengagedTimeout": 0,
-    },
-}
 
 # The correction window matching how long the user waits before tapping Next:
 # the reaction delay (0.7-1.5 s) in storytelling, the patience (1.5-3 s) else.
