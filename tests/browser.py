@@ -1,10 +1,9 @@
 """Shared Playwright helpers for page tests: Debian's chromium and an aiohttp app on a thread.
 
+The fixtures are registered for every test module by ``tests/conftest.py``.
 Usage in a test module::
 
     from browser import serve_in_thread
-
-    pytest_plugins = ["browser"]  # the chromium and browser_page fixtures
 
     def test_x(browser_page):
         with serve_in_thread(make_app(...)) as url:
