@@ -39,7 +39,6 @@ from sortsketch.language import load
 from sortsketch.runtime import make_main, make_time_driver, run
 from sortsketch.runtime.run import Running
 
-
 DOCS_SCREENSHOT = Path(__file__).resolve().parent.parent / "docs" / "screenshots" / "face.png"
 WAIT_MS = 10_000
 

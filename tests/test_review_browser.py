@@ -16,7 +16,6 @@ from sortsketch.corrections import load_corrections
 from sortsketch.review.api import ReviewSession
 from sortsketch.review.server import make_app
 
-
 DOCS_SCREENSHOT = Path(__file__).resolve().parent.parent / "docs" / "screenshots" / "review.png"
 
 
