@@ -57,3 +57,24 @@ def test_record_sink_stamps_a_tick_state_just_before_the_tick_end() -> None:
 def test_buttons_text_splits_on_commas() -> None:
     assert buttons_of("Go back,Next") == ["Go back", "Next"]
     assert buttons_of("") == []
+
+
+def test_source_streams_that_feed_no_input_are_recorded_but_not_sampled() -> None:
+    s = TestScheduler()
+    yaw = s.create_hot_observable(on_next(200.05, 0.0))
+    present = s.create_hot_observable(on_next(200.05, True), on_next(200.25, False))
+    main = make_main(load("storytelling"), HOLES)
+    sources = {"time": TimeSourceImpl(s, s.to_datetime(200.0)),
+               "camera": Scripted({"faceYawAngle": yaw, "facePresent": present})}
+    res = s.start(lambda: main(sources)["record"], disposed=201)
+    raw = [(m.value.value.t, m.value.value.value) for m in res.messages
+           if m.value.value.stream == "facePresent"]
+    assert raw == [(50.0, True), (250.0, False)]
+    s = TestScheduler()
+    present = s.create_hot_observable(on_next(200.05, True))
+    sources = {"time": TimeSourceImpl(s, s.to_datetime(200.0)),
+               "camera": Scripted({"facePresent": present})}
+    ticks = s.start(lambda: main(sources)["ticks"], disposed=200.55)
+    inputs = [m.value.value.inputs for m in ticks.messages]
+    assert len(inputs) == 5
+    assert all(set(i) == set(load("storytelling").inputs) for i in inputs)

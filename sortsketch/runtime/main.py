@@ -6,7 +6,8 @@
   inputs feed that input (streams of the same name merge: taps from the page
   and from the simulated user both reach ``nextTapped``); they are sampled per
   tick by :func:`~sortsketch.runtime.ticks.sample_ticks` on the scheduler of
-  ``sources["time"]``;
+  ``sources["time"]``; the other streams (``facePresent``, say) feed nothing
+  but are recorded;
 - **model**: the streaming :class:`~sortsketch.engine.interpreter.Interpreter`
   steps once per tick;
 - **view**: the tick results become one sink per driver.
@@ -20,7 +21,7 @@ Sinks (keys match the driver names :func:`~sortsketch.runtime.run.run` is given)
 ``arm``     the names of ``gesture``
 ``screen``  ``{"show", "buttons", "state"}`` snapshots, at start and on change
 ``user``    the :class:`TickOutput` stream again, for the simulated user
-``record``  :class:`~sortsketch.traces.recording.Record` of every input value
+``record``  :class:`~sortsketch.traces.recording.Record` of every source value
             received and every output and state change, with its tick time
 =========== ================================================================
 
@@ -76,16 +77,15 @@ class TickOutput:
     received: tuple[Record, ...] = ()
 
 
-def input_streams(program: Program, sources: Sources) -> dict[str, list[Observable[Any]]]:
-    """Input name -> every source stream of that name (in source order)."""
+def source_streams(sources: Sources) -> dict[str, list[Observable[Any]]]:
+    """Stream name -> every source stream of that name (in source order)."""
     found: dict[str, list[Observable[Any]]] = {}
     for source in sources.values():
         streams = getattr(source, "streams", None)
         if streams is None:
             continue
         for name, observable in streams().items():
-            if name in program.inputs:
-                found.setdefault(name, []).append(observable)
+            found.setdefault(name, []).append(observable)
     return found
 
 
@@ -101,13 +101,11 @@ def make_main(program: Program, holes: Mapping[str, Value] | None = None) -> Mai
 
     def main(sources: Sources) -> Sinks:
         time: TimeSource = sources["time"]
-        ticks = sample_ticks(
-            input_streams(program, sources),
-            dict(program.inputs),
-            program.tick_ms,
-            time.scheduler,
-            time.origin,
-        )
+        streams = source_streams(sources)
+        # streams that feed no input (e.g. facePresent) are still recorded
+        kinds: dict[str, str] = {name: "raw" for name in streams}
+        kinds.update(program.inputs)
+        ticks = sample_ticks(streams, kinds, program.tick_ms, time.scheduler, time.origin)
         model = _model(program, bound, ticks, time).pipe(ops.share())
         return _view(model)
 

@@ -79,7 +79,9 @@ def sample_ticks(
     Args:
         streams: input name -> the observables feeding it.
         kinds: input name -> ``"number"``, ``"bool"`` or ``"event"``; every
-            input gets a value each tick, streams or not.
+            input gets a value each tick, streams or not. A stream of kind
+            ``"raw"`` is not an input: its values are only passed on in
+            ``received`` (so the record driver keeps them).
         tick_ms: tick length in ms.
         scheduler: the clock (virtual in tests and replay).
         origin: the time of tick 0's start.
@@ -97,7 +99,8 @@ def sample_ticks(
         observer: ObserverBase[Tick], _: SchedulerBase | None = None
     ) -> DisposableBase:
         pending: list[Record] = []
-        current = {name: _blank(kind) for name, kind in kinds.items()}
+        inputs_kinds = {name: kind for name, kind in kinds.items() if kind != "raw"}
+        current = {name: _blank(kind) for name, kind in inputs_kinds.items()}
         timer = SerialDisposable()
         disposables = CompositeDisposable(timer)
 
@@ -113,11 +116,11 @@ def sample_ticks(
             del pending[: len(inside)]
             fired = {r.stream for r in inside}
             for record in inside:
-                if kinds[record.stream] != "event":
+                if kinds[record.stream] not in ("event", "raw"):
                     current[record.stream] = _value(kinds[record.stream], record.value)
             inputs = {
                 name: (name in fired) if kind == "event" else current[name]
-                for name, kind in kinds.items()
+                for name, kind in inputs_kinds.items()
             }
             schedule(t + 1)
             observer.on_next(Tick(t, end, inputs, tuple(inside)))
