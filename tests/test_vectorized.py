@@ -352,9 +352,8 @@ def assert_exact(
     return run
 
 
-@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(data=st.data())
-def test_vectorized_equals_interpreter_on_generated_sketches(data: st.DataObject) -> None:
+def check_generated(data: st.DataObject, fsm: Literal["auto", "numpy", "numba"]) -> None:
+    """A generated sketch on generated inputs: every grid point, or a sample of 64."""
     source = data.draw(sketches(), label="source")
     program = compile_source(source, "gen.sks")
     inputs, n_ticks = data.draw(input_traces(program), label="inputs")
@@ -363,7 +362,13 @@ def test_vectorized_equals_interpreter_on_generated_sketches(data: st.DataObject
     if grid.size > 64:
         seed = data.draw(st.integers(0, 2**32 - 1), label="sample seed")
         points = np.sort(np.random.default_rng(seed).choice(grid.size, 64, replace=False))
-    assert_exact(program, grid, inputs, n_ticks, points)
+    assert_exact(program, grid, inputs, n_ticks, points, fsm)
+
+
+@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_vectorized_equals_interpreter_on_generated_sketches(data: st.DataObject) -> None:
+    check_generated(data, "auto")
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -371,15 +376,7 @@ def test_vectorized_equals_interpreter_on_generated_sketches(data: st.DataObject
 def test_the_compiled_kernel_equals_interpreter_on_generated_sketches(
     data: st.DataObject,
 ) -> None:
-    source = data.draw(sketches(), label="source")
-    program = compile_source(source, "gen.sks")
-    inputs, n_ticks = data.draw(input_traces(program), label="inputs")
-    grid = HoleGrid.of(program)
-    points = np.arange(grid.size)
-    if grid.size > 64:
-        seed = data.draw(st.integers(0, 2**32 - 1), label="sample seed")
-        points = np.sort(np.random.default_rng(seed).choice(grid.size, 64, replace=False))
-    assert_exact(program, grid, inputs, n_ticks, points, fsm="numba")
+    check_generated(data, "numba")
 
 
 @st.composite
