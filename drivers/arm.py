@@ -397,6 +397,9 @@ class ArmSource(Protocol):
     def status(self) -> dict[str, Any]:
         """A snapshot: connection state, per-servo health, commanded and present poses."""
 
+    def streams(self) -> dict[str, Observable[Any]]:
+        """``arm.positions`` and ``arm.errors``, for the record driver (no sketch input)."""
+
     def dispose(self) -> None:
         """Torque off, close the port, stop; idempotent."""
 
@@ -444,6 +447,10 @@ class ArmDriver:
     def errors(self) -> Observable[str]:
         """Fault messages, on the scheduler's thread."""
         return self._errors
+
+    def streams(self) -> dict[str, Observable[Any]]:
+        """``arm.positions`` and ``arm.errors``: recorded by the runtime, read by no sketch."""
+        return {"arm.positions": self._positions, "arm.errors": self._errors}
 
     def setup(self) -> None:
         """Open the port, set up the servos, start the control tick.

@@ -299,3 +299,16 @@ def test_ctrl_c_in_an_app_that_never_disposes_still_turns_torque_off(
         app.kill()
     assert "KeyboardInterrupt" in stderr
     assert [emulator.servo(i).get("torque_enable") for i in IDS] == [0] * 5
+
+
+def test_the_source_offers_positions_and_errors_as_streams_for_the_recording(
+    emulator: DynamixelEmulator,
+) -> None:
+    rig = Rig(emulator)
+    streams = rig.source.streams()
+    assert set(streams) == {"arm.positions", "arm.errors"}
+    seen: list[dict[int, float]] = []
+    streams["arm.positions"].subscribe(seen.append)
+    rig.step(0.2)
+    assert seen and seen[-1] == {i: 0.0 for i in IDS}
+    rig.source.dispose()
