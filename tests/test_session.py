@@ -201,3 +201,14 @@ def test_run_fast_stops_at_its_duration(tmp_path):
 
     program = load("neck")
     assert load_trace(recording, program.inputs, program.tick_ms).n_ticks == 30
+
+
+def test_run_in_real_time_stops_at_its_duration_and_replays(tmp_path, capsys):
+    from sortsketch.cli import main
+
+    argv = ["run", "neck", "--duration", "1", "--record", str(tmp_path), "--screen", "127.0.0.1:0"]
+    assert main(argv) == 0
+    assert "face page: http://127.0.0.1:" in capsys.readouterr().out
+    (recording,) = tmp_path.glob("*.jsonl")
+    assert main(["replay", str(recording)]) == 0
+    assert "reproduces the recording exactly" in capsys.readouterr().out

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import math
 import sys
 from datetime import datetime
 from pathlib import Path
@@ -119,13 +120,22 @@ async def _run_live(
     try:
         await screen.start()
         print(f"face page: {screen.url}", flush=True)
-        elapsed = 0.0
         user = running.sources.get("user")
-        while args.duration is None or elapsed < args.duration:
-            await asyncio.sleep(0.1)
-            elapsed += 0.1
-            if user is not None and user.done:
-                break
+        allowed = math.inf if args.duration is None else args.duration * 1000 / program.tick_ms
+        finished = asyncio.Event()
+
+        def check(ticks: int | None) -> int:
+            """Once per tick, on the run's scheduler: stop at the duration or when the user is."""
+            ticks = (ticks or 0) + 1
+            if ticks >= allowed or (user is not None and user.done):
+                finished.set()
+            return ticks
+
+        periodic = scheduler.schedule_periodic(program.tick_ms / 1000, check, 0)
+        try:
+            await finished.wait()
+        finally:
+            periodic.dispose()
     finally:
         running.dispose()
         with contextlib.suppress(Exception):
