@@ -27,6 +27,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from types import ModuleType
 
+from sortsketch.engine.signals import children
 from sortsketch.language import ast
 from sortsketch.language.program import Program
 
@@ -221,9 +222,7 @@ class _Writer:
 
 
 def _has_index(e: ast.Expr) -> bool:
-    from sortsketch.engine.vectorized import _children  # the engine imports this module
-
-    return isinstance(e, ast.Index) or any(_has_index(c) for c in _children(e))
+    return isinstance(e, ast.Index) or any(_has_index(c) for c in children(e))
 
 
 def cache_dir() -> Path:

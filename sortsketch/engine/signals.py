@@ -1,0 +1,349 @@
+"""State-independent signals over all ticks, in the broadcast layout.
+
+A signal is an array of shape ``(s_1, ..., s_H, T)`` (``T`` may be 1 for a
+value constant in time), where ``s_h`` is hole h's grid size if the signal
+depends on hole h and 1 otherwise; numpy broadcasting then combines signals of
+different holes. The operators here have the scalar interpreter's semantics
+exactly (``&&``/``||`` on whole arrays are safe: evaluating both sides has no
+effect, and bad list indices are tracked as *poison* masks so that errors are
+raised only where the interpreter would evaluate them).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from sortsketch.engine.grid import HoleGrid
+from sortsketch.engine.interpreter import window_ticks
+from sortsketch.errors import SketchRuntimeError, UsageError
+from sortsketch.language import ast
+from sortsketch.language.program import Program
+
+
+class Codes:
+    """Interning of every string a program can produce, as small ints.
+
+    States come first, so a state's code is its index in ``program.states``.
+    """
+
+    def __init__(self, program: Program, grid: HoleGrid):
+        self.codes: dict[str, int] = {}
+        for s in program.states:
+            self.add(s)
+        for v in program.consts.values():
+            self._walk(v)
+        for vals in grid.values:
+            for v in vals:
+                self._walk(v)
+        for _, v in program.vars.values():
+            self._walk(v)
+        for node in all_exprs(program):
+            if isinstance(node, ast.String):
+                self.add(node.value)
+
+    def _walk(self, v: ast.LiteralValue) -> None:
+        if isinstance(v, str):
+            self.add(v)
+        elif isinstance(v, tuple):
+            for x in v:
+                self._walk(x)
+
+    def add(self, s: str) -> int:
+        return self.codes.setdefault(s, len(self.codes))
+
+    def array(self, v: ast.LiteralValue) -> np.ndarray:
+        """A literal (or constant list) as a numpy array of its runtime representation."""
+        if isinstance(v, tuple):
+            return np.array([self.array(x) for x in v])
+        if isinstance(v, str):
+            return np.array(self.codes[v], dtype=np.int32)
+        if isinstance(v, bool):
+            return np.array(v)
+        return np.array(v, dtype=np.float64)
+
+
+def children(e: ast.Expr) -> tuple[ast.Expr, ...]:
+    if isinstance(e, ast.Unary):
+        return (e.operand,)
+    if isinstance(e, ast.Binary):
+        return (e.left, e.right)
+    if isinstance(e, ast.Ternary):
+        return (e.cond, e.then, e.orelse)
+    if isinstance(e, ast.Index):
+        return (e.target, e.index)
+    if isinstance(e, ast.Call):
+        return e.args
+    return ()
+
+
+def stmt_exprs(stmts: Sequence[ast.Stmt]) -> list[ast.Expr]:
+    out: list[ast.Expr] = []
+    for s in stmts:
+        if isinstance(s, ast.Assign | ast.Emit):
+            out.append(s.expr)
+        elif isinstance(s, ast.If):
+            out.append(s.cond)
+            out.extend(stmt_exprs(s.then))
+            out.extend(stmt_exprs(s.orelse))
+    return out
+
+
+def all_exprs(program: Program) -> list[ast.Expr]:
+    roots = [info.expr for info in program.lets.values()]
+    roots += stmt_exprs(program.init) + stmt_exprs(program.transition)
+    out: list[ast.Expr] = []
+    stack = list(roots)
+    while stack:
+        e = stack.pop()
+        out.append(e)
+        stack.extend(children(e))
+    return out
+
+
+class StaticSignals:
+    """Evaluates state-independent expressions over all ticks in the broadcast layout."""
+
+    def __init__(
+        self,
+        program: Program,
+        grid: HoleGrid,
+        codes: Codes,
+        inputs: Mapping[str, np.ndarray],
+        n_ticks: int,
+    ):
+        self.program = program
+        self.grid = grid
+        self.codes = codes
+        self.n_ticks = n_ticks
+        self.rank = len(grid.names) + 1
+        self.cache: dict[ast.NodeKey, np.ndarray] = {}
+        self.poisons: dict[ast.NodeKey, np.ndarray | None] = {}
+        self.inputs = {}
+        for name, kind in program.inputs.items():
+            arr = np.asarray(inputs[name], dtype=np.float64 if kind == "number" else bool)
+            if arr.shape != (n_ticks,):
+                raise UsageError(f"input '{name}' has shape {arr.shape}, expected ({n_ticks},)")
+            self.inputs[name] = arr.reshape((1,) * (self.rank - 1) + (n_ticks,))
+        self.holes = {}
+        for axis, (name, vals) in enumerate(zip(grid.names, grid.values, strict=True)):
+            shape = [1] * self.rank
+            shape[axis] = len(vals)
+            self.holes[name] = np.stack([codes.array(v) for v in vals]).reshape(shape)
+
+    def scalar(self, v: ast.LiteralValue) -> np.ndarray:
+        return self.codes.array(v).reshape((1,) * self.rank)
+
+    def eval(self, e: ast.Expr) -> np.ndarray:
+        key = ast.node_key(e)
+        if key not in self.cache:
+            self.cache[key] = self._eval(e)
+        return self.cache[key]
+
+    def _eval(self, e: ast.Expr) -> np.ndarray:
+        if isinstance(e, ast.Number | ast.Bool | ast.String):
+            return self.scalar(e.value)
+        if isinstance(e, ast.Name):
+            p = self.program
+            if e.id in self.holes:
+                return self.holes[e.id]
+            if e.id in self.inputs:
+                return self.inputs[e.id]
+            if e.id in p.consts:
+                return self.scalar(p.consts[e.id])
+            if e.id in p.lets:
+                return self.eval(p.lets[e.id].expr)
+            raise AssertionError(f"{e.id} is not static")
+        if isinstance(e, ast.Unary):
+            x = self.eval(e.operand)
+            return ~x if e.op == "!" else -x
+        if isinstance(e, ast.Binary):
+            return binary(e.op, self.eval(e.left), self.eval(e.right))
+        if isinstance(e, ast.Ternary):
+            return np.where(self.eval(e.cond), self.eval(e.then), self.eval(e.orelse))
+        if isinstance(e, ast.Index):
+            seq = self.list_array(e.target)
+            idx = self.eval(e.index)
+            # invalid indices read element 0 here; poison() marks them, and the
+            # error is raised only where the interpreter would evaluate them
+            ok = valid_index(idx, len(seq))
+            return seq[np.where(ok, idx, 0).astype(np.int64)]
+        if isinstance(e, ast.Call):
+            if e.func == "abs":
+                return np.abs(self.eval(e.args[0]))
+            if e.func in ("min", "max"):
+                return minmax(e.func, self.eval(e.args[0]), self.eval(e.args[1]))
+            return self.temporal(e)
+        raise AssertionError(f"unknown expression {e!r}")
+
+    def poison(self, e: ast.Expr) -> np.ndarray | None:
+        """Where evaluating ``e`` (lazily, as the interpreter does) reads a bad list index.
+
+        Broadcast layout like :meth:`eval`, or None when it never does. The
+        arguments of temporal operators are excluded: they are evaluated every
+        tick whatever the control flow, and :meth:`check_always` covers them.
+        """
+        key = ast.node_key(e)
+        if key in self.poisons:
+            return self.poisons[key]
+        r: np.ndarray | None
+        if isinstance(e, ast.Name):
+            p = self.program
+            r = self.poison(p.lets[e.id].expr) if e.id in p.lets else None
+        elif isinstance(e, ast.Index):
+            seq = self.list_array(e.target)
+            bad = ~valid_index(self.eval(e.index), len(seq))
+            r = union_mask(self.poison(e.index), bad if bad.any() else None)
+        elif isinstance(e, ast.Ternary):
+            c = self.eval(e.cond)
+            pt, pe = self.poison(e.then), self.poison(e.orelse)
+            branch = None if pt is None and pe is None else np.where(
+                c, False if pt is None else pt, False if pe is None else pe
+            )
+            r = union_mask(self.poison(e.cond), branch)
+        elif isinstance(e, ast.Binary) and e.op in ("&&", "||"):
+            left = self.eval(e.left)
+            pr = self.poison(e.right)
+            reached = None if pr is None else (left if e.op == "&&" else ~left) & pr
+            r = union_mask(self.poison(e.left), reached)
+        elif isinstance(e, ast.Call) and e.func in ("average", "delay", "debounce"):
+            r = None
+        else:
+            r = None
+            for child in children(e):
+                r = union_mask(r, self.poison(child))
+        self.poisons[key] = r
+        return r
+
+    def check_always(self, e: ast.Expr) -> None:
+        """Raise if ``e``, evaluated at every tick for every point, ever reads a bad index."""
+        if not reads_list(self.program, e):
+            return  # nothing to check, and evaluating it whole could be large
+        self.eval(e)
+        bad = self.poison(e)
+        if bad is not None and bad.any():
+            tick = int(np.argwhere(bad)[0][-1]) if bad.shape[-1] > 1 else 0
+            raise SketchRuntimeError(
+                f"{self.program.filename}:{e.span.line}:{e.span.column}: error: at tick "
+                f"{tick}: a list index is not a whole number in range"
+            )
+
+    def list_array(self, target: ast.Expr) -> np.ndarray:
+        assert isinstance(target, ast.Name) and target.id in self.program.consts
+        return self.codes.array(self.program.consts[target.id])
+
+    def temporal(self, e: ast.Call) -> np.ndarray:
+        x = self.eval(e.args[0])
+        # a constant argument still has a history: give it the time axis
+        x = np.broadcast_to(x, x.shape[:-1] + (self.n_ticks,))
+        duration = self.eval(e.args[1])
+        tick = self.program.tick_ms
+        ks = np.vectorize(lambda d: window_ticks(float(d), tick), otypes=[np.int64])(duration)
+        windows = np.unique(ks)
+        # one result per distinct window, then each element picks its own window's
+        stack = np.stack([temporal_op(e.func, x, int(k)) for k in windows])
+        pick = np.asarray(np.searchsorted(windows, ks))[np.newaxis]
+        ndim = max(stack.ndim, pick.ndim)
+        stack = stack.reshape((stack.shape[0],) + (1,) * (ndim - stack.ndim) + stack.shape[1:])
+        pick = pick.reshape((1,) * (ndim - pick.ndim) + pick.shape)
+        return np.take_along_axis(stack, pick, axis=0)[0]
+
+
+def union_mask(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
+    """``a | b`` where None means nowhere."""
+    if a is None:
+        return b
+    if b is None:
+        return a
+    return a | b
+
+
+def reads_list(program: Program, e: ast.Expr, seen: frozenset[str] = frozenset()) -> bool:
+    """Whether ``e`` (through its lets) indexes a list anywhere."""
+    if isinstance(e, ast.Index):
+        return True
+    if isinstance(e, ast.Name) and e.id in program.lets and e.id not in seen:
+        return reads_list(program, program.lets[e.id].expr, seen | {e.id})
+    return any(reads_list(program, c, seen) for c in children(e))
+
+
+def valid_index(idx: np.ndarray, n: int) -> np.ndarray:
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(idx) & (np.floor(idx) == idx) & (idx >= 0) & (idx < n)
+
+
+def binary(op: str, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """A binary operator on broadcastable arrays, with the interpreter's semantics."""
+    with np.errstate(all="ignore"):
+        if op == "&&":
+            return a & b
+        if op == "||":
+            return a | b
+        if op == "+":
+            return a + b
+        if op == "-":
+            return a - b
+        if op == "*":
+            return a * b
+        if op == "/":
+            return np.divide(a, b)
+        if op == "%":
+            return np.fmod(a, b)
+        if op == "<":
+            return a < b
+        if op == "<=":
+            return a <= b
+        if op == ">":
+            return a > b
+        if op == ">=":
+            return a >= b
+        if op == "==":
+            return a == b
+        if op == "!=":
+            return a != b
+    raise AssertionError(op)
+
+
+def minmax(func: str, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``min``/``max`` propagating NaN, the first argument on ties (as the interpreter)."""
+    with np.errstate(invalid="ignore"):
+        pick_b = (b < a) if func == "min" else (b > a)
+        r = np.where(pick_b, b, a)
+        return np.where(np.isnan(a) | np.isnan(b), np.nan, r)
+
+
+def temporal_op(op: str, x: np.ndarray, k: int) -> np.ndarray:
+    """``average``/``delay``/``debounce`` over the last axis (time), window k ticks.
+
+    ``x`` has shape ``(..., T)`` (T may be 1 for a constant); the result has
+    shape ``(..., T)`` with the same T.
+    """
+    n = x.shape[-1]
+    t = np.arange(n)
+    if op == "delay":
+        return x[..., np.where(t >= k, t - k, 0)]
+    if op == "average":
+        # summed oldest first from -0.0, as the interpreter does, so results agree to
+        # the bit; ticks before 0 add -0.0, which leaves any sum unchanged
+        total = np.full(x.shape, -0.0)
+        with np.errstate(all="ignore"):
+            for j in range(min(k, n - 1), -1, -1):
+                shifted = np.full(x.shape, -0.0)
+                shifted[..., j:] = x[..., : n - j]
+                total += shifted
+            return total / (np.minimum(t, k) + 1)
+    # debounce
+    if x.dtype == bool:
+        # run length of trues ending at t
+        last_false = np.maximum.accumulate(np.where(x, -1, t), axis=-1)
+        return (t >= k) & (t - last_false >= k + 1)
+    low = np.array(x, dtype=np.float64, copy=True)
+    for j in range(1, min(k, n - 1) + 1):
+        shifted = np.full(x.shape, np.inf)
+        shifted[..., j:] = x[..., : n - j]
+        with np.errstate(invalid="ignore"):
+            low = np.where(shifted < low, shifted, low)
+        low = np.where(np.isnan(shifted), np.nan, low)
+    low = np.where(np.isnan(x), np.nan, low)
+    return np.where(t >= k, low, np.nan)
