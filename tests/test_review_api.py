@@ -14,7 +14,7 @@ from sortsketch.corrections import load_corrections, overlap
 from sortsketch.engine.interpreter import run_trace
 from sortsketch.language import load
 from sortsketch.repair.posterior import load_posterior
-from sortsketch.review.api import ReviewSession, decimate, segments
+from sortsketch.review.api import ReviewRequestError, ReviewSession, decimate, segments
 from sortsketch.review.server import make_app
 from sortsketch.traces import RecordingWriter, load_trace
 
@@ -306,3 +306,20 @@ async def test_save_before_repair_is_a_400(client: Any) -> None:
     resp = await client.post("/api/repair/save")
     assert resp.status == 400
     assert "run Repair first" in (await resp.json())["error"]
+
+
+def test_a_growing_recording_is_explained_anew_and_an_unchanged_one_from_memory(
+    tmp_path: Path,
+) -> None:
+    path = write_neck_recording(tmp_path / "live.jsonl", n_ticks=40)
+    session = ReviewSession([path])
+    session.setup()
+    first = session.explain_tick("live.jsonl", 39)
+    cached = session._explained["live.jsonl"][1]
+    assert session.explain_tick("live.jsonl", 39) == first
+    assert session._explained["live.jsonl"][1] is cached
+    with pytest.raises(ReviewRequestError, match="outside 0..39"):
+        session.explain_tick("live.jsonl", 45)
+    path.unlink()
+    write_neck_recording(path, n_ticks=60)
+    assert session.explain_tick("live.jsonl", 45)["tick"] == 45

@@ -45,6 +45,18 @@ class NotFoundError(SortsketchError):
     """A request for a recording the session does not know (HTTP 404)."""
 
 
+EXPLAINED_CACHE = 8
+"""Recordings whose explained runs the review server keeps in memory."""
+
+
+@dataclass(frozen=True)
+class _Explained:
+    """A recording run with explanations: per tick (state before, vars before, inputs, result)."""
+
+    holes: dict[str, Any]
+    ticks: list[tuple[str, dict[str, Any], dict[str, Any], Any]]
+
+
 def segments(states: Sequence[str]) -> list[dict[str, Any]]:
     """Run-length encoding of a state trace: ``[{"from", "to", "state"}]`` in ticks, ``to``
     exclusive. A band of an hour at 10 Hz is a few dozen segments, not 36 000 labels."""
@@ -229,6 +241,7 @@ class ReviewSession:
         self.entries: dict[str, _Entry] = {}
         self.last_repair: RepairResult | None = None
         self._programs: dict[str, Program] = {}
+        self._explained: dict[str, tuple[tuple[int, int], _Explained]] = {}
 
     # setup -------------------------------------------------------------------
 
@@ -437,24 +450,13 @@ class ReviewSession:
         reads with its value this tick (input, let, hole, var, const or
         ``curState``), so the programmer can see why a transition fired.
         """
-        from sortsketch.engine.interpreter import Interpreter, tick_inputs
-
         entry = self.entry(name)
         program = self.program_for(entry)
-        trace = self._trace(entry, program)
-        if not 0 <= tick < trace.n_ticks:
-            raise ReviewRequestError(f"tick {tick} is outside 0..{trace.n_ticks - 1}")
-        holes = self._holes(program, trace)
-        interp = Interpreter(program, holes, explain=True)
-        interp.reset()
-        head = {k: v[: tick + 1] for k, v in trace.inputs.items()}
-        rows = tick_inputs(program, head, tick + 1)
-        vars_before: dict[str, Any] = {n: v for n, (_, v) in program.vars.items()}
-        for row in rows[:tick]:
-            vars_before = dict(interp.step(row).vars)
-        before = interp.state
-        result = interp.step(rows[tick])
-        row = rows[tick]
+        run = self._explained_run(entry, program)
+        if not 0 <= tick < len(run.ticks):
+            raise ReviewRequestError(f"tick {tick} is outside 0..{len(run.ticks) - 1}")
+        holes = run.holes
+        before, vars_before, row, result = run.ticks[tick]
 
         def lookup(n: str) -> tuple[str, Any]:
             if n == "curState":
@@ -496,6 +498,37 @@ class ReviewSession:
             "branches": branches,
             "outputs": [{"output": n, "value": _plain(v)} for n, v in result.outputs],
         }
+
+    def _explained_run(self, entry: _Entry, program: Program) -> _Explained:
+        """The recording's run with every tick explained, computed once per file version.
+
+        Hovering asks for one tick after another; re-running from tick 0 for
+        each would cost O(t) per request. The run is redone only when the file
+        changes (a recording still being written grows).
+        """
+        from sortsketch.engine.interpreter import Interpreter, tick_inputs
+
+        stat = entry.path.stat()
+        version = (stat.st_mtime_ns, stat.st_size)
+        cached = self._explained.get(entry.name)
+        if cached is not None and cached[0] == version:
+            return cached[1]
+        trace = self._trace(entry, program)
+        holes = self._holes(program, trace)
+        interp = Interpreter(program, holes, explain=True)
+        interp.reset()
+        vars_before: dict[str, Any] = {n: v for n, (_, v) in program.vars.items()}
+        ticks = []
+        for row in tick_inputs(program, trace.inputs, trace.n_ticks):
+            before = interp.state
+            result = interp.step(row)
+            ticks.append((before, vars_before, row, result))
+            vars_before = dict(result.vars)
+        if len(self._explained) >= EXPLAINED_CACHE:
+            self._explained.pop(next(iter(self._explained)))
+        run = _Explained(holes, ticks)
+        self._explained[entry.name] = (version, run)
+        return run
 
     def get_corrections(self, name: str) -> list[dict[str, Any]]:
         """The programmer's corrections saved for a recording (``[]`` if none)."""
