@@ -212,3 +212,17 @@ def test_run_in_real_time_stops_at_its_duration_and_replays(tmp_path, capsys):
     (recording,) = tmp_path.glob("*.jsonl")
     assert main(["replay", str(recording)]) == 0
     assert "reproduces the recording exactly" in capsys.readouterr().out
+
+
+def test_the_session_takes_the_correction_window_and_rejects_a_negative_one(tmp_path, capsys):
+    from sortsketch.cli import main
+
+    argv = ["session", "storytelling", "--iterations", "1", "--record", str(tmp_path)]
+    assert main([*argv, "--window-ms", "1000"]) == 0
+    narrow = capsys.readouterr().out.splitlines()[1].split()
+    assert main([*argv, "--window-ms", "2000"]) == 0
+    wide = capsys.readouterr().out.splitlines()[1].split()
+    assert narrow[1] == wide[1]  # the same interaction and taps ...
+    assert float(narrow[3]) != float(wide[3])  # ... corrected differently
+    assert main([*argv, "--window-ms", "-1"]) == 2
+    assert "--window-ms must be >= 0" in capsys.readouterr().err

@@ -213,13 +213,16 @@ def cmd_session(args: argparse.Namespace) -> int:
         raise UsageError(f"--iterations must be >= 1, got {args.iterations}")
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 seconds, got {args.duration}")
+    if not args.window_ms >= 0:
+        raise UsageError(f"--window-ms must be >= 0, got {args.window_ms}")
     from sortsketch.drivers.record import check_recording_dir
 
     program = load(args.sketch)
     check_recording_dir(args.record)
     interaction = _session_interaction(args)
     loop = repair_loop(
-        program, args.iterations, args.seed, args.record, args.posterior, interaction
+        program, args.iterations, args.seed, args.record, args.posterior, interaction,
+        args.window_ms,
     )
     print("iter  taps  ticks  overlap-before  overlap-after  with-user-wish", flush=True)
     bar = tqdm(loop, total=args.iterations, unit="interaction", file=sys.stderr, leave=False)
@@ -278,6 +281,8 @@ def add_runtime_commands(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--record", default=DEFAULT_RECORD_DIR, metavar="DIR")
     p.add_argument("--posterior", metavar="FILE")
+    p.add_argument("--window-ms", type=float, default=2000.0, metavar="MS",
+                   help="implicit correction window (default 2000, the paper's)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="cap each interaction at S seconds (default: until the user is done)")
     speed = p.add_mutually_exclusive_group()

@@ -310,7 +310,9 @@ class Iteration:
     repaired: dict[str, Value] = field(default_factory=dict)
 
 
-def example_from(program: Program, path: Path) -> tuple[Example, list[str]]:
+def example_from(
+    program: Program, path: Path, window_ms: float = CORRECTION_WINDOW_MS
+) -> tuple[Example, list[str]]:
     """The recorded inputs (taps removed) and the implicitly corrected state trace.
 
     Candidates are scored without the taps: see :func:`sortsketch.repair.without_feedback`.
@@ -320,7 +322,7 @@ def example_from(program: Program, path: Path) -> tuple[Example, list[str]]:
         raise ValueError(f"{path}: the recording has no state stream")
     feedback = [(kind, trace.inputs[name]) for name, kind in program.feedback]
     corrected = implicit_correction(
-        trace.states, feedback, window_ticks(CORRECTION_WINDOW_MS, program.tick_ms)
+        trace.states, feedback, window_ticks(window_ms, program.tick_ms)
     )
     return Example(without_feedback(program, trace.inputs), trace.n_ticks, corrected), list(
         trace.states
@@ -334,11 +336,13 @@ def repair_loop(
     record_dir: str | os.PathLike[str],
     posterior_path: str | os.PathLike[str] | None = None,
     interaction: Interact = interact,
+    window_ms: float = CORRECTION_WINDOW_MS,
 ) -> Iterator[Iteration]:
     """The paper's Fig. 1 loop, one :class:`Iteration` per interaction, lazily.
 
     ``interaction`` runs each interaction: :func:`interact` (virtual time, the
-    default) or a :class:`RealtimeInteraction`.
+    default) or a :class:`RealtimeInteraction`; ``window_ms`` is the implicit
+    correction's window (how late a "Next" tap comes after the missed change).
     """
     directory = check_recording_dir(record_dir)
     engine = VectorizedEngine(program)
@@ -353,7 +357,7 @@ def repair_loop(
         path = free_path(directory, f"{program.name}-session-seed{seed}-iter{k + 1}")
         run_seed = seed * 1000 + k
         done = interaction(program, holes, run_seed, path, header_extra={"iteration": k + 1})
-        example, states = example_from(program, path)
+        example, states = example_from(program, path, window_ms)
         before = overlap(states, example.target)
         repaired, probs = bayes(engine, [example], posterior.probs)
         posterior = Posterior(
