@@ -106,10 +106,12 @@ def load_input(program: Program, path: str, without: Sequence[str] = ()) -> Any:
     return load_trace(path, program.inputs, program.tick_ms, without=without)
 
 
-def states_of(program: Program, trace: Any, holes: dict[str, Any]) -> list[str]:
+def states_of(
+    program: Program, inputs: dict[str, Any], n_ticks: int, holes: dict[str, Any]
+) -> list[str]:
     from sortsketch.engine.interpreter import run_trace
 
-    return run_trace(program, trace.inputs, trace.n_ticks, holes).states
+    return run_trace(program, inputs, n_ticks, holes).states
 
 
 def print_timeline(program: Program, states: Sequence[str]) -> None:
@@ -137,7 +139,7 @@ def cmd_trace(args: argparse.Namespace) -> int:
     program = load(args.sketch)
     holes = parse_sets(program, args.sets)
     trace = load_input(program, args.input, args.without)
-    states = states_of(program, trace, holes)
+    states = states_of(program, trace.inputs, trace.n_ticks, holes)
     if args.json:
         print_json(
             {
@@ -179,7 +181,7 @@ def corrected_trace(
             )
         states = list(trace.states)
     else:
-        states = states_of(program, trace, holes)
+        states = states_of(program, trace.inputs, trace.n_ticks, holes)
     feedback = [(kind, trace.inputs[name]) for name, kind in program.feedback]
     corrected = implicit_correction(states, feedback, window_ticks(window_ms, program.tick_ms))
     if corrections_path is not None:
@@ -260,7 +262,9 @@ def cmd_repair(args: argparse.Namespace) -> int:
         if posterior is None:
             raise UsageError("--save-posterior needs --method bayes")
         save_posterior(args.save_posterior, posterior)
-    before = [overlap(states_of(program, _AsTrace(ex), holes), ex.target) for ex in examples]
+    before = [
+        overlap(states_of(program, ex.inputs, ex.n_ticks, holes), ex.target) for ex in examples
+    ]
     if args.json:
         print_json(
             {
@@ -283,14 +287,6 @@ def cmd_repair(args: argparse.Namespace) -> int:
     for path, b, a in zip(args.inputs, before, repaired.overlap, strict=True):
         print(f"  overlap {path}: {b:.3f} -> {a:.3f}")
     return 0
-
-
-class _AsTrace:
-    """An example seen as a loaded trace (inputs and tick count)."""
-
-    def __init__(self, example: Any):
-        self.inputs = example.inputs
-        self.n_ticks = example.n_ticks
 
 
 def cmd_apply(args: argparse.Namespace) -> int:
