@@ -7,22 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tiny_sketch import TINY
 
 from sortsketch.engine.vectorized import HoleGrid
 from sortsketch.errors import SortsketchError
 from sortsketch.language import compile_source, load
 from sortsketch.repair import joint_prior
 from sortsketch.repair.posterior import Posterior, load_posterior, save_posterior
-
-TINY = """
-program tiny;
-tick 100;
-states "lo", "hi";
-input x: number;
-hole above ~ bernoulli(0.3);
-hole level ~ categorical(1: 1, 2: 2, 3: 1);
-transition { if (above ? x > level : x < level) { return "hi"; } return "lo"; }
-"""
 
 
 def tiny_posterior() -> Posterior:

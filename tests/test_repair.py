@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tiny_sketch import TINY
 
 from sortsketch.corrections import overlap
 from sortsketch.engine.interpreter import run_trace
@@ -18,19 +19,6 @@ from sortsketch.engine.vectorized import HoleGrid, VectorizedEngine
 from sortsketch.language import compile_source
 from sortsketch.repair import Example, RepairError, bayes, bayes_update, joint_prior, search
 from sortsketch.repair.posterior import Posterior, load_posterior, save_posterior
-
-TINY = """
-program tiny;
-tick 100;
-states "lo", "hi";
-input x: number;
-hole above ~ bernoulli(0.3);
-hole level ~ categorical(1: 1, 2: 2, 3: 1);
-transition {
-  if (above ? x > level : x < level) { return "hi"; }
-  return "lo";
-}
-"""
 
 PROGRAM = compile_source(TINY, "tiny.sks")
 X = np.array([0.0, 1.5, 2.5, 3.5, 2.5, 0.5, 1.5, 3.5])
