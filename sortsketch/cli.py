@@ -79,6 +79,18 @@ def add_set_flag(p: argparse.ArgumentParser) -> None:
     )
 
 
+def add_window_flag(p: argparse.ArgumentParser) -> None:
+    from sortsketch.repair.corrections import DEFAULT_WINDOW_MS
+
+    p.add_argument(
+        "--window-ms",
+        type=float,
+        default=DEFAULT_WINDOW_MS,
+        metavar="MS",
+        help=f"how far back a Next tap corrects (default {DEFAULT_WINDOW_MS:g}, the paper's)",
+    )
+
+
 def add_without_flag(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--without",
@@ -90,14 +102,18 @@ def add_without_flag(p: argparse.ArgumentParser) -> None:
 
 
 def parse_sets(program: Program, sets: Sequence[str]) -> dict[str, Any]:
-    """``--set NAME=VALUE`` flags → checked hole values, in declaration order."""
+    """``--set NAME=VALUE`` flags → the checked values of just the holes they name.
+
+    Bind them over a base (``program.bind(...)`` for the sketch's initial holes, or a
+    recording's own holes) with ``{**base, **parse_sets(...)}``.
+    """
     overrides: dict[str, Any] = {}
     for item in sets:
         name, eq, text = item.partition("=")
         if not eq or not name:
             raise UsageError(f"--set takes NAME=VALUE, not '{item}'")
         overrides[name.strip()] = program.hole(name.strip()).parse_value(text.strip())
-    return program.bind(overrides)
+    return overrides
 
 
 def load_input(program: Program, path: str, without: Sequence[str] = ()) -> Any:
@@ -137,7 +153,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def cmd_trace(args: argparse.Namespace) -> int:
     program = load(args.sketch)
-    holes = parse_sets(program, args.sets)
+    holes = program.bind(parse_sets(program, args.sets))
     trace = load_input(program, args.input, args.without)
     states = states_of(program, trace.inputs, trace.n_ticks, holes)
     if args.json:
@@ -166,7 +182,7 @@ def corrected_trace(
     the sketch's own trace on it. Implicit correction comes first, then the
     programmer's corrections file (if any) on top.
     """
-    from sortsketch.corrections import (
+    from sortsketch.repair.corrections import (
         apply_corrections,
         implicit_correction,
         load_corrections,
@@ -193,7 +209,7 @@ def corrected_trace(
 
 def cmd_correct(args: argparse.Namespace) -> int:
     program = load(args.sketch)
-    holes = parse_sets(program, args.sets)
+    holes = program.bind(parse_sets(program, args.sets))
     trace = load_input(program, args.input, args.without)
     states, corrected = corrected_trace(program, trace, holes, args.window_ms, args.corrections)
     if args.json:
@@ -233,13 +249,13 @@ def _examples(program: Program, args: argparse.Namespace, holes: dict[str, Any])
 def cmd_repair(args: argparse.Namespace) -> int:
     import time
 
-    from sortsketch.corrections import overlap
     from sortsketch.engine.vectorized import VectorizedEngine
     from sortsketch.repair import bayes, joint_prior, search
+    from sortsketch.repair.corrections import overlap
     from sortsketch.repair.posterior import Posterior, load_posterior, save_posterior
 
     program = load(args.sketch)
-    holes = parse_sets(program, args.sets)
+    holes = program.bind(parse_sets(program, args.sets))
     examples = _examples(program, args, holes)
     prior_post = None
     if args.prior:
@@ -428,7 +444,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("correct", help="derive the corrected state trace from feedback taps")
     p.add_argument("sketch", metavar="SKETCH")
     p.add_argument("input", metavar="INPUT")
-    p.add_argument("--window-ms", type=float, default=2000.0, metavar="MS")
+    add_window_flag(p)
     p.add_argument("--corrections", metavar="FILE", help="programmer corrections (JSON)")
     add_set_flag(p)
     add_without_flag(p)
@@ -441,7 +457,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=("bayes", "search"), default="bayes")
     p.add_argument("--target", action="append", default=[], metavar="FILE",
                    help="desired trace per INPUT (CSV t,state; JSON list; .jsonl state stream)")
-    p.add_argument("--window-ms", type=float, default=2000.0, metavar="MS")
+    add_window_flag(p)
     p.add_argument("--prior", metavar="FILE", help="a saved posterior to start from")
     p.add_argument("--save-posterior", metavar="FILE")
     p.add_argument(

@@ -31,6 +31,7 @@ from sortsketch.engine.vectorized import VectorizedEngine
 from sortsketch.errors import UsageError
 from sortsketch.language import load
 from sortsketch.repair import Example, bayes_update, joint_prior, without_feedback
+from sortsketch.repair.corrections import DEFAULT_WINDOW_MS
 
 ALGORITHMS = ("search", "bayes", "bayes_noisy")
 
@@ -279,7 +280,7 @@ NOISY_ROOM_DB = (-78.0, -62.0)
 
 
 def adaptation(
-    iterations: int = 6, noisy_from: int = 3, seed: int = 0, window_ms: float = 2000.0
+    iterations: int = 6, noisy_from: int = 3, seed: int = 0, window_ms: float = DEFAULT_WINDOW_MS
 ) -> list[dict[str, Any]]:
     """The behaviour-adaptation experiment (paper Table I) on the Q&A sketch.
 
@@ -292,8 +293,8 @@ def adaptation(
     removed, see :func:`~sortsketch.repair.without_feedback`) after it, and
     both against the user's own truth.
     """
-    from sortsketch.corrections import implicit_correction, overlap, window_ticks
     from sortsketch.engine.interpreter import run_trace
+    from sortsketch.repair.corrections import implicit_correction, overlap, window_ticks
     from sortsketch.simulation.user import SimulatedUser, run_closed_loop
 
     program = load("qa")

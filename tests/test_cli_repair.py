@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from sortsketch.cli import main
-from sortsketch.corrections import overlap
 from sortsketch.engine.interpreter import run_trace
 from sortsketch.language import compile_source
+from sortsketch.repair.corrections import overlap
 from sortsketch.repair.posterior import load_posterior
 
 SKETCH = """program tiny;

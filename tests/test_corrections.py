@@ -1,4 +1,4 @@
-"""Tests of overlap, implicit and programmer corrections (sortsketch.corrections)."""
+"""Tests of overlap, implicit and programmer corrections (sortsketch.repair.corrections)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sortsketch.corrections import (
+from sortsketch.errors import SortsketchError, TraceFormatError, UsageError
+from sortsketch.repair.corrections import (
     Correction,
     FeedbackKind,
     LengthMismatchError,
@@ -22,7 +23,6 @@ from sortsketch.corrections import (
     save_corrections,
     window_ticks,
 )
-from sortsketch.errors import SortsketchError, TraceFormatError, UsageError
 
 DATA = Path(__file__).parent / "data" / "traces"
 

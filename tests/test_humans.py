@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from sim_holes import GOOD_HOLES
 
-from sortsketch.corrections import overlap
 from sortsketch.engine.interpreter import run_trace
 from sortsketch.errors import SortsketchError, UsageError
 from sortsketch.language import load
+from sortsketch.repair.corrections import overlap
 from sortsketch.simulation import Simulation, noisy_truth, simulate, write_simulation
 from sortsketch.simulation.humans import (
     INTENTIONS,

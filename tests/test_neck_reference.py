@@ -19,11 +19,11 @@ import numpy as np
 import pytest
 
 from sortsketch.cli import main
-from sortsketch.corrections import overlap
 from sortsketch.engine.interpreter import run_trace
 from sortsketch.engine.vectorized import VectorizedEngine
 from sortsketch.interop.jsimport import import_js_file
 from sortsketch.language import Program, load
+from sortsketch.repair.corrections import overlap
 from sortsketch.traces import load_trace
 
 # A copy of /work/shared/reference-js/recorded.json (MIT, see the LICENSE.md next to it).

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 from tiny_sketch import TINY
 
-from sortsketch.corrections import overlap
 from sortsketch.engine.interpreter import run_trace
 from sortsketch.engine.vectorized import HoleGrid, VectorizedEngine
 from sortsketch.language import compile_source
 from sortsketch.repair import Example, RepairError, bayes, bayes_update, joint_prior, search
+from sortsketch.repair.corrections import overlap
 from sortsketch.repair.posterior import Posterior, load_posterior, save_posterior
 
 PROGRAM = compile_source(TINY, "tiny.sks")

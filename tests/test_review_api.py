@@ -10,9 +10,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from sortsketch.corrections import load_corrections, overlap
 from sortsketch.engine.interpreter import run_trace
 from sortsketch.language import load
+from sortsketch.repair.corrections import load_corrections, overlap
 from sortsketch.repair.posterior import load_posterior
 from sortsketch.review.api import ReviewRequestError, ReviewSession, decimate, segments
 from sortsketch.review.server import make_app

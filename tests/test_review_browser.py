@@ -12,7 +12,7 @@ import pytest
 from browser import screenshot, serve_in_thread
 from test_review_api import write_neck_recording
 
-from sortsketch.corrections import load_corrections
+from sortsketch.repair.corrections import load_corrections
 from sortsketch.review.api import ReviewSession
 from sortsketch.review.server import make_app
 

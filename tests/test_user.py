@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from sim_holes import GOOD_HOLES
 
-from sortsketch.corrections import implicit_correction, overlap, window_ticks
 from sortsketch.errors import UsageError
 from sortsketch.language import Program, load
+from sortsketch.repair.corrections import implicit_correction, overlap, window_ticks
 from sortsketch.simulation import ClosedLoopRun, SimulatedUser, run_closed_loop
 from sortsketch.simulation.humans import sketch_for
 

@@ -5,7 +5,7 @@ state trace. Checked on randomly generated, well-typed sketches (hypothesis
 builds their source text), random inputs with NaN, random small grids; and on
 the three bundled sketches over their full default grids on realistic inputs
 (a seeded sample of points). ``GridRun.overlap`` is checked against
-:func:`sortsketch.corrections.overlap` point by point.
+:func:`sortsketch.repair.corrections.overlap` point by point.
 """
 
 from __future__ import annotations
@@ -21,11 +21,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from sortsketch.corrections import overlap
 from sortsketch.engine.interpreter import run_trace
 from sortsketch.engine.vectorized import GridRun, HoleGrid, VectorizedEngine
 from sortsketch.errors import SketchRuntimeError
 from sortsketch.language import Program, compile_source, load
+from sortsketch.repair.corrections import overlap
 
 # generated sketches compile kernels of their own: keep them out of the user's cache
 os.environ.setdefault("SORTSKETCH_CACHE", tempfile.mkdtemp(prefix="sortsketch-test-cache-"))

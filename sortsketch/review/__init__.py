@@ -32,6 +32,8 @@ def cmd_review(args: argparse.Namespace) -> int:
 
 def add_review_command(subparsers: Any) -> None:
     """Register ``review`` on the CLI's sub-command parsers."""
+    from sortsketch.cli import add_window_flag
+
     p = subparsers.add_parser("review", help="serve the trace review page")
     p.add_argument(
         "recordings", metavar="RECORDING", nargs="*",
@@ -40,5 +42,5 @@ def add_review_command(subparsers: Any) -> None:
     p.add_argument("--sketch", metavar="SKETCH", help="sketch for every recording")
     p.add_argument("--port", type=int, default=8765, metavar="P")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on")
-    p.add_argument("--window-ms", type=float, default=2000.0, metavar="MS")
+    add_window_flag(p)
     p.set_defaults(run=cmd_review)

@@ -19,7 +19,11 @@ from typing import Any
 
 import numpy as np
 
-from sortsketch.corrections import (
+from sortsketch.errors import SortsketchError
+from sortsketch.jsonvalues import json_value
+from sortsketch.language import Program, ast, load
+from sortsketch.repair.corrections import (
+    DEFAULT_WINDOW_MS,
     Correction,
     apply_corrections,
     implicit_correction,
@@ -28,9 +32,6 @@ from sortsketch.corrections import (
     save_corrections,
     window_ticks,
 )
-from sortsketch.errors import SortsketchError
-from sortsketch.jsonvalues import json_value
-from sortsketch.language import Program, ast, load
 from sortsketch.traces import Trace, load_trace, read_recording
 
 DEFAULT_MAX_POINTS = 2000
@@ -231,7 +232,7 @@ class ReviewSession:
         self,
         paths: Sequence[str | Path],
         sketch: str | None = None,
-        window_ms: float = 2000.0,
+        window_ms: float = DEFAULT_WINDOW_MS,
         out_dir: str | Path | None = None,
     ):
         self.paths = [Path(p) for p in paths]

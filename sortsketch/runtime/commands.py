@@ -145,7 +145,7 @@ async def _run_live(
 def cmd_replay(args: argparse.Namespace) -> int:
     """Replay a recording; exit 0 if it reproduces exactly, 1 if not."""
     from sortsketch.cli import parse_sets
-    from sortsketch.corrections import overlap
+    from sortsketch.repair.corrections import overlap
     from sortsketch.runtime.session import recorded_outputs, replay
     from sortsketch.traces import read_recording
     from sortsketch.traces.sampling import sample_states
@@ -245,7 +245,7 @@ def cmd_session(args: argparse.Namespace) -> int:
 
 def add_runtime_commands(sub: Any) -> None:
     """Register ``run``, ``replay`` and ``session`` on the CLI's sub-parsers."""
-    from sortsketch.cli import add_set_flag, add_without_flag
+    from sortsketch.cli import add_set_flag, add_window_flag, add_without_flag
 
     p = sub.add_parser("run", help="run a sketch on the robot or with the simulated user")
     p.add_argument("sketch", metavar="SKETCH")
@@ -281,8 +281,7 @@ def add_runtime_commands(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--record", default=DEFAULT_RECORD_DIR, metavar="DIR")
     p.add_argument("--posterior", metavar="FILE")
-    p.add_argument("--window-ms", type=float, default=2000.0, metavar="MS",
-                   help="implicit correction window (default 2000, the paper's)")
+    add_window_flag(p)
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="cap each interaction at S seconds (default: until the user is done)")
     speed = p.add_mutually_exclusive_group()

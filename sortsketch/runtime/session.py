@@ -29,7 +29,6 @@ import numpy as np
 from reactivex.scheduler import HistoricalScheduler
 from reactivex.scheduler.eventloop import AsyncIOScheduler
 
-from sortsketch.corrections import implicit_correction, overlap, window_ticks
 from sortsketch.drivers.record import (
     check_recording_dir,
     free_path,
@@ -43,13 +42,18 @@ from sortsketch.engine.interpreter import Value
 from sortsketch.engine.vectorized import VectorizedEngine
 from sortsketch.language import Program
 from sortsketch.repair import Example, bayes, joint_prior, without_feedback
+from sortsketch.repair.corrections import (
+    DEFAULT_WINDOW_MS,
+    implicit_correction,
+    overlap,
+    window_ticks,
+)
 from sortsketch.repair.posterior import Posterior, load_posterior, save_posterior
 from sortsketch.runtime.main import TickOutput, make_main
 from sortsketch.runtime.run import Driver, make_time_driver, run
 from sortsketch.traces.sampling import load_trace
 
 VIRTUAL_EPOCH = datetime(2020, 7, 12)
-CORRECTION_WINDOW_MS = 2000.0
 
 
 @dataclass
@@ -311,7 +315,7 @@ class Iteration:
 
 
 def example_from(
-    program: Program, path: Path, window_ms: float = CORRECTION_WINDOW_MS
+    program: Program, path: Path, window_ms: float = DEFAULT_WINDOW_MS
 ) -> tuple[Example, list[str]]:
     """The recorded inputs (taps removed) and the implicitly corrected state trace.
 
@@ -336,7 +340,7 @@ def repair_loop(
     record_dir: str | os.PathLike[str],
     posterior_path: str | os.PathLike[str] | None = None,
     interaction: Interact = interact,
-    window_ms: float = CORRECTION_WINDOW_MS,
+    window_ms: float = DEFAULT_WINDOW_MS,
 ) -> Iterator[Iteration]:
     """The paper's Fig. 1 loop, one :class:`Iteration` per interaction, lazily.
 

@@ -48,7 +48,7 @@ Taps are only possible while the robot shows buttons (its last ``buttons``
 output is not empty; the sketches clear them in their final state). A tap
 decided after tick ``t`` fires on tick ``t + 1``, where the sketch reacts to
 it, so the tap and the robot's transition share a tick as
-:func:`~sortsketch.corrections.implicit_correction` expects.
+:func:`~sortsketch.repair.corrections.implicit_correction` expects.
 
 The robot's speaker
 -------------------

@@ -25,6 +25,9 @@ from sortsketch.traces.recording import read_json_array, write_json_atomic
 
 FeedbackKind = Literal["back", "next"]
 
+DEFAULT_WINDOW_MS = 2000.0
+"""The implicit correction's window (paper Alg. 1): how far back a "Next" tap corrects."""
+
 
 class LengthMismatchError(SortsketchError, ValueError):
     """Two per-tick sequences that must be aligned have different lengths."""
