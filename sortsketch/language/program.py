@@ -177,6 +177,48 @@ class Program:
             holes[name] = self.hole(name).check_value(value)
         return holes
 
+    def bind_recorded(self, values: Mapping[str, ast.Value]) -> dict[str, ast.Value]:
+        """Initial hole values overridden by the values a recording says it ran with.
+
+        Lenient where :meth:`bind` is strict, because a recording states what
+        ran, not what a user asks for: a number hole takes any number but NaN
+        (in its range and grid or not, infinities included), e.g. the
+        ``±Number.MAX_VALUE`` sentinels of the authors' JS recordings; a string
+        hole takes any string. Only a value of the wrong type is refused. A
+        name the sketch lacks is ignored: a recording made before a hole was
+        removed or renamed still replays (its ``sketch_hash`` says the sketch
+        changed), as the review page does.
+
+        Raises:
+            UsageError: a value of the wrong type for its hole (or NaN).
+        """
+        holes = self.initial_holes()
+        specs = {h.name: h for h in self.holes}
+        for name, value in values.items():
+            spec = specs.get(name)
+            if spec is None:
+                continue
+            shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:37] + "..."
+            if spec.type == "number":
+                number = math.nan
+                if isinstance(value, (int, float)) and not isinstance(value, bool):
+                    try:
+                        number = float(value)
+                    except OverflowError:  # an int beyond a double's range
+                        number = math.nan
+                if math.isnan(number):
+                    raise UsageError(f"recorded value {shown} for hole '{name}' is not a number")
+                holes[name] = number
+            elif spec.type == "bool":
+                if not isinstance(value, bool):
+                    raise UsageError(f"recorded value {shown} for hole '{name}' is not a bool")
+                holes[name] = value
+            else:
+                if not isinstance(value, str):
+                    raise UsageError(f"recorded value {shown} for hole '{name}' is not a string")
+                holes[name] = value
+        return holes
+
     def type_of(self, expr: ast.Expr) -> AnyType:
         return self.types[ast.node_key(expr)]
 
