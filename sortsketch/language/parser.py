@@ -6,11 +6,20 @@ syntax, lark reports every error with a line and column and the set of tokens
 it expected, and the LALR tables are built once per process. This module only
 maps lark's parse tree to the typed AST and lark's exceptions to
 :class:`~sortsketch.errors.SketchError`.
+
+The AST is built by lark's parser itself, one node per reduction (an inline
+transformer), not by a recursive walk over a parse tree afterwards: the LALR
+parser keeps its stack in a list, so no nesting in the input can exhaust
+Python's recursion limit here. Nesting is bounded right after parsing by
+:func:`sortsketch.language.limits.check_sketch_limits`, before anything walks
+the AST recursively. Sizes are bounded before lark sees the text
+(:func:`check_source_size`).
 """
 
 from __future__ import annotations
 
 import json
+import math
 from functools import cache
 from importlib import resources
 from typing import Any
@@ -18,8 +27,14 @@ from typing import Any
 import lark
 from lark import Token, Transformer
 
-from sortsketch.errors import SketchError, Span
+from sortsketch.errors import SketchError, SortsketchError, Span
 from sortsketch.language import ast
+from sortsketch.language.limits import (
+    MAX_LINE_CHARS,
+    MAX_LIST_DEPTH,
+    MAX_SOURCE_BYTES,
+    check_sketch_limits,
+)
 
 _TOKEN_NAMES = {
     "NAME": "a name",
@@ -33,7 +48,9 @@ _TOKEN_NAMES = {
 @cache
 def _lark() -> lark.Lark:
     grammar = resources.files("sortsketch.language").joinpath("sortsketch.lark").read_text()
-    return lark.Lark(grammar, parser="lalr", start="start", maybe_placeholders=True)
+    return lark.Lark(
+        grammar, parser="lalr", start="start", maybe_placeholders=True, transformer=_ToAst()
+    )
 
 
 def _span(item: Any) -> Span:
@@ -43,7 +60,13 @@ def _span(item: Any) -> Span:
 
 
 def _number(token: Token) -> float:
-    return float(str(token))
+    value = float(str(token))
+    if not math.isfinite(value):
+        raise SketchError(
+            f"number {token} is out of range (a number is a finite double, at most 1.8e308)",
+            _span(token),
+        )
+    return value
 
 
 def _string(token: Token) -> str:
@@ -74,7 +97,12 @@ class _ToAst(Transformer[Token, tuple[ast.Decl, ...]]):
         bad = [x for x in items if x.const_name is not None]
         if bad:
             raise SketchError("list literals hold literals only, not names", bad[0].span)
-        return ast.Literal(_span(c[0]), tuple(x.value for x in items))  # type: ignore[misc]
+        value = tuple(x.value for x in items)
+        if _list_depth(value) > MAX_LIST_DEPTH:
+            raise SketchError(
+                f"list nested too deeply (more than {MAX_LIST_DEPTH} levels)", _span(c[0])
+            )
+        return ast.Literal(_span(c[0]), value)  # type: ignore[arg-type]
 
     def literal_name(self, c: list[Any]) -> ast.Literal:
         return ast.Literal(_span(c[0]), None, const_name=str(c[0]))
@@ -136,7 +164,8 @@ class _ToAst(Transformer[Token, tuple[ast.Decl, ...]]):
         return ast.ProgramDecl(_span(c[0]), str(c[0]))
 
     def tick_decl(self, c: list[Any]) -> ast.TickDecl:
-        return ast.TickDecl(_span(c[0]), _number(c[0]), _span(c[0]))
+        # not _number: an infinite tick is the checker's to report, as a tick
+        return ast.TickDecl(_span(c[0]), float(str(c[0])), _span(c[0]))
 
     def const_decl(self, c: list[Any]) -> ast.ConstDecl:
         return ast.ConstDecl(_span(c[0]), str(c[0]), _as_literal(c[1]))
@@ -184,6 +213,20 @@ class _ToAst(Transformer[Token, tuple[ast.Decl, ...]]):
 
     def start(self, c: list[Any]) -> tuple[ast.Decl, ...]:
         return tuple(c)
+
+
+def _list_depth(value: tuple[ast.LiteralValue, ...]) -> int:
+    """How deeply ``value``'s lists nest, counting at most ``MAX_LIST_DEPTH + 1`` levels.
+
+    Called for every list as it is reduced, so its items are at most
+    ``MAX_LIST_DEPTH`` deep already: the loop is bounded, and never recursive.
+    """
+    depth = 1
+    level = [x for x in value if isinstance(x, tuple)]
+    while level and depth <= MAX_LIST_DEPTH:
+        depth += 1
+        level = [x for item in level for x in item if isinstance(x, tuple)]
+    return depth
 
 
 class _Lit:
@@ -239,17 +282,46 @@ def _token_text(token: Token) -> str:
     return f"'{token}'"
 
 
+def check_source_size(source: str, filename: str = "<sketch>") -> None:
+    """Raise if ``source`` is larger than :data:`MAX_SOURCE_BYTES` or has too long a line.
+
+    The line error shows no source line (it would be the over-long line).
+    """
+    if len(source) > MAX_SOURCE_BYTES or len(source.encode("utf-8", "replace")) > MAX_SOURCE_BYTES:
+        raise SortsketchError(
+            f"{filename}: error: the sketch is larger than {MAX_SOURCE_BYTES} bytes"
+        )
+    for number, line in enumerate(source.split("\n"), start=1):
+        if len(line) > MAX_LINE_CHARS:
+            raise SketchError(
+                f"line too long (more than {MAX_LINE_CHARS} characters)",
+                Span(number, MAX_LINE_CHARS + 1),
+                filename,
+            )
+
+
+def _show_char(char: str) -> str:
+    return f"'{char}'" if char.isprintable() else f"U+{ord(char):04X}"
+
+
 def parse(source: str, filename: str = "<sketch>") -> ast.Sketch:
-    """Parse SoRTSketch source into an AST; raise :class:`SketchError` on a syntax error."""
+    """Parse SoRTSketch source into an AST; raise :class:`SketchError` on a syntax error.
+
+    Also raises (:class:`~sortsketch.errors.SortsketchError` subclasses) when
+    the source or the parsed sketch exceeds a limit of
+    :mod:`sortsketch.language.limits`.
+    """
+    check_source_size(source, filename)
     parser = _lark()
     try:
-        tree = parser.parse(source)
-        decls = _ToAst().transform(tree)
+        decls = parser.parse(source)
+    except SketchError as e:
+        raise e.located(filename, source) from None
     except lark.exceptions.UnexpectedCharacters as e:
         pos = e.pos_in_stream
         char = source[pos] if pos is not None and pos < len(source) else "?"
         raise SketchError(
-            f"unexpected character '{char}'", Span(e.line, e.column), filename, source
+            f"unexpected character {_show_char(char)}", Span(e.line, e.column), filename, source
         ) from None
     except lark.exceptions.UnexpectedToken as e:
         token = e.token
@@ -273,11 +345,9 @@ def parse(source: str, filename: str = "<sketch>") -> ast.Sketch:
             filename,
             source,
         ) from None
-    except lark.exceptions.VisitError as e:
-        if isinstance(e.orig_exc, SketchError):
-            raise e.orig_exc.located(filename, source) from None
-        raise
-    return ast.Sketch(decls, filename, source)
+    sketch = ast.Sketch(decls, filename, source)  # type: ignore[arg-type]
+    check_sketch_limits(sketch)
+    return sketch
 
 
 def _last_line(source: str) -> int:

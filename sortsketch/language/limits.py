@@ -1,0 +1,306 @@
+"""Every size limit of the language, in one table, and the checks that need no names.
+
+A sketch is input, and input can be hostile: a file of gigabytes, a line of
+ten megabytes, ten thousand nested parentheses, a million states. Each stage
+of the pipeline (checker, rewrites, both engines, the kernel's generated
+Python) walks expressions recursively, so rather than make every walk
+iterative we bound what they can meet, once, right after parsing, with loops
+that do not recurse (:func:`check_sketch_limits`). Each limit is far above any
+real behaviour (the paper's sketches nest at most 9 levels, have 4 states and
+5 holes) and far below what breaks a stage; a sketch over a limit gets one
+positioned error (``FILE:LINE:COL: error: ...``), never a traceback.
+
+Depth (:data:`MAX_DEPTH`) counts every level on the way from a statement or
+a ``let`` down to a leaf: each ``if`` around a statement, each operator, call,
+index and ternary, and a name that refers to a ``let`` counts one plus that
+let's own depth (the checker and the engines follow such names into the
+let's expression, so its depth adds up). A chain ``a + a + ... + a`` of n
+terms is n - 1 levels deep: a 200-term sum is accepted, a 250-term one is not.
+Why 200: the checker needs about four Python frames per level, and Python's
+default recursion limit is 1000 frames; Python's own parser accepts at most
+200 nested parentheses, the same order. Flattening same-operator chains would
+allow longer sums but needs every walk to special-case them, for programs no
+one writes by hand.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+from sortsketch.errors import SketchError, SketchErrors, Span
+from sortsketch.language import ast
+
+MAX_SOURCE_BYTES = 1 << 20
+"""The largest sketch file, in bytes (1 MiB; the bundled sketches are under 5 KiB)."""
+
+MAX_LINE_CHARS = 10_000
+"""The longest source line, in characters (so also the longest string literal)."""
+
+MAX_DEPTH = 200
+"""The deepest nesting of ifs, expressions and lets through the names that use them."""
+
+MAX_LIST_DEPTH = 32
+"""The deepest nesting of list literals (``[[...]]``)."""
+
+MAX_LIST_ITEMS = 100_000
+"""The most items in one list literal."""
+
+MAX_STATES = 1_000
+"""The most states (the vectorized engine stores a state per grid point and tick)."""
+
+MAX_INPUTS = 1_000
+"""The most inputs (and, separately, outputs)."""
+
+MAX_HOLES = 32
+"""The most holes (the engine gives each hole an array axis; numpy allows 64)."""
+
+MAX_DECLS = 10_000
+"""The most ``const``, ``var`` or ``let`` declarations (each kind separately)."""
+
+MAX_STATEMENTS = 100_000
+"""The most statements in ``init`` and ``transition`` together."""
+
+MAX_TOTAL_GRID_VALUES = 2_000_000
+"""The most grid values of all holes together (each hole has at most
+:data:`sortsketch.language.distributions.MAX_GRID_VALUES`); the joint grid is
+their product and is never allocated by the checker."""
+
+MAX_WINDOW_TICKS = 1_000_000_000
+"""The longest temporal window, in ticks (at 100 ms a tick, about three years)."""
+
+MAX_GRID_POINTS = 10_000_000
+"""The largest joint hole grid (``Program.grid_size``) the vectorized engine is
+asked to evaluate. ``sortsketch check`` warns above it and ``repair`` refuses.
+Measured on the qa sketch scaled up (its holes' grids refined, 1000 ticks):
+peak memory grows by about 0.9 GB per million grid points, so 10^7 points take
+about 9 GB of this machine's 24 GB."""
+
+
+@dataclass(frozen=True)
+class _Frame:
+    """One node on the explicit stack of the depth walk."""
+
+    node: object  # an ast.Expr or ast.Stmt
+    depth: int
+
+
+def _expr_children(e: ast.Expr) -> tuple[ast.Expr, ...]:
+    if isinstance(e, ast.Unary):
+        return (e.operand,)
+    if isinstance(e, ast.Binary):
+        return (e.left, e.right)
+    if isinstance(e, ast.Ternary):
+        return (e.cond, e.then, e.orelse)
+    if isinstance(e, ast.Index):
+        return (e.target, e.index)
+    if isinstance(e, ast.Call):
+        return e.args
+    return ()
+
+
+def _too_deep(span: Span) -> SketchError:
+    return SketchError(f"expression nested too deeply (more than {MAX_DEPTH} levels)", span)
+
+
+class _DepthWalk:
+    """Heights of lets (through the lets they name) and the first node over the limit.
+
+    Everything here is a loop over an explicit stack: the point is to measure
+    nesting that would overflow a recursive walk.
+    """
+
+    def __init__(self, lets: dict[str, ast.LetDecl]):
+        self.lets = lets
+        self.heights: dict[str, int] = {}  # let name -> levels below (and including) its root
+        self.errors: list[SketchError] = []
+
+    def let_height(self, name: str) -> int:
+        """The height of let ``name``'s expression, lets it names expanded (0 if unknown)."""
+        if name not in self.lets:
+            return 0
+        if name not in self.heights:
+            self._settle(name)
+        return self.heights[name]
+
+    def _settle(self, root: str) -> None:
+        """Compute the heights of ``root`` and the lets it needs, dependencies first."""
+        # depth-first over the let graph; a let met again while open is a cycle,
+        # which the checker reports: it counts as a leaf here
+        open_: set[str] = set()
+        stack: list[tuple[str, bool]] = [(root, False)]
+        while stack:
+            name, done = stack.pop()
+            if name in self.heights:
+                continue
+            if done:
+                open_.discard(name)
+                self.heights[name] = self._measure(self.lets[name].expr, base=0)
+                continue
+            if name in open_:
+                continue
+            open_.add(name)
+            stack.append((name, True))
+            for ref in self._names(self.lets[name].expr):
+                if ref in self.lets and ref not in self.heights and ref not in open_:
+                    stack.append((ref, False))
+        for name in open_:
+            self.heights.setdefault(name, 1)
+
+    def _names(self, e: ast.Expr) -> Iterator[str]:
+        stack = [e]
+        while stack:
+            node = stack.pop()
+            if isinstance(node, ast.Name):
+                yield node.id
+            stack.extend(_expr_children(node))
+
+    def _measure(self, root: ast.Expr, base: int) -> int:
+        """The height of ``root`` under ``base`` levels; report the first node past the limit.
+
+        A let that is itself too deep was reported at its own declaration and
+        counts as one level here, so one mistake gives one error.
+        """
+        best = 0
+        stack = [(root, base + 1)]
+        while stack:
+            node, depth = stack.pop()
+            if isinstance(node, ast.Name) and node.id in self.lets:
+                below = self.heights.get(node.id, 1)
+                if below > MAX_DEPTH:
+                    below = 1
+                reach = depth + below
+            else:
+                reach = depth
+            if reach > MAX_DEPTH and best <= MAX_DEPTH:
+                self.errors.append(_too_deep(node.span))  # type: ignore[attr-defined]
+                best = reach
+                continue
+            best = max(best, reach)
+            if best > MAX_DEPTH:
+                continue
+            stack.extend((c, depth + 1) for c in _expr_children(node))  # type: ignore[arg-type]
+        return best - base
+
+    def block(self, body: tuple[ast.Stmt, ...]) -> None:
+        """Measure every statement's nesting and expressions, in source order."""
+        stack: list[tuple[ast.Stmt, int]] = [(s, 0) for s in reversed(body)]
+        while stack:
+            s, depth = stack.pop()
+            if depth + 1 > MAX_DEPTH:
+                self.errors.append(_too_deep(s.span))
+                return
+            if isinstance(s, ast.Assign | ast.Emit):
+                if self._measure(s.expr, depth) + depth > MAX_DEPTH:
+                    return
+            elif isinstance(s, ast.If):
+                if self._measure(s.cond, depth) + depth > MAX_DEPTH:
+                    return
+                inner = [*s.then, *s.orelse]
+                stack.extend((c, depth + 1) for c in reversed(inner))
+
+
+def _list_depth(value: ast.LiteralValue) -> tuple[int, int]:
+    """The nesting depth of a literal's lists and its largest list's length."""
+    deepest, longest = 0, 0
+    stack: list[tuple[ast.LiteralValue, int]] = [(value, 0)]
+    while stack:
+        v, depth = stack.pop()
+        if isinstance(v, tuple):
+            deepest = max(deepest, depth + 1)
+            longest = max(longest, len(v))
+            if deepest > MAX_LIST_DEPTH:
+                break
+            stack.extend((x, depth + 1) for x in v)
+    return deepest, longest
+
+
+def _literals(d: ast.Decl) -> Iterator[ast.Literal]:
+    if isinstance(d, ast.ConstDecl):
+        yield d.value
+    elif isinstance(d, ast.VarDecl):
+        yield d.init
+    elif isinstance(d, ast.HoleDecl):
+        for arg in d.dist.args:
+            yield arg.value
+            if arg.weight is not None:
+                yield arg.weight
+        if d.init is not None:
+            yield d.init
+
+
+def _count_statements(body: tuple[ast.Stmt, ...]) -> int:
+    n = 0
+    stack = list(body)
+    while stack:
+        s = stack.pop()
+        n += 1
+        if isinstance(s, ast.If):
+            stack.extend(s.then)
+            stack.extend(s.orelse)
+    return n
+
+
+_COUNTED: tuple[tuple[type, str, int], ...] = (
+    (ast.InputDecl, "inputs", MAX_INPUTS),
+    (ast.OutputDecl, "outputs", MAX_INPUTS),
+    (ast.HoleDecl, "holes", MAX_HOLES),
+    (ast.ConstDecl, "consts", MAX_DECLS),
+    (ast.VarDecl, "vars", MAX_DECLS),
+    (ast.LetDecl, "lets", MAX_DECLS),
+)
+
+
+def check_sketch_limits(sketch: ast.Sketch) -> None:
+    """Raise :class:`SketchErrors` if the parsed sketch exceeds a limit of this module.
+
+    Runs before the checker, without recursion, so that nothing after it can
+    meet a nesting deeper than :data:`MAX_DEPTH` or a list deeper than
+    :data:`MAX_LIST_DEPTH`.
+    """
+    errors: list[SketchError] = []
+    counts = {what: 0 for _, what, _ in _COUNTED}
+    statements = 0
+    for d in sketch.decls:
+        for kind, what, limit in _COUNTED:
+            if isinstance(d, kind):
+                counts[what] += 1
+                if counts[what] == limit + 1:
+                    errors.append(SketchError(f"too many {what} (more than {limit})", d.span))
+        if isinstance(d, ast.StatesDecl) and len(d.states) > MAX_STATES:
+            errors.append(
+                SketchError(f"too many states (more than {MAX_STATES})", d.states[MAX_STATES][1])
+            )
+        if isinstance(d, ast.BlockDecl):
+            statements += _count_statements(d.body)
+            if statements > MAX_STATEMENTS:
+                errors.append(
+                    SketchError(f"too many statements (more than {MAX_STATEMENTS})", d.span)
+                )
+        for lit in _literals(d):
+            if lit.value is None:
+                continue
+            deepest, longest = _list_depth(lit.value)
+            if deepest > MAX_LIST_DEPTH:
+                errors.append(
+                    SketchError(f"list nested too deeply (more than {MAX_LIST_DEPTH} levels)", lit.span)
+                )
+            elif longest > MAX_LIST_ITEMS:
+                errors.append(
+                    SketchError(f"list too long (more than {MAX_LIST_ITEMS} items)", lit.span)
+                )
+    lets: dict[str, ast.LetDecl] = {}
+    for d in sketch.decls:
+        if isinstance(d, ast.LetDecl):
+            lets.setdefault(d.name, d)
+    walk = _DepthWalk(lets)
+    for d in sketch.decls:
+        if isinstance(d, ast.LetDecl) and lets.get(d.name) is d:
+            walk.let_height(d.name)
+        elif isinstance(d, ast.BlockDecl):
+            walk.block(d.body)
+    errors += walk.errors
+    if errors:
+        located = [e.located(sketch.filename, sketch.source) for e in errors]
+        located.sort(key=lambda e: (e.span.line, e.span.column))
+        raise SketchErrors(located)
