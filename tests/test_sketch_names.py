@@ -9,7 +9,12 @@ import pytest
 
 from sortsketch.errors import SortsketchError
 from sortsketch.language import load
-from sortsketch.sketches import MAX_NAME_LENGTH, bundled_program_names, resolve_program_name
+from sortsketch.sketches import (
+    MAX_NAME_LENGTH,
+    bundled_program_names,
+    load_program_name,
+    resolve_program_name,
+)
 
 SECRET = "TOP-SECRET-CONTENT"
 
@@ -116,3 +121,25 @@ def test_an_unknown_name_lists_the_bundled_sketches(folder: Path) -> None:
         "the header's program 'nosuch' is neither a bundled sketch "
         "(neck, neck-reference, qa, storytelling) nor a nosuch.sks beside the recording"
     )
+
+
+def test_loading_a_bundled_name_ignores_a_file_of_that_name_in_the_working_directory(
+    folder: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    bundled_qa = load("qa").content_hash
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "qa").write_text(SECRET)
+    (tmp_path / "neck").mkdir()
+    with pytest.raises(SortsketchError):
+        load("qa")  # load prefers the file: why names from data do not go through it
+    assert load_program_name("qa", folder).content_hash == bundled_qa
+    assert load_program_name("neck", folder).name == "neck"
+    assert load_program_name("neck_reference", folder).filename == "neck-reference.sks"
+
+
+def test_loading_a_sketch_beside_the_recording_checks_that_file(folder: Path) -> None:
+    (folder / "mine.sks").write_text("program mine;\nstates \"a\", \"b\";\ntransition { }\n")
+    program = load_program_name("mine", folder)
+    assert (program.name, program.states) == ("mine", ("a", "b"))
+    with pytest.raises(SortsketchError, match="is not a sketch name"):
+        load_program_name("../outside/secret", folder)

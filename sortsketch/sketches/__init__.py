@@ -4,7 +4,8 @@ A recording's header names the program it was made with (``"program"``).
 That name comes from a file, not from the user, so it is never opened as a
 path (a header naming ``/etc/passwd`` must not read it):
 :func:`resolve_program_name` accepts only a bare identifier and maps it to a
-bundled sketch or to ``NAME.sks`` directly in the recording's folder.
+bundled sketch or to ``NAME.sks`` directly in the recording's folder;
+:func:`load_program_name` loads that sketch.
 """
 
 from __future__ import annotations
@@ -12,8 +13,12 @@ from __future__ import annotations
 import re
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from sortsketch.errors import SortsketchError
+
+if TYPE_CHECKING:
+    from sortsketch.language import Program
 
 MAX_NAME_LENGTH = 100
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_-]*")
@@ -52,8 +57,9 @@ def resolve_program_name(name: object, folder: Path) -> str | Path:
     ``folder/NAME.sks`` if that is a file directly in ``folder`` (after
     following links: a link out of the folder is refused), the sketch kept
     beside its recordings; else the bundled sketch of that name (file stem or
-    declared ``program`` name), returned as a name for
-    :func:`sortsketch.language.load`.
+    declared ``program`` name), returned as its file stem (load it with
+    :func:`load_program_name`, not :func:`sortsketch.language.load`, which
+    would read a file of that name in the working directory first).
 
     Raises:
         SortsketchError: the name is not a string, not a bare identifier, too
@@ -96,6 +102,26 @@ def resolve_program_name(name: object, folder: Path) -> str | Path:
     )
 
 
+def load_program_name(name: object, folder: Path) -> Program:
+    """Load and check the sketch a recording's header names (:func:`resolve_program_name`).
+
+    A bundled sketch is read from the package, never from a file of that name
+    in the working directory (which :func:`sortsketch.language.load` would
+    prefer).
+
+    Raises:
+        SortsketchError: as :func:`resolve_program_name`, or the sketch does not
+            check (its errors name its file).
+    """
+    from sortsketch.language import compile_source, load
+
+    resolved = resolve_program_name(name, folder)
+    if isinstance(resolved, Path):
+        return load(str(resolved))
+    source = resources.files(__name__).joinpath(f"{resolved}.sks").read_text(encoding="utf-8")
+    return compile_source(source, f"{resolved}.sks")
+
+
 def _json_type(value: object) -> str:
     """The JSON name of a parsed value's type (for messages that must not echo it)."""
     if value is None:
@@ -111,4 +137,9 @@ def _json_type(value: object) -> str:
     return type(value).__name__
 
 
-__all__ = ["MAX_NAME_LENGTH", "bundled_program_names", "resolve_program_name"]
+__all__ = [
+    "MAX_NAME_LENGTH",
+    "bundled_program_names",
+    "load_program_name",
+    "resolve_program_name",
+]
