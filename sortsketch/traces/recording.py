@@ -12,9 +12,10 @@ call, so a process killed mid-run leaves at most its last line truncated; the
 reader drops such a last line with a :class:`TruncatedRecordingWarning` rather
 than refusing the whole session.
 
-Small JSON helpers shared by the target and corrections files also live here:
-:func:`read_json_array` (a JSON list whose items know their line) and
-:func:`write_json_atomic` (temp file, fsync, rename).
+Small JSON helpers shared by the target, corrections and holes files also live
+here: :func:`read_json_file` (one JSON value, within the limits of
+:mod:`sortsketch.limits`), :func:`read_json_array` (a JSON list whose items
+know their line) and :func:`write_json_atomic` (temp file, fsync, rename).
 """
 
 from __future__ import annotations
@@ -22,10 +23,11 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
+import stat
 import warnings
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO, NamedTuple
 
@@ -33,6 +35,17 @@ import numpy as np
 
 from sortsketch.atomic import write_text_atomic
 from sortsketch.errors import SortsketchError, TraceFormatError
+from sortsketch.limits import (
+    DECODER,
+    MAX_DURATION_MS,
+    MAX_JSON_DEPTH,
+    MAX_LINE_BYTES,
+    JsonError,
+    JsonLimitError,
+    check_depth,
+    parse_json,
+    read_input_bytes,
+)
 
 FORMAT_NAME = "recording"
 FORMAT_VERSION = 1
@@ -103,15 +116,6 @@ class Recording:
         )
 
 
-def _reject_constant(name: str) -> Any:
-    """``json`` hook: NaN and Infinity are not JSON, and our writer never emits them."""
-    raise ValueError(f"{name} is not valid JSON")
-
-
-def _loads(text: str) -> Any:
-    return json.loads(text, parse_constant=_reject_constant)
-
-
 def _check_header(path: str, header: Any) -> dict[str, Any]:
     """Validate the header object of line 1, raising TraceFormatError at line 1."""
     if not isinstance(header, dict):
@@ -148,6 +152,13 @@ def _check_record(path: str, line: int, obj: Any, previous_t: float) -> Record:
     t = obj["t"]
     if isinstance(t, bool) or not isinstance(t, int | float) or not t >= 0:
         raise TraceFormatError(path, line, f'"t" must be a non-negative number, got {t!r}')
+    if t > MAX_DURATION_MS:
+        raise TraceFormatError(
+            path,
+            line,
+            f'"t" is {_ms(t)} ms, more than 24 h ({MAX_DURATION_MS} ms) after the start: '
+            f"times are ms since the recording started, not clock times",
+        )
     if not isinstance(obj["stream"], str) or not obj["stream"]:
         raise TraceFormatError(path, line, '"stream" must be a non-empty string')
     if t < previous_t:
@@ -160,21 +171,18 @@ def _check_record(path: str, line: int, obj: Any, previous_t: float) -> Record:
 def read_recording(path: str | os.PathLike[str]) -> Recording:
     """Read and validate a JSONL recording.
 
-    A last line that cannot be parsed (the writer died while writing it) is
-    dropped with a :class:`TruncatedRecordingWarning`; any other malformed line
-    raises :class:`TraceFormatError` naming the file and line.
+    A last line that is not complete JSON (the writer died while writing it)
+    is dropped with a :class:`TruncatedRecordingWarning`; any other malformed
+    line, and any line beyond the limits of :mod:`sortsketch.limits` (line
+    length, nesting, number sizes, times beyond 24 h), raises
+    :class:`TraceFormatError` naming the file and line. Linear in the file's size.
 
     Raises:
-        SortsketchError: the file does not exist.
+        SortsketchError: no such file, not a regular file, larger than the limit.
         TraceFormatError: bad header, malformed record, time going backwards.
     """
     name = os.fspath(path)
-    try:
-        data = Path(name).read_bytes()
-    except FileNotFoundError:
-        raise SortsketchError(f"{name}: no such file") from None
-    except IsADirectoryError:
-        raise SortsketchError(f"{name}: is a directory, not a recording") from None
+    data = read_input_bytes(name, "recording")
     chunks = data.split(b"\n")
     if chunks[-1] == b"":
         chunks.pop()  # the file ends with a newline: no partial line after it
@@ -186,9 +194,15 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
     previous_t = -math.inf
     last = len(chunks)
     for line, chunk in enumerate(chunks, start=1):
+        if len(chunk) > MAX_LINE_BYTES:
+            raise TraceFormatError(
+                name, line, f"line of {len(chunk)} bytes; a line may have at most {MAX_LINE_BYTES}"
+            )
         try:
-            obj = _loads(chunk.decode("utf-8"))
-        except ValueError as error:  # JSONDecodeError and UnicodeDecodeError both
+            obj = _decode_line(chunk)
+        except JsonLimitError as error:
+            raise TraceFormatError(name, line, error.msg) from None
+        except ValueError as error:  # JsonError and UnicodeDecodeError both
             if line == 1:
                 raise TraceFormatError(name, 1, "the header is not valid JSON") from None
             if line == last:
@@ -209,9 +223,19 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
     return Recording(path=name, header=header, records=records, lines=lines)
 
 
+def _decode_line(chunk: bytes) -> Any:
+    """One JSONL line as JSON within the limits (``UnicodeDecodeError`` if not UTF-8)."""
+    return parse_json(chunk.decode("utf-8"))
+
+
+def _ms(t: float) -> str:
+    """A time for a message: integers as written, other numbers in ``%g``."""
+    return str(t) if isinstance(t, int) and abs(t) < 10**16 else f"{float(t):g}"
+
+
 def _reason(error: ValueError) -> str:
-    if isinstance(error, json.JSONDecodeError):
-        return f"{error.msg} at column {error.colno}"
+    if isinstance(error, JsonError) and error.column is not None:
+        return f"{error.msg} at column {error.column}"
     if isinstance(error, UnicodeDecodeError):
         return "invalid UTF-8"
     return str(error)
@@ -254,17 +278,25 @@ class RecordingWriter:
     process (even with ``kill -9``) loses at most the line being written.
     """
 
-    def __init__(self, path: str | os.PathLike[str], header: Mapping[str, Any]):
+    def __init__(
+        self, path: str | os.PathLike[str], header: Mapping[str, Any], reserved: bool = False
+    ):
         self.path = os.fspath(path)
         self.header = dict(header)
+        self.reserved = reserved
         self._file: BinaryIO | None = None
         self._last_t = -math.inf
 
     def open(self) -> None:
         """Create the file (exclusively) and write the header line.
 
+        With ``reserved``, the file was created empty beforehand by this process
+        to claim its name (``drivers.record.free_path``): it is opened for
+        writing if it still is an empty regular file, and refused otherwise.
+
         Raises:
-            SortsketchError: the file already exists, or its folder does not.
+            SortsketchError: the file already exists (or, reserved, is no longer
+                empty), its folder does not exist or is not writable.
             ValueError: the header contradicts the format name or version.
         """
         if self._file is not None:
@@ -273,31 +305,66 @@ class RecordingWriter:
             if self.header.get(key, expected) != expected:
                 raise ValueError(f"header {key!r} must be {expected!r}")
         header = {"sortsketch": FORMAT_NAME, "version": FORMAT_VERSION, **self.header}
-        line = _dumps(header) + b"\n"
+        line = self._line(header)
+        self._file = self._create()
+        self._write_all(line)
+
+    def _create(self) -> BinaryIO:
+        """The new (or reserved, still empty) file, opened for unbuffered writing."""
+        flags = os.O_WRONLY | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NOFOLLOW", 0)
+        if not self.reserved:
+            flags |= os.O_CREAT | os.O_EXCL
         try:
-            handle = open(self.path, "xb", buffering=0)  # noqa: SIM115 - closed in close()
+            fd = os.open(self.path, flags, 0o644)
         except FileExistsError:
             raise SortsketchError(
                 f"{self.path}: file exists; refusing to overwrite a recording"
             ) from None
         except FileNotFoundError:
             raise SortsketchError(f"{self.path}: no such directory") from None
-        self._file = handle
-        self._write_all(line)
+        except NotADirectoryError:
+            raise SortsketchError(f"{self.path}: no such directory (a parent is a file)") from None
+        except OSError as error:
+            raise SortsketchError(f"{self.path}: cannot create: {error.strerror}") from None
+        info = os.fstat(fd)
+        if self.reserved and not (stat.S_ISREG(info.st_mode) and info.st_size == 0):
+            os.close(fd)
+            raise SortsketchError(f"{self.path}: file exists; refusing to overwrite a recording")
+        return os.fdopen(fd, "wb", buffering=0)
+
+    @staticmethod
+    def _line(obj: Any) -> bytes:
+        """One line of the file, refused if the reader would refuse it (too long or deep)."""
+        line = _dumps(obj)
+        if len(line) >= MAX_LINE_BYTES:
+            raise ValueError(
+                f"a record of {len(line)} bytes is longer than a recording line may be "
+                f"({MAX_LINE_BYTES} bytes)"
+            )
+        try:
+            check_depth(line.decode("utf-8"))
+        except JsonLimitError:
+            raise ValueError(
+                f"a record nested deeper than {MAX_JSON_DEPTH} levels cannot be recorded"
+            ) from None
+        return line + b"\n"
 
     def write(self, t_ms: float, stream: str, value: Any) -> None:
         """Append one record and hand it to the OS at once.
 
         Raises:
-            ValueError: ``t_ms`` is negative or smaller than the previous one,
-                or ``value`` holds an infinite number.
+            ValueError: ``t_ms`` is negative, smaller than the previous one or
+                beyond 24 h; ``value`` holds an infinite number; the line
+                would be longer or deeper than a reader accepts.
         """
         if self._file is None:
             raise RuntimeError(f"{self.path}: recording is not open")
         t = float(t_ms)
         if not t >= 0 or t < self._last_t:
             raise ValueError(f"t_ms={t_ms} must be >= 0 and >= the previous t ({self._last_t})")
-        self._write_all(_dumps({"t": _number(t_ms), "stream": stream, "value": value}) + b"\n")
+        if t > MAX_DURATION_MS:
+            raise ValueError(f"t_ms={t_ms} is beyond the 24 h a recording may last")
+        self._write_all(self._line({"t": _number(t_ms), "stream": stream, "value": value}))
         self._last_t = t
 
     def _write_all(self, data: bytes) -> None:
@@ -336,44 +403,115 @@ def _number(t: float) -> int | float:
     return int(x) if x.is_integer() else x
 
 
-def read_json_array(path: str | os.PathLike[str], what: str) -> list[tuple[int, Any]]:
+def read_json_text(path: str | os.PathLike[str], what: str) -> str:
+    """The UTF-8 text of a JSON input file, within the file-size limit.
+
+    Raises:
+        SortsketchError: no such file, not a regular file, too large.
+        TraceFormatError: not UTF-8.
+    """
+    name = os.fspath(path)
+    data = read_input_bytes(name, what)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise TraceFormatError(name, None, "not UTF-8 text") from None
+
+
+def read_json_file(path: str | os.PathLike[str], what: str) -> Any:
+    """Parse a file holding one JSON value, within the limits of :mod:`sortsketch.limits`.
+
+    For every small JSON input a user names (a holes file, say): a path that
+    is not a regular file, a file over the size limit, nesting deeper than
+    the limit, an integer of hundreds of digits or ``1e400`` is one clear
+    error, never a hang or a traceback. ``what`` names the kind of file in
+    messages ("holes file").
+
+    Raises:
+        SortsketchError: no such file, not a regular file, too large.
+        TraceFormatError: not UTF-8, not JSON, beyond a limit (with the line
+            when known).
+    """
+    name = os.fspath(path)
+    try:
+        return parse_json(read_json_text(name, what))
+    except JsonError as error:
+        raise TraceFormatError(name, error.line, f"invalid JSON: {error.msg}") from None
+
+
+_SPACE = re.compile(r"[ \t\r\n]*")
+
+
+def read_json_array(
+    path: str | os.PathLike[str], what: str, max_items: int | None = None
+) -> list[tuple[int, Any]]:
     """Parse a file holding one JSON array; return ``(line, item)`` per item.
 
     The line of each item is where it starts, so that errors about an item can
     point at it. ``what`` names the kind of file in messages ("corrections").
+    One pass over the text (lines are counted between consecutive items), so
+    time is linear in the file's size; ``max_items`` bounds the array's length.
 
     Raises:
-        SortsketchError: no such file.
-        TraceFormatError: invalid JSON, or not an array.
+        SortsketchError: no such file, not a regular file, too large.
+        TraceFormatError: invalid JSON, beyond a limit, not an array, too
+            many items.
     """
     name = os.fspath(path)
+    text = read_json_text(name, what)
     try:
-        text = Path(name).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise SortsketchError(f"{name}: no such file") from None
-    except UnicodeDecodeError:
-        raise TraceFormatError(name, None, "not UTF-8 text") from None
-    try:
-        whole = _loads(text)
+        check_depth(text)
+        return _array_items(name, text, what, max_items)
+    except JsonLimitError as error:
+        raise TraceFormatError(name, error.line, f"invalid JSON: {error.msg}") from None
     except json.JSONDecodeError as error:
         raise TraceFormatError(name, error.lineno, f"invalid JSON: {error.msg}") from None
-    except ValueError as error:
-        raise TraceFormatError(name, None, f"invalid JSON: {error}") from None
-    if not isinstance(whole, list):
+
+
+def _array_items(
+    name: str, text: str, what: str, max_items: int | None
+) -> list[tuple[int, Any]]:
+    """Walk the top-level array of ``text`` item by item (raises json's own errors)."""
+    pos = _skip_space(text, 0)
+    if not text.startswith("[", pos):
+        DECODER.decode(text)  # the error json reports for this text, if it is not JSON
         raise TraceFormatError(name, 1, f"{what} must be a JSON array")
-    return list(_items_with_lines(text, len(whole)))
+    items: list[tuple[int, Any]] = []
+    line = 1 + text.count("\n", 0, pos)
+    counted = pos  # newlines are counted up to here
+    pos = _skip_space(text, pos + 1)
+    if text.startswith("]", pos):
+        pos += 1
+    else:
+        while True:
+            line += text.count("\n", counted, pos)
+            counted = pos
+            try:
+                item, pos = DECODER.raw_decode(text, pos)
+            except JsonLimitError as error:
+                raise TraceFormatError(name, line, f"invalid JSON: {error.msg}") from None
+            items.append((line, item))
+            if max_items is not None and len(items) > max_items:
+                raise TraceFormatError(
+                    name, line, f"{what} may hold at most {max_items} items"
+                )
+            pos = _skip_space(text, pos)
+            if text.startswith(",", pos):
+                pos = _skip_space(text, pos + 1)
+                continue
+            if text.startswith("]", pos):
+                pos += 1
+                break
+            raise json.JSONDecodeError("Expecting ',' delimiter", text, pos)
+    pos = _skip_space(text, pos)
+    if pos != len(text):
+        raise json.JSONDecodeError("Extra data", text, pos)
+    return items
 
 
-def _items_with_lines(text: str, count: int) -> Iterator[tuple[int, Any]]:
-    """Walk an already validated top-level JSON array, yielding (line, item)."""
-    decoder = json.JSONDecoder(parse_constant=_reject_constant)
-    pos = text.index("[") + 1
-    for _ in range(count):
-        while text[pos] in " \t\r\n,":
-            pos += 1
-        item, end = decoder.raw_decode(text, pos)
-        yield text.count("\n", 0, pos) + 1, item
-        pos = end
+def _skip_space(text: str, pos: int) -> int:
+    """The first position at or after ``pos`` that is not JSON whitespace."""
+    return _SPACE.match(text, pos).end()  # type: ignore[union-attr] (``*`` always matches)
 
 
 def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> None:
