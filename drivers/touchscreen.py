@@ -7,12 +7,19 @@ connected page as ``{"type": "screen", ...}`` (and the last one to a page when
 it connects). The page sends taps as ``{"type": "tap", "label": "Go back"}``;
 a tap on a label becomes the event input named ``lowerCamel(label) +
 "Tapped"`` ("Go back" -> ``goBackTapped``, "Next" -> ``nextTapped``), if the
-program has such an input. Malformed messages are logged and ignored.
+program has such an input. Malformed messages (not JSON, nested deeper than
+:data:`~sortsketch.netguard.MAX_JSON_DEPTH`, over :data:`MAX_MESSAGE_BYTES`)
+are logged in one line and ignored; an oversized one closes that socket (the
+page reconnects).
 
-Binding to anything but loopback needs ``allow_remote=True`` and then an access
-token (generated unless given) that the page and the websocket must present as
-``?token=...``; :attr:`TouchscreenSource.url` includes it, for the command to
-print. Handlers run on the asyncio loop that also runs the
+Access follows :mod:`sortsketch.netguard`, as the review server does: binding
+to anything but loopback needs ``allow_remote=True`` and then an access token
+(generated unless given) that every request (page, script, style, websocket)
+must present as ``?token=...``; :attr:`TouchscreenSource.url` includes it, for
+the command to print, and the served page passes it on to its script and style.
+The websocket handshake must come from the page's own origin (a browser always
+sends ``Origin``), so another site open in the robot's browser cannot tap.
+Handlers run on the asyncio loop that also runs the
 :class:`~reactivex.scheduler.eventloop.AsyncIOScheduler` of the run, so taps
 are emitted on the run's scheduler thread.
 
@@ -24,12 +31,8 @@ sockets; ``dispose()`` stops listening to the sink.
 from __future__ import annotations
 
 import asyncio
-import hmac
-import ipaddress
-import json
 import logging
 import re
-import secrets
 from collections.abc import Callable, Collection
 from importlib import resources
 from pathlib import Path
@@ -39,12 +42,25 @@ from aiohttp import WSMsgType, web
 from reactivex import Observable, Subject
 from reactivex.abc import DisposableBase
 
-from sortsketch.errors import SortsketchError, UsageError
+from sortsketch.errors import UsageError
+from sortsketch.netguard import (
+    JsonLimitError,
+    RequestRefusedError,
+    check_bind,
+    check_request,
+    listen_error,
+    loads_limited,
+    page_with_token,
+    refusal,
+    secure_headers,
+)
 
 log = logging.getLogger(__name__)
 
 STATIC = {"/": "face.html", "/face.js": "face.js", "/face.css": "face.css"}
 CONTENT_TYPES = {".html": "text/html", ".js": "text/javascript", ".css": "text/css"}
+MAX_MESSAGE_BYTES = 64 * 1024
+"""Largest websocket message from a page (a tap is ~40 bytes)."""
 
 
 def tap_input(label: str) -> str:
@@ -54,15 +70,6 @@ def tap_input(label: str) -> str:
         return ""
     head, *rest = words
     return head.lower() + "".join(w[:1].upper() + w[1:].lower() for w in rest) + "Tapped"
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 def default_web_dir() -> Path:
@@ -98,34 +105,38 @@ class TouchscreenSource:
         self._subscription = sink.subscribe(self._show)
 
     def _make_app(self) -> web.Application:
-        app = web.Application()
+        app = web.Application(client_max_size=MAX_MESSAGE_BYTES)
+        secure_headers(app)
         for route, name in STATIC.items():
             app.router.add_get(route, self._static(name))
         app.router.add_get("/ws", self._websocket)
         return app
 
-    def _authorized(self, request: web.Request) -> bool:
-        if self.token is None:
-            return True
-        given = request.query.get("token", "")
-        return hmac.compare_digest(given.encode(), self.token.encode())
-
     def _static(self, name: str) -> Callable[[web.Request], Any]:
         async def handler(request: web.Request) -> web.StreamResponse:
-            if not self._authorized(request):
-                raise web.HTTPForbidden(text="missing or wrong ?token=")
+            try:
+                check_request(request, self.token)
+            except RequestRefusedError as e:
+                return refusal(403, str(e))
             path = self.web_dir / name
+            body = path.read_bytes()
+            if path.suffix == ".html":
+                assets = [n for n in STATIC.values() if n != name]
+                body = page_with_token(body.decode(), self.token, assets).encode()
             return web.Response(
-                body=path.read_bytes(), content_type=CONTENT_TYPES[path.suffix],
+                body=body, content_type=CONTENT_TYPES[path.suffix],
                 headers={"Cache-Control": "no-store"},
             )
 
         return handler
 
     async def _websocket(self, request: web.Request) -> web.StreamResponse:
-        if not self._authorized(request):
-            raise web.HTTPForbidden(text="missing or wrong ?token=")
-        ws = web.WebSocketResponse(heartbeat=10)
+        try:
+            check_request(request, self.token)
+        except RequestRefusedError as e:
+            log.warning("touchscreen: refused a websocket from %s: %s", request.remote, e)
+            return refusal(403, str(e))
+        ws = web.WebSocketResponse(heartbeat=10, max_msg_size=MAX_MESSAGE_BYTES)
         await ws.prepare(request)
         self._sockets.add(ws)
         try:
@@ -133,6 +144,10 @@ class TouchscreenSource:
             async for message in ws:
                 if message.type == WSMsgType.TEXT:
                     self.receive(message.data)
+                elif message.type == WSMsgType.BINARY:
+                    log.warning("touchscreen: ignored a binary message")
+                elif message.type == WSMsgType.ERROR:
+                    log.warning("touchscreen: closed a socket: %s", ws.exception())
         finally:
             self._sockets.discard(ws)
         return ws
@@ -140,9 +155,9 @@ class TouchscreenSource:
     def receive(self, text: str) -> None:
         """Handle one message from a page: a tap becomes an event; anything else is logged."""
         try:
-            message = json.loads(text)
-        except ValueError:
-            log.warning("touchscreen: ignored a message that is not JSON: %.80r", text)
+            message = loads_limited(text, max_bytes=MAX_MESSAGE_BYTES)
+        except JsonLimitError as e:
+            log.warning("touchscreen: ignored a message (%s): %.80r", e, text)
             return
         if not isinstance(message, dict) or message.get("type") != "tap":
             log.warning("touchscreen: ignored a message that is not a tap: %.80r", text)
@@ -166,16 +181,14 @@ class TouchscreenSource:
 
     async def start(self) -> None:
         """Bind the port and serve."""
-        runner = web.AppRunner(self.app)
+        runner = web.AppRunner(self.app, shutdown_timeout=1.0)
         await runner.setup()
         try:
             site = web.TCPSite(runner, self.host, self.port)
             await site.start()
         except OSError as e:
             await runner.cleanup()
-            raise SortsketchError(
-                f"touchscreen: cannot listen on {self.host}:{self.port} ({e.strerror})"
-            ) from None
+            raise listen_error("touchscreen", self.host, self.port, e) from None
         self._runner = runner
         if self.port == 0 and runner.addresses:
             self.port = int(runner.addresses[0][1])
@@ -213,19 +226,10 @@ def make_touchscreen_driver(
         web_dir: folder of the face page (default: the installed ``sortsketch.web``).
 
     Raises:
-        UsageError: a bad port, or a non-loopback host without ``allow_remote``.
+        UsageError: a bad port or token, or a non-loopback host without ``allow_remote``
+            (:func:`sortsketch.netguard.check_bind`).
     """
-    if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
-        raise UsageError(f"touchscreen: port must be 0..65535, got {port!r}")
-    if not host:
-        raise UsageError("touchscreen: empty host")
-    remote = not is_loopback(host)
-    if remote and not allow_remote:
-        raise UsageError(
-            f"touchscreen: refusing to serve on {host} (not loopback) without --allow-remote"
-        )
-    if remote and token is None:
-        token = secrets.token_urlsafe(16)
+    token = check_bind("touchscreen", host, port, allow_remote=allow_remote, token=token)
     folder = Path(web_dir) if web_dir is not None else default_web_dir()
     if not (folder / "face.html").is_file():
         raise UsageError(f"touchscreen: no face.html in {folder}")

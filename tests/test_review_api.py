@@ -18,6 +18,8 @@ from sortsketch.review.api import ReviewRequestError, ReviewSession, decimate, s
 from sortsketch.review.server import make_app
 from sortsketch.traces import RecordingWriter, load_trace
 
+JSON = {"Content-Type": "application/json"}  # the server refuses changes of any other type
+
 
 def write_neck_recording(path: Path, back_tap_ms: float = 3500, n_ticks: int = 120) -> Path:
     """A neck session: a glance to the left (-45 degrees for 2.2 s) that the default
@@ -192,7 +194,7 @@ async def test_malformed_corrections_get_a_400_and_change_no_file(
 
 
 async def test_a_body_that_is_not_json_is_a_400(client: Any) -> None:
-    resp = await client.put("/api/recordings/a.jsonl/corrections", data=b"[{")
+    resp = await client.put("/api/recordings/a.jsonl/corrections", data=b"[{", headers=JSON)
     assert resp.status == 400
     assert (await resp.json())["error"] == "the request body is not valid JSON"
 

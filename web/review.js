@@ -31,14 +31,20 @@ function setStatus(text, isError = false) {
   el.className = isError ? "error" : "";
 }
 
+// The access token the page was opened with (?token=...), sent with every API call;
+// changes always go as same-origin JSON (the server refuses anything else).
+const TOKEN = new URLSearchParams(location.search).get("token");
+
 async function api(method, url, body) {
-  const init = { method, headers: {} };
-  if (body !== undefined) {
-    init.body = JSON.stringify(body);
+  const init = { method, headers: {}, credentials: "same-origin" };
+  if (TOKEN) init.headers["X-Sortsketch-Token"] = TOKEN;
+  if (body !== undefined || method !== "GET") {
+    init.body = JSON.stringify(body === undefined ? {} : body);
     init.headers["Content-Type"] = "application/json";
   }
   const resp = await fetch(url, init);
-  const data = await resp.json();
+  let data;
+  try { data = await resp.json(); } catch (e) { data = { error: resp.statusText }; }
   if (!resp.ok) throw new Error(data.error || resp.statusText);
   return data;
 }

@@ -1,8 +1,10 @@
 """The trace review page: inspect recordings, mark corrections, run repair, save the result.
 
 ``sortsketch review [RECORDING... | DIR] [--sketch SKETCH] [--port P]`` serves the
-page on 127.0.0.1. The logic lives in :mod:`sortsketch.review.api`, the HTTP
-layer in :mod:`sortsketch.review.server`.
+page on 127.0.0.1. ``--host`` beyond loopback needs ``--allow-remote`` and then an
+access token (printed once in the page's URL, or given with ``--token``). The
+logic lives in :mod:`sortsketch.review.api`, the HTTP layer in
+:mod:`sortsketch.review.server`, the access policy in :mod:`sortsketch.netguard`.
 """
 
 from __future__ import annotations
@@ -17,16 +19,31 @@ __all__ = ["ReviewSession", "add_review_command", "cmd_review"]
 
 
 def cmd_review(args: argparse.Namespace) -> int:
-    """Start the review server over the given recordings (blocks until Ctrl-C)."""
+    """Start the review server over the given recordings (blocks until SIGTERM or Ctrl-C).
+
+    The address is checked before the recordings are read; the page's URL (with
+    the token, if any) is printed once the port is bound.
+    """
+    from sortsketch.netguard import check_bind
     from sortsketch.review.server import serve
 
+    token = check_bind(
+        "review", args.host, args.port, allow_remote=args.allow_remote, token=args.token
+    )
     session = ReviewSession(args.recordings or ["recordings"], args.sketch, args.window_ms)
     session.setup()
-    sys.stderr.write(
-        f"sortsketch review: {len(session.entries)} recordings; "
-        f"open http://{args.host}:{args.port}/\n"
-    )
-    serve(session, args.host, args.port)
+
+    def announce(port: int) -> None:
+        host = f"[{args.host}]" if ":" in args.host else args.host
+        query = f"?token={token}" if token else ""
+        sys.stderr.write(
+            f"sortsketch review: {len(session.entries)} recordings; "
+            f"open http://{host}:{port}/{query}\n"
+        )
+        sys.stderr.flush()
+
+    serve(session, args.host, args.port, token, on_start=announce)
+    sys.stderr.write("sortsketch review: stopped\n")
     return 0
 
 
@@ -41,6 +58,11 @@ def add_review_command(subparsers: Any) -> None:
     )
     p.add_argument("--sketch", metavar="SKETCH", help="sketch for every recording")
     p.add_argument("--port", type=int, default=8765, metavar="P")
-    p.add_argument("--host", default="127.0.0.1", help="address to listen on")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default loopback)")
+    p.add_argument("--allow-remote", action="store_true",
+                   help="serve beyond loopback (then every request needs the access token)")
+    p.add_argument("--token", metavar="TOKEN",
+                   help="the access token (16-256 URL-safe characters; default: a random "
+                        "one when remote, none on loopback)")
     add_window_flag(p)
     p.set_defaults(run=cmd_review)
