@@ -27,6 +27,7 @@ from typing import Any, Literal, get_args
 import numpy as np
 
 from sortsketch.errors import SortsketchError, TraceFormatError, UsageError
+from sortsketch.limits import MAX_TICKS
 from sortsketch.traces.recording import Recording, StreamData, read_recording
 from sortsketch.traces.table import (
     check_time_column,
@@ -67,21 +68,60 @@ class Trace:
     header: dict[str, Any] | None
 
 
-def tick_count(last_t_ms: float | None, tick_ms: float) -> int:
+def tick_count(last_t_ms: float | None, tick_ms: float, path: str | None = None) -> int:
     """``T`` for a recording whose last record is at ``last_t_ms`` (0 without records).
 
     This is ``floor(last / tick) + 1``, computed so that it agrees exactly with
     the interval test ``k * tick <= last < (k + 1) * tick`` used for sampling
-    even where the float division rounds across an integer.
+    even where the float division rounds across an integer. Below
+    :data:`MAX_TICKS` the division is off by at most one, so one correction
+    each way suffices: constant time whatever the numbers.
+
+    Raises:
+        SortsketchError: more than :data:`MAX_TICKS` ticks (a
+            :class:`TraceFormatError` naming ``path`` when given), or a time
+            that is not a finite non-negative number.
     """
     if last_t_ms is None:
         return 0
-    k = math.floor(last_t_ms / tick_ms)
-    while (k + 1) * tick_ms <= last_t_ms:
+    quotient = last_t_ms / tick_ms
+    if not (math.isfinite(quotient) and quotient >= 0):
+        raise ValueError(f"last_t_ms={last_t_ms}, tick_ms={tick_ms}: not a time on the tick grid")
+    check_tick_count(quotient, tick_ms, path)
+    k = math.floor(quotient)
+    if (k + 1) * tick_ms <= last_t_ms:
         k += 1
-    while k > 0 and k * tick_ms > last_t_ms:
+    if k > 0 and k * tick_ms > last_t_ms:
         k -= 1
     return k + 1
+
+
+def check_tick_count(n_ticks: float, tick_ms: float, path: str | None = None) -> None:
+    """Raise if a trace of ``n_ticks`` ticks would exceed :data:`MAX_TICKS`."""
+    if n_ticks < MAX_TICKS:
+        return
+    message = (
+        f"{n_ticks:.6g} ticks of {tick_ms:g} ms; a trace may have at most {MAX_TICKS} ticks"
+    )
+    if path is not None:
+        raise TraceFormatError(path, None, message)
+    raise SortsketchError(message)
+
+
+def require_ticks(trace: Trace, purpose: str = "repair") -> Trace:
+    """``trace`` itself if it has ticks; otherwise a clear error for ``purpose``.
+
+    :func:`load_trace` returns 0-tick traces (a CSV with only its header, a
+    recording with only its header): they are valid files, but nothing can be
+    repaired or compared on them. Callers that need ticks call this first.
+
+    Raises:
+        TraceFormatError: ``PATH: error: no ticks to PURPOSE (...)``.
+    """
+    if trace.n_ticks > 0:
+        return trace
+    what = "a header and no rows" if trace.header is None else "a header and no records"
+    raise TraceFormatError(trace.path, None, f"no ticks to {purpose} (the file has {what})")
 
 
 def tick_edges(n_ticks: int, tick_ms: float) -> np.ndarray:
@@ -187,7 +227,11 @@ def trace_from_recording(
 
     ``n_ticks`` overrides ``T`` (sampling holds the last values beyond the end).
     """
-    count = tick_count(recording.last_t, tick_ms) if n_ticks is None else n_ticks
+    if n_ticks is None:
+        count = tick_count(recording.last_t, tick_ms, recording.path)
+    else:
+        check_tick_count(n_ticks, tick_ms, recording.path)
+        count = n_ticks
     arrays: dict[str, np.ndarray] = {}
     present = 0
     for name, kind in inputs.items():
@@ -265,7 +309,7 @@ def load_trace(
         TraceFormatError: malformed content, or a CSV lacking an input column.
     """
     name = os.fspath(path)
-    if not tick_ms > 0:
+    if not (tick_ms > 0 and math.isfinite(tick_ms)):
         raise UsageError(f"the tick must be a positive number of ms, got {tick_ms}")
     for input_name, kind in inputs.items():
         if kind not in INPUT_KINDS:
@@ -281,8 +325,6 @@ def load_trace(
         raise SortsketchError(
             f"{name}: unknown trace format '{suffix or '(no extension)'}' (expected .csv or .jsonl)"
         )
-    if not Path(name).exists():
-        raise SortsketchError(f"{name}: no such file")
     if suffix == ".csv":
         trace = _trace_from_table(name, inputs, tick_ms, without)
     else:

@@ -14,16 +14,18 @@ columns a sketch needs and of which kind.
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from sortsketch.errors import SortsketchError, TraceFormatError
+from sortsketch.atomic import write_text_atomic
+from sortsketch.errors import TraceFormatError
+from sortsketch.limits import MAX_COLUMNS, MAX_LINE_BYTES, MAX_TICKS, read_input_bytes
 
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:nan|inf|infinity)", re.I)
 _TRUE = frozenset({"1", "true"})
@@ -68,48 +70,78 @@ class Table:
 
 
 def read_table(path: str | os.PathLike[str]) -> Table:
-    """Read a CSV tick table, checking only its shape (header, field counts).
+    """Read a CSV tick table, checking only its shape (header, field counts) and limits.
+
+    Linear in the file's size; the limits of :mod:`sortsketch.limits` apply
+    (file size, line length, at most :data:`MAX_COLUMNS` columns and
+    :data:`MAX_TICKS` rows).
 
     Raises:
-        SortsketchError: no such file.
+        SortsketchError: no such file, not a regular file, too large.
         TraceFormatError: empty file, duplicate or empty column names, a row
-            with the wrong number of fields, text that is not UTF-8 CSV.
+            with the wrong number of fields, text that is not UTF-8 CSV, a
+            limit exceeded.
     """
     name = os.fspath(path)
+    data = read_input_bytes(name, "tick table")
     try:
-        with Path(name).open(newline="", encoding="utf-8") as handle:
-            reader = csv.reader(handle, strict=True)
-            rows: list[list[str]] = []
-            lines: list[int] = []
-            header: list[str] | None = None
-            for row in reader:
-                if header is None:
-                    header = [cell.strip() for cell in row]
-                    continue
-                if not row:
-                    raise TraceFormatError(name, reader.line_num, "empty line in a tick table")
-                if len(row) != len(header):
-                    raise TraceFormatError(
-                        name,
-                        reader.line_num,
-                        f"expected {len(header)} fields, found {len(row)}",
-                    )
-                rows.append(row)
-                lines.append(reader.line_num)
-    except FileNotFoundError:
-        raise SortsketchError(f"{name}: no such file") from None
+        text = data.decode("utf-8")
     except UnicodeDecodeError:
         raise TraceFormatError(name, None, "not UTF-8 text") from None
+    reader = csv.reader(_bounded_lines(name, text), strict=True)
+    rows: list[list[str]] = []
+    lines: list[int] = []
+    header: list[str] | None = None
+    try:
+        for row in reader:
+            if header is None:
+                header = _check_header(name, row)
+                continue
+            if not row:
+                raise TraceFormatError(name, reader.line_num, "empty line in a tick table")
+            if len(row) != len(header):
+                raise TraceFormatError(
+                    name,
+                    reader.line_num,
+                    f"expected {len(header)} fields, found {len(row)}",
+                )
+            if len(rows) == MAX_TICKS:
+                raise TraceFormatError(
+                    name, reader.line_num, f"more than {MAX_TICKS} rows (ticks), the limit"
+                )
+            rows.append(row)
+            lines.append(reader.line_num)
     except csv.Error as error:
         raise TraceFormatError(name, reader.line_num, f"malformed CSV: {error}") from None
     if header is None:
         raise TraceFormatError(name, 1, "empty file (no header row)")
+    return Table(path=name, columns=header, rows=rows, lines=lines)
+
+
+def _bounded_lines(name: str, text: str) -> Iterator[str]:
+    """The lines of ``text`` for ``csv.reader``, refusing one longer than the limit."""
+    for number, line in enumerate(io.StringIO(text, newline=""), start=1):
+        if len(line) > MAX_LINE_BYTES:
+            raise TraceFormatError(
+                name, number, f"line of {len(line)} characters; a line may have at most "
+                f"{MAX_LINE_BYTES}"
+            )
+        yield line
+
+
+def _check_header(name: str, row: list[str]) -> list[str]:
+    """The stripped column names of the header row, checked (linear in their number)."""
+    if len(row) > MAX_COLUMNS:
+        raise TraceFormatError(name, 1, f"{len(row)} columns; a tick table may have at most {MAX_COLUMNS}")
+    header = [cell.strip() for cell in row]
+    seen: set[str] = set()
     for column in header:
         if not column:
             raise TraceFormatError(name, 1, "empty column name in the header")
-        if header.count(column) > 1:
+        if column in seen:
             raise TraceFormatError(name, 1, f"duplicate column '{column}'")
-    return Table(path=name, columns=header, rows=rows, lines=lines)
+        seen.add(column)
+    return header
 
 
 def check_time_column(table: Table, tick_ms: float) -> None:
@@ -188,6 +220,8 @@ def write_table(
 ) -> None:
     """Write a tick table with a leading ``t`` column, readable by :func:`read_table`.
 
+    The file is replaced atomically (:mod:`sortsketch.atomic`).
+
     ``columns`` maps names to per-tick values, all of the same length
     (``(n_ticks,)``); a column named ``t`` is not allowed (it is generated).
     """
@@ -198,12 +232,13 @@ def write_table(
         raise ValueError(f"columns of different lengths: {lengths}")
     n_ticks = next(iter(lengths.values()), 0)
     names = list(columns)
-    with Path(os.fspath(path)).open("w", newline="", encoding="utf-8") as handle:
-        writer = csv.writer(handle, lineterminator="\n")
-        writer.writerow(["t", *names])
-        for tick in range(n_ticks):
-            t = tick * tick_ms
-            writer.writerow(
-                [_cell(int(t) if float(t).is_integer() else t)]
-                + [_cell(columns[name][tick]) for name in names]
-            )
+    handle = io.StringIO(newline="")
+    writer = csv.writer(handle, lineterminator="\n")
+    writer.writerow(["t", *names])
+    for tick in range(n_ticks):
+        t = tick * tick_ms
+        writer.writerow(
+            [_cell(int(t) if float(t).is_integer() else t)]
+            + [_cell(columns[name][tick]) for name in names]
+        )
+    write_text_atomic(path, handle.getvalue())

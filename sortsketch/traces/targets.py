@@ -22,8 +22,9 @@ import os
 from pathlib import Path
 
 from sortsketch.errors import SortsketchError, TraceFormatError
+from sortsketch.limits import MAX_TICKS
 from sortsketch.traces.recording import read_json_array, read_recording
-from sortsketch.traces.sampling import STATE_STREAM, sample_states, tick_count
+from sortsketch.traces.sampling import STATE_STREAM, check_tick_count, sample_states, tick_count
 from sortsketch.traces.table import check_time_column, read_table, state_column
 
 
@@ -49,7 +50,7 @@ def load_target(
         states = state_column(table)
     elif suffix == ".json":
         states = []
-        for line, item in read_json_array(name, "a target"):
+        for line, item in read_json_array(name, "a target", max_items=MAX_TICKS):
             if not isinstance(item, str) or not item:
                 raise TraceFormatError(
                     name, line, f"target item {len(states)}: {item!r} is not a state name"
@@ -57,7 +58,11 @@ def load_target(
             states.append(item)
     elif suffix == ".jsonl":
         recording = read_recording(name)
-        count = tick_count(recording.last_t, tick_ms) if n_ticks is None else n_ticks
+        if n_ticks is None:
+            count = tick_count(recording.last_t, tick_ms, name)
+        else:
+            check_tick_count(n_ticks, tick_ms, name)
+            count = n_ticks
         sampled = sample_states(recording, count, tick_ms)
         if sampled is None:
             raise TraceFormatError(name, None, f"the recording has no '{STATE_STREAM}' stream")
