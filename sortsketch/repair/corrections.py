@@ -21,6 +21,7 @@ from typing import Any, Literal
 import numpy as np
 
 from sortsketch.errors import SortsketchError, TraceFormatError, UsageError
+from sortsketch.limits import MAX_CORRECTIONS
 from sortsketch.traces.recording import read_json_array, write_json_atomic
 
 FeedbackKind = Literal["back", "next"]
@@ -162,16 +163,18 @@ def _kind(value: Any) -> str:
 def load_corrections(path: str | os.PathLike[str]) -> list[Correction]:
     """Read a corrections file: a JSON array of ``{"from_ms", "to_ms", "state"}`` objects.
 
+    Linear in the file's size; the limits of :mod:`sortsketch.limits` apply
+    (file size, nesting, number sizes, at most :data:`MAX_CORRECTIONS` items).
+
     Raises:
-        SortsketchError: no such file.
+        SortsketchError: no such file, not a regular file, too large.
         TraceFormatError: invalid JSON, missing or unknown keys, wrong types,
-            ``from_ms > to_ms``; located at the line where the item starts.
+            ``from_ms > to_ms``, too many corrections; located at the line
+            where the item starts.
     """
     name = os.fspath(path)
-    return [
-        _correction(name, line, index, item)
-        for index, (line, item) in enumerate(read_json_array(name, "corrections"))
-    ]
+    items = read_json_array(name, "corrections", max_items=MAX_CORRECTIONS)
+    return [_correction(name, line, index, item) for index, (line, item) in enumerate(items)]
 
 
 def save_corrections(path: str | os.PathLike[str], corrections: Sequence[Correction]) -> None:
