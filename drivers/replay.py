@@ -22,7 +22,7 @@ from reactivex.disposable import CompositeDisposable
 
 from sortsketch.errors import UsageError
 from sortsketch.traces.recording import Recording, read_recording
-from sortsketch.traces.sampling import tick_count
+from sortsketch.traces.sampling import InputKind, tick_count, trace_from_recording
 
 
 class ReplaySource:
@@ -62,22 +62,28 @@ class ReplaySource:
 
 def make_replay_driver(
     recording: str | os.PathLike[str] | Recording,
-    inputs: Mapping[str, str],
+    inputs: Mapping[str, InputKind],
     scheduler: SchedulerBase,
     tick_ms: float,
     without: Collection[str] = (),
 ) -> Callable[[Observable[Any]], ReplaySource]:
     """A driver replaying the streams of ``inputs`` found in ``recording``.
 
+    Every replayed value is checked now against its input's kind, as loading
+    the recording as a trace checks it, so that a bad value is a located error
+    before the run rather than an exception inside it.
+
     Raises:
         UsageError: a name in ``without`` is not an input.
-        SortsketchError / TraceFormatError: the file is missing or malformed.
+        SortsketchError / TraceFormatError: the file is missing or malformed, or
+            a value does not fit its input (``FILE:LINE: error: ...``).
     """
     unknown = [w for w in without if w not in inputs]
     if unknown:
         raise UsageError(f"cannot drop input '{unknown[0]}': the sketch has no such input")
     loaded = recording if isinstance(recording, Recording) else read_recording(recording)
     names = [n for n in inputs if n not in without and n in loaded.stream_names]
+    trace_from_recording(loaded, {n: inputs[n] for n in names}, tick_ms)
 
     def replay_driver(_sink: Observable[Any]) -> ReplaySource:
         return ReplaySource(loaded, names, scheduler, scheduler.now, tick_ms)

@@ -142,8 +142,62 @@ async def _run_live(
             await screen.stop()
 
 
+def _replay_program(args: argparse.Namespace, recording: Any) -> Program:
+    """SKETCH if given (a path or bundled name from the user), else the sketch the
+    header names: a bare name, never a path (:func:`load_program_name`)."""
+    from sortsketch.sketches import load_program_name
+
+    if args.sketch:
+        return load(args.sketch)
+    name = recording.header.get("program")
+    if name is None:
+        raise UsageError(f"{args.recording}: the header names no program; give SKETCH")
+    try:
+        return load_program_name(name, Path(args.recording).parent)
+    except SortsketchError as e:
+        if "error:" in str(e).split("\n", 1)[0]:
+            raise  # the sketch's own errors, located in its file
+        raise SortsketchError(f"{args.recording}: {e}; or give SKETCH") from None
+
+
+def _recorded_holes(program: Program, recording: Any, path: str) -> dict[str, Any]:
+    """The holes the recording ran with (:meth:`Program.bind_recorded`: values outside
+    a hole's range or grid are kept as they are); the initial ones if it names none."""
+    recorded = recording.header.get("holes")
+    if recorded is None:
+        return program.initial_holes()
+    if not isinstance(recorded, dict):
+        raise SortsketchError(f"{path}: the header's holes must be a JSON object")
+    try:
+        return program.bind_recorded(recorded)
+    except SortsketchError as e:
+        raise SortsketchError(f"{path}: header: {e}") from None
+
+
+def _check_recorded_states(program: Program, recording: Any) -> None:
+    """Every recorded state is one of the sketch's (else a located one-line error)."""
+    from sortsketch.errors import TraceFormatError
+    from sortsketch.traces.sampling import STATE_STREAM
+
+    data = recording.stream(STATE_STREAM)
+    for value, line in zip(data.values, data.lines, strict=True):
+        if isinstance(value, str) and value and value not in program.states:
+            shown = value if len(value) <= 40 else value[:37] + "..."
+            known = ", ".join(program.states)
+            raise TraceFormatError(
+                recording.path, int(line),
+                f"recorded state {shown!r} is not a state of {program.name} ({known})",
+            )
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
-    """Replay a recording; exit 0 if it reproduces exactly, 1 if not."""
+    """Replay a recording with its own holes (``--set`` overrides only what it names);
+    exit 0 if it reproduces exactly, 1 if not.
+
+    States are compared tick by tick, and outputs too when the recording holds
+    any of the sketch's outputs (an imported JS recording holds the authors'
+    own output streams instead: its states alone are compared, and it says so).
+    """
     from sortsketch.cli import parse_sets
     from sortsketch.repair.corrections import overlap
     from sortsketch.runtime.session import recorded_outputs, replay
@@ -151,33 +205,57 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from sortsketch.traces.sampling import sample_states
 
     recording = read_recording(args.recording)
-    name = args.sketch or recording.header.get("program")
-    if not name:
-        raise UsageError(f"{args.recording}: the header names no program; give SKETCH")
-    program = load(name)
-    recorded_holes = program.bind(recording.header.get("holes") or {})
-    holes = {**recorded_holes, **parse_sets(program, args.sets)}
-    result = replay(program, args.recording, holes, args.without)
+    program = _replay_program(args, recording)
+    holes = {**_recorded_holes(program, recording, args.recording),
+             **parse_sets(program, args.sets)}
+    _check_recorded_states(program, recording)
+    result = replay(program, recording, holes, args.without)
     states = sample_states(recording, result.n_ticks, program.tick_ms)
     if states is None:
         raise SortsketchError(f"{args.recording}: no state stream to compare with")
+    has_outputs = any(name in recording.stream_names for name in program.outputs)
     outputs = recorded_outputs(program, recording, result.n_ticks)
     diff = [t for t, (a, b) in enumerate(zip(states, result.states, strict=True)) if a != b]
-    same = not diff and outputs == result.outputs
+    outputs_agree = not has_outputs or outputs == result.outputs
     if recording.header.get("sketch_hash") not in (None, program.content_hash):
         print("note: the sketch changed since this recording was made")
+    if program.holes and not recording.header.get("holes"):
+        print("note: the header records no holes; replayed with the sketch's initial ones")
     print(f"{result.n_ticks} ticks; overlap with the recorded states "
           f"{overlap(states, result.states):.3f}")
-    if same:
-        print("reproduces the recording exactly")
+    if not diff and outputs_agree:
+        if not has_outputs:
+            print("reproduces the recorded states exactly (the recording holds none of the "
+                  f"sketch's outputs, {', '.join(program.outputs) or 'none'}, to compare)")
+        else:
+            print("reproduces the recording exactly")
         return 0
     if diff:
         t = diff[0]
         print(f"first differing tick: {t} ({t * program.tick_ms / 1000:g} s): "
               f"recorded {states[t]}, replayed {result.states[t]}")
     else:
-        print("states agree; outputs differ")
+        first = next(
+            (i for i, (a, b) in enumerate(zip(outputs, result.outputs, strict=False)) if a != b),
+            min(len(outputs), len(result.outputs)),
+        )
+        recorded = outputs[first] if first < len(outputs) else None
+        replayed = result.outputs[first] if first < len(result.outputs) else None
+        print(f"states agree; outputs differ from output {first + 1}: "
+              f"recorded {_output_text(recorded)}, replayed {_output_text(replayed)}")
     return 1
+
+
+def _output_text(output: tuple[int, str, Any] | None) -> str:
+    """``say("Hi") at tick 3`` for an output, ``nothing`` for none."""
+    if output is None:
+        return "nothing"
+    from sortsketch.cli import fmt_value
+
+    tick, name, value = output
+    text = fmt_value(value)
+    text = text if len(text) <= 40 else text[:37] + "..."
+    return f"{name}({text}) at " + ("init" if tick < 0 else f"tick {tick}")
 
 
 def _session_interaction(args: argparse.Namespace) -> Any:

@@ -51,6 +51,7 @@ from sortsketch.repair.corrections import (
 from sortsketch.repair.posterior import Posterior, load_posterior, save_posterior
 from sortsketch.runtime.main import TickOutput, make_main
 from sortsketch.runtime.run import Driver, make_time_driver, run
+from sortsketch.traces.recording import Recording
 from sortsketch.traces.sampling import load_trace
 
 VIRTUAL_EPOCH = datetime(2020, 7, 12)
@@ -252,13 +253,61 @@ class Replayed:
     n_ticks: int
 
 
+def admitting(program: Program, holes: Mapping[str, Value]) -> Program:
+    """``program`` with hole specs that admit ``holes`` as they are: the program to run
+    a recording's own holes on.
+
+    A recording may hold values outside a hole's range or grid (an imported JS
+    recording's ``±Number.MAX_VALUE``, a sketch whose grid changed since); the
+    engines run any value of the right type, but :meth:`Program.bind` (which
+    ``make_main`` and the interpreter call) checks ranges and grids, as it must
+    for user input. Here each number hole's range is widened to every number
+    but NaN, and a string hole's grid gains the value given; names, types,
+    statements and the content hash are unchanged, so the run is the sketch's.
+    """
+    import dataclasses
+
+    specs = []
+    for spec in program.holes:
+        value = holes.get(spec.name, spec.init)
+        if spec.type == "number":
+            spec = dataclasses.replace(spec, low=-math.inf, high=math.inf)
+        elif spec.type == "string" and isinstance(value, str) and value not in spec.grid:
+            spec = dataclasses.replace(spec, grid=(*spec.grid, value))
+        specs.append(spec)
+    return dataclasses.replace(program, holes=tuple(specs))
+
+
 def replay(
     program: Program,
-    recording: str | os.PathLike[str],
+    recording: str | os.PathLike[str] | Recording,
     holes: Mapping[str, Value],
     without: Collection[str] = (),
 ) -> Replayed:
-    """Replay the recorded inputs through ``make_main(program, holes)`` on virtual time."""
+    """Replay the recorded inputs through ``make_main(program, holes)`` on virtual time.
+
+    ``holes`` run as they are, in their hole's range and grid or not (see
+    :func:`admitting`; a recording's header is bound with
+    :meth:`Program.bind_recorded`); an unknown name or a value of the wrong
+    type is a :class:`UsageError`.
+
+    Raises:
+        SortsketchError: bad holes (as above, or a temporal window too long to
+            hold), or a missing or malformed recording.
+    """
+    from sortsketch.engine.interpreter import Interpreter
+    from sortsketch.errors import SortsketchError
+
+    program = admitting(program, holes)
+    try:
+        Interpreter(program, holes).reset()
+    except OverflowError:  # a window of more ticks than an index can count (e.g. 1e308 ms)
+        bound = program.bind(holes)
+        named = sorted({h for op in program.temporal for h in op.holes if h in bound})
+        raise SortsketchError(
+            "a temporal operator's window is too long to run with "
+            + ", ".join(f"{name}={bound[name]!r}" for name in named)
+        ) from None
     scheduler = HistoricalScheduler(VIRTUAL_EPOCH)
     replay_driver = make_replay_driver(
         recording, program.inputs, scheduler, program.tick_ms, without
