@@ -14,6 +14,11 @@ lazy, ``min``/``max`` propagate NaN and keep the first argument on ties, ``%``
 is C ``fmod``; a bad list index marks the key and its tick in ``err`` (the
 engine then re-runs the interpreter on that grid point to raise the
 interpreter's own error).
+
+Python's own parser limits what the generated source may nest (100 levels of
+indentation, 200 of brackets); a program nested deeper than that (the
+language allows 200 levels, see :mod:`sortsketch.language.limits`) raises
+:class:`KernelTooDeepError` and the engine steps it with numpy masks instead.
 """
 
 from __future__ import annotations
@@ -234,15 +239,51 @@ def cache_dir() -> Path:
 
 _LOADED: dict[str, ModuleType] = {}
 
+MAX_INDENT = 99
+"""The most indentation levels CPython's tokenizer accepts (its MAXINDENT is 100)."""
+
+MAX_BRACKETS = 199
+"""The most nested brackets CPython's tokenizer accepts (its MAXLEVEL is 200)."""
+
+
+class KernelTooDeepError(Exception):
+    """The generated source would nest deeper than Python's parser accepts."""
+
+
+def nesting(source: str) -> tuple[int, int]:
+    """``(indentation levels, bracket depth)`` of generated source, the deepest of each.
+
+    The generated code has no string literals, so every bracket counts.
+    """
+    indent = max((len(line) - len(line.lstrip(" "))) // 4 for line in source.splitlines())
+    depth = deepest = 0
+    for ch in source:
+        if ch in "([{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif ch in ")]}":
+            depth -= 1
+    return indent, deepest
+
 
 def compile_kernel(
     program: Program,
     codes: Mapping[str, int],
     leaves: Sequence[tuple[ast.NodeKey, bool]],
 ) -> tuple[Callable[..., None], list[str]]:
-    """The compiled kernel and the names of the const lists it takes, in order."""
+    """The compiled kernel and the names of the const lists it takes, in order.
+
+    Raises :class:`KernelTooDeepError` (before writing or compiling anything) when
+    Python could not parse the generated source.
+    """
     writer = _Writer(program, codes, leaves)
     source = writer.source()
+    indent, brackets = nesting(source)
+    if indent > MAX_INDENT or brackets > MAX_BRACKETS:
+        raise KernelTooDeepError(
+            f"the kernel would nest {indent} indentation levels and {brackets} brackets "
+            f"(Python accepts {MAX_INDENT} and {MAX_BRACKETS})"
+        )
     digest = hashlib.sha256(source.encode()).hexdigest()[:20]
     name = f"sortsketch_kernel_{digest}"
     module = _LOADED.get(name)
