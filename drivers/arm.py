@@ -39,8 +39,10 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import errno
 import logging
 import math
+import os
 import queue
 import termios
 import threading
@@ -108,7 +110,28 @@ def velocity_units(rad_per_s: float) -> int:
 
 
 class ArmPortError(SortsketchError):
-    """The arm's serial port cannot be opened (missing, or held by another process)."""
+    """The arm's serial port cannot be opened (missing, or held by another process).
+
+    ``port`` and ``reason`` say which and why, so a command can name its own flag.
+    """
+
+    def __init__(self, port: str, reason: str) -> None:
+        self.port = port
+        self.reason = reason
+        super().__init__(f"arm {port}: {reason}")
+
+
+def _open_failure(error: BaseException) -> str:
+    """A short reason for a failed ``serial.Serial`` open (pyserial's text repeats the path)."""
+    text = str(error)
+    code = getattr(error, "errno", None)
+    if "exclusively lock" in text or code in (errno.EAGAIN, errno.EWOULDBLOCK):
+        return "the port is held by another process (it could not be locked)"
+    if "Could not configure port" in text or isinstance(error, termios.error):
+        return "not a serial port (it cannot be configured as one)"
+    if isinstance(code, int):
+        return f"cannot open the port ({os.strerror(code)})"
+    return f"cannot open the port ({text})"
 
 
 class PortLostError(Exception):
@@ -225,9 +248,9 @@ class DynamixelBus:
         try:
             opened = handler.setBaudRate(self.baudrate)
         except _IO_ERRORS as error:
-            raise ArmPortError(f"cannot open arm port {self.port}: {error}") from error
+            raise ArmPortError(self.port, _open_failure(error)) from error
         if not opened:
-            raise ArmPortError(f"arm port {self.port}: unsupported baud rate {self.baudrate}")
+            raise ArmPortError(self.port, f"unsupported baud rate {self.baudrate}")
         self._handler = handler
 
     def close(self) -> None:

@@ -8,7 +8,15 @@ network), so it happens at the edge, on one worker thread that owns the
 :mod:`sortsketch.drivers.face_pose` on the frame it read. The logic on the scheduler never
 blocks and never reads a clock: a tick whose read has not come back counts as a failed read.
 
-A camera that disappears gives failed reads: each yields NaN angles and ``facePresent=False``
+Calling the driver opens the capture, on the worker, and waits for it: a spec that cannot be
+opened (a missing file, an index with no camera, a refused URL) raises :class:`CameraOpenError`
+at start, naming the spec and the reason, rather than giving a run of NaN and a "camera lost"
+warning. :meth:`LiveCameraSource.dispose` stops and joins the worker, which releases the
+capture: a thread still inside OpenCV when the interpreter exits aborts the process
+("terminate called without an active exception"), so the worker must end before the program
+does.
+
+Once running, a camera that disappears gives failed reads: each yields NaN angles and ``facePresent=False``
 (the app goes on), ``failure_limit`` failed reads in a row put a warning on the ``warnings``
 stream and in the log, and from then on every ``failure_limit``-th failed read asks the worker
 to reopen the capture (a device plugged back in, a stream URL that comes back); the first good
@@ -24,6 +32,8 @@ import os
 import queue
 import threading
 from collections.abc import Callable
+from concurrent.futures import Future
+from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -37,11 +47,24 @@ from reactivex.scheduler import TimeoutScheduler
 from reactivex.subject import Subject
 
 from sortsketch.drivers.face_pose import NO_FACE, FacePose, FacePoseEstimator
-from sortsketch.errors import UsageError
+from sortsketch.errors import SortsketchError, UsageError
 
 log = logging.getLogger(__name__)
 
 STREAM_NAMES = ("faceYawAngle", "headTiltAngle", "facePresent")
+#: Seconds the driver waits for the first open (a URL may take a while to answer).
+OPEN_TIMEOUT_S = 30.0
+#: Seconds ``dispose`` waits for a read in progress to return before giving up on the worker.
+STOP_TIMEOUT_S = 10.0
+
+
+class CameraOpenError(SortsketchError):
+    """The camera spec cannot be opened at start: ``spec`` and ``reason`` say which and why."""
+
+    def __init__(self, spec: int | str, reason: str) -> None:
+        self.spec = spec
+        self.reason = reason
+        super().__init__(f"camera {spec}: {reason}")
 
 
 class Capture(Protocol):
@@ -152,13 +175,34 @@ def _warning_of(step: CameraStep) -> str:
     return step.warning or ""
 
 
+def _unopened_reason(spec: int | str) -> str:
+    """Why OpenCV could not open ``spec``, as far as we can tell without OpenCV's log."""
+    if isinstance(spec, int):
+        return f"no camera at device index {spec}"
+    if "://" not in spec and not os.path.exists(spec):
+        return "no such file or device"
+    return "OpenCV cannot open it (not a video it can decode, or the stream did not answer)"
+
+
 def open_video_capture(spec: int | str) -> Capture:
     """A ``cv2.VideoCapture`` for a device index, file or URL, with a one-frame buffer.
 
     The small buffer (honoured by V4L2 devices, ignored elsewhere) keeps a 10 Hz reader from
-    getting frames that waited in the driver's queue.
+    getting frames that waited in the driver's queue. OpenCV's own warnings about the open
+    (one per backend it tried) are silenced: a failure is reported once, by us.
+
+    Raises:
+        CameraOpenError: OpenCV cannot open ``spec``.
     """
-    capture = cv2.VideoCapture(spec)
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+    try:
+        capture = cv2.VideoCapture(spec)
+    finally:
+        cv2.utils.logging.setLogLevel(level)
+    if not capture.isOpened():
+        capture.release()
+        raise CameraOpenError(spec, _unopened_reason(spec))
     capture.set(cv2.CAP_PROP_BUFFERSIZE, 1)
     return capture
 
@@ -169,8 +213,10 @@ _STOP = object()
 class _Worker:
     """The edge: a thread that opens the capture, reads one frame per request, estimates it.
 
-    Requests and results go through queues; the thread blocks only in the capture and on its
-    request queue. Results are ``FacePose`` or ``None`` for a failed read or open.
+    The thread opens the capture first and reports the outcome in :attr:`opened` (None, or
+    the exception); it then serves requests until told to stop. Requests and results go
+    through queues; the thread blocks only in the capture and on its request queue. Results
+    are ``FacePose`` or ``None`` for a failed read or reopen.
     """
 
     def __init__(
@@ -186,6 +232,7 @@ class _Worker:
         self._pending = 0
         self.settled = threading.Event()
         self.settled.set()
+        self.opened: Future[None] = Future()
 
     def start(self) -> None:
         self.thread.start()
@@ -203,15 +250,25 @@ class _Worker:
             if self._pending == 0:
                 self.settled.set()
 
-    def stop(self, timeout: float) -> None:
-        """Ask the thread to release the capture and end; wait up to ``timeout`` seconds."""
+    def stop(self, timeout: float) -> bool:
+        """Ask the thread to release the capture and end; wait up to ``timeout`` seconds.
+
+        Returns whether the thread has ended (or never started).
+        """
         self.requests.put(_STOP)
         if self.thread.is_alive() and threading.current_thread() is not self.thread:
             self.thread.join(timeout)
+        return not self.thread.is_alive()
 
     def _run(self) -> None:
         capture: Capture | None = None
         try:
+            try:
+                capture = self.open_capture(self.spec)
+            except BaseException as error:  # noqa: BLE001 (delivered to setup, which raises)
+                self.opened.set_exception(error)
+                return
+            self.opened.set_result(None)
             while (request := self.requests.get()) is not _STOP:
                 if request is True and capture is not None:
                     capture.release()
@@ -224,10 +281,11 @@ class _Worker:
                 capture.release()
 
     def _open(self) -> Capture | None:
+        """Reopen after a loss: a device still missing or a refused URL is a failed read."""
         try:
             return self.open_capture(self.spec)
-        except Exception:  # a missing device or a refused URL is a failed read, not a crash
-            log.exception("opening camera %r failed", self.spec)
+        except Exception as error:  # noqa: BLE001 (a failed reopen is a failed read, not a crash)
+            log.info("reopening camera %r failed: %s", self.spec, error)
             return None
 
     def _read(self, capture: Capture | None) -> FacePose | None:
@@ -268,9 +326,28 @@ class LiveCameraSource:
         self._outstanding = False
         self._subscription: DisposableBase | None = None
 
-    def setup(self) -> None:
-        """Start the worker and the ticks; the first read is asked for at once."""
+    def setup(self, open_timeout: float = OPEN_TIMEOUT_S) -> None:
+        """Open the capture on the worker, then start the ticks; the first read is asked for
+        at once.
+
+        Raises:
+            CameraOpenError: the capture cannot be opened, or did not open within
+                ``open_timeout`` seconds; the worker has been stopped.
+        """
         self._worker.start()
+        try:
+            self._worker.opened.result(open_timeout)
+        except BaseException as error:
+            self._worker.stop(STOP_TIMEOUT_S)
+            if isinstance(error, CameraOpenError):
+                raise
+            if isinstance(error, FutureTimeout):
+                raise CameraOpenError(
+                    self._worker.spec, f"did not open within {open_timeout:g} s"
+                ) from None
+            if isinstance(error, Exception):
+                raise CameraOpenError(self._worker.spec, f"cannot open it ({error})") from None
+            raise
         self._worker.request(False)
         self._outstanding = True
         reads = reactivex.interval(self._period, scheduler=self._scheduler).pipe(
@@ -314,13 +391,14 @@ class LiveCameraSource:
         """
         return self._worker.settled.wait(timeout)
 
-    def dispose(self, timeout: float = 2.0) -> None:
-        """Stop the ticks, complete the streams, release the capture (waits up to ``timeout``
-        seconds for a blocked read to return)."""
+    def dispose(self, timeout: float = STOP_TIMEOUT_S) -> None:
+        """Stop the ticks, complete the streams, release the capture and end the worker
+        (waits up to ``timeout`` seconds for a blocked read to return; logs if it did not)."""
         if self._subscription is not None:
             self._subscription.dispose()
             self._subscription = None
-        self._worker.stop(timeout)
+        if not self._worker.stop(timeout):
+            log.warning("camera %r: a read did not return within %g s", self._worker.spec, timeout)
         self._steps.on_completed()
 
 
@@ -338,7 +416,8 @@ def make_camera_driver(
     Args:
         spec: passed to ``capture_factory`` (``cv2.VideoCapture`` by default).
         scheduler: where ticks run and values are emitted; RxPY's timeout scheduler if None.
-        capture_factory: opens a :class:`Capture` for ``spec`` (tests pass doubles).
+        capture_factory: opens a :class:`Capture` for ``spec``, raising if it cannot (tests
+            pass doubles); :func:`open_video_capture` by default.
         fps: ticks per second.
         failure_limit: failed reads in a row before a warning and a reopen.
         estimator: the frame → pose estimator; a default :class:`FacePoseEstimator` if None.
@@ -346,6 +425,9 @@ def make_camera_driver(
     Raises:
         UsageError: for a spec that is not an int or a non-empty str, a bool, a negative
             device index, ``fps <= 0`` or ``failure_limit < 1``.
+
+    The returned driver opens the capture when called and raises :class:`CameraOpenError` if
+    it cannot (see :meth:`LiveCameraSource.setup`).
     """
     if isinstance(spec, bool) or not isinstance(spec, int | str):
         raise UsageError(f"camera spec must be a device index or a path/URL, got {spec!r}")

@@ -70,6 +70,7 @@ __all__ = [
     "FLOOR_DB",
     "REFERENCE_FULL_SCALE_SPL_DB",
     "AudioBlockSource",
+    "MicrophoneOpenError",
     "MicrophoneSource",
     "SoundDeviceBlockSource",
     "WavAudio",
@@ -90,6 +91,14 @@ REFERENCE_FULL_SCALE_SPL_DB = 120.0
 """Sound pressure level (dB SPL) that reads 0 dB on the reference chain."""
 
 FloatArray = NDArray[np.float32]
+
+
+class MicrophoneOpenError(SortsketchError):
+    """The input device cannot be opened or started; ``reason`` says why (and what exists)."""
+
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+        super().__init__(f"microphone: {reason}")
 
 
 # --- the pure level computation ------------------------------------------------
@@ -375,14 +384,14 @@ class SoundDeviceBlockSource:
         """Check the device and start recording.
 
         Raises:
-            SortsketchError: PortAudio is not installed, there is no (such) input
+            MicrophoneOpenError: PortAudio is not installed, there is no (such) input
                 device, or it does not support mono float input at this rate.
         """
         try:
             import sounddevice
         except OSError as error:
-            raise SortsketchError(
-                f"microphone: the PortAudio library is missing ({error}); "
+            raise MicrophoneOpenError(
+                f"the PortAudio library is missing ({error}); "
                 "install the Debian package libportaudio2"
             ) from None
         device = "the default input device" if self.device is None else f"input {self.device!r}"
@@ -401,8 +410,8 @@ class SoundDeviceBlockSource:
             )
         except (sounddevice.PortAudioError, ValueError) as error:
             available = _describe_inputs(sounddevice)
-            raise SortsketchError(
-                f"microphone: cannot open {device} at {self.samplerate} Hz: {error}; {available}"
+            raise MicrophoneOpenError(
+                f"cannot open {device} at {self.samplerate} Hz: {error}; {available}"
             ) from None
         if self._scheduler is None:
             self._own_scheduler = EventLoopScheduler()
@@ -411,7 +420,7 @@ class SoundDeviceBlockSource:
             stream.start()
         except sounddevice.PortAudioError as error:
             self.dispose()
-            raise SortsketchError(f"microphone: cannot start {device}: {error}") from None
+            raise MicrophoneOpenError(f"cannot start {device}: {error}") from None
 
     def blocks(self) -> Observable[FloatArray]:
         """Recorded blocks, delivered on the scheduler (hot: recording runs from setup)."""

@@ -28,8 +28,10 @@ from sortsketch.drivers.dynamixel_emulator import DynamixelEmulator
 from sortsketch.errors import UsageError
 
 IDS = (11, 12, 13, 14, 15)
-#: See tests/test_dynamixel_emulator.py: the status timeout is 2 * 10 + 2 ms.
-LATENCY_MS = 10.0
+#: See tests/test_dynamixel_emulator.py: the status timeout is 2 * 150 + 2 ms, generous
+#: because the emulator answers from a thread that competes for the CPU (and the GIL); only
+#: the tests with a mute servo wait it out, once per request to that servo.
+LATENCY_MS = 150.0
 
 
 def fast_bus(port: str, baudrate: int) -> ServoBus:
@@ -96,17 +98,32 @@ def test_bad_configuration_raises_before_returning_the_driver(
 
 def test_the_factory_does_not_open_the_port_but_calling_the_driver_does() -> None:
     driver = make_arm_driver("/dev/does-not-exist", scheduler=TestScheduler())
-    with pytest.raises(ArmPortError, match="cannot open arm port /dev/does-not-exist"):
+    with pytest.raises(ArmPortError) as raised:
         driver(Subject())
+    assert str(raised.value) == (
+        "arm /dev/does-not-exist: cannot open the port (No such file or directory)"
+    )
+    assert raised.value.reason == "cannot open the port (No such file or directory)"
+
+
+def test_a_path_that_is_not_a_serial_port_is_refused_by_name(tmp_path: Path) -> None:
+    path = tmp_path / "notes.txt"
+    path.write_text("not a tty\n")
+    with pytest.raises(ArmPortError) as raised:
+        make_arm_driver(str(path), scheduler=TestScheduler())(Subject())
+    assert raised.value.reason == "not a serial port (it cannot be configured as one)"
 
 
 def test_a_second_driver_on_the_same_port_fails_clearly(emulator: DynamixelEmulator) -> None:
     rig = Rig(emulator)
     try:
-        with pytest.raises(ArmPortError, match="Could not exclusively lock port"):
+        with pytest.raises(ArmPortError) as raised:
             make_arm_driver(emulator.port, scheduler=TestScheduler(), port_factory=fast_bus)(
                 Subject()
             )
+        assert str(raised.value) == (
+            f"arm {emulator.port}: the port is held by another process (it could not be locked)"
+        )
     finally:
         rig.source.dispose()
 
@@ -269,7 +286,7 @@ from reactivex.subject import Subject
 from sortsketch.drivers.arm import DynamixelBus, make_arm_driver
 
 gestures = Subject()
-bus = lambda port, baud: DynamixelBus(port, baud, latency_ms=10.0)
+bus = lambda port, baud: DynamixelBus(port, baud, latency_ms=150.0)
 source = make_arm_driver(sys.argv[1], port_factory=bus)(gestures)
 gestures.on_next("shake")
 print("ready", flush=True)

@@ -9,6 +9,7 @@ so the order of events is the same on every run.
 from __future__ import annotations
 
 import math
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -21,9 +22,11 @@ from reactivex.testing import ReactiveTest, TestScheduler
 
 from sortsketch.drivers.camera import (
     CameraHealth,
+    CameraOpenError,
     CameraSource,
     CameraStep,
     LiveCameraSource,
+    _Worker,
     make_camera_driver,
     track_camera,
 )
@@ -281,24 +284,85 @@ def test_a_camera_that_disappears_gives_nan_warns_reopens_and_resumes() -> None:
     assert first.released and second.released
 
 
-def test_a_capture_that_cannot_be_opened_is_a_failed_read_not_a_crash() -> None:
+def test_a_capture_that_cannot_be_opened_at_start_raises_and_leaves_no_worker() -> None:
     def factory(spec: int | str) -> Any:
         raise OSError("no such device")
+
+    driver = make_camera_driver(7, scheduler=TestScheduler(), capture_factory=factory)
+    before = {t for t in threading.enumerate() if t.name.startswith("camera")}
+    with pytest.raises(CameraOpenError) as raised:
+        driver(reactivex.never())
+    assert str(raised.value) == "camera 7: cannot open it (no such device)"
+    assert {t for t in threading.enumerate() if t.name.startswith("camera")} == before
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        ("/no/such/video.mp4", "camera /no/such/video.mp4: no such file or device"),
+        (63, "camera 63: no camera at device index 63"),
+    ],
+)
+def test_the_default_capture_names_a_spec_opencv_cannot_open(
+    spec: int | str, message: str, capfd: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(CameraOpenError) as raised:
+        make_camera_driver(spec, scheduler=TestScheduler())(reactivex.never())
+    assert str(raised.value) == message
+    assert capfd.readouterr().err == "", "OpenCV's own warnings are not shown"
+
+
+def test_a_file_that_is_not_a_video_is_refused_at_start(tmp_path: Path) -> None:
+    text = tmp_path / "notes.txt"
+    text.write_text("not a video\n")
+    with pytest.raises(CameraOpenError, match="OpenCV cannot open it"):
+        make_camera_driver(str(text), scheduler=TestScheduler())(reactivex.never())
+
+
+def test_a_capture_that_does_not_open_in_time_is_refused_at_start() -> None:
+    # the open answers after 1 s, long after the 0.2 s allowed; setup then waits for the
+    # worker to end, so no thread is left inside the capture
+    def factory(spec: int | str) -> Any:
+        threading.Event().wait(1.0)
+        raise OSError("gave up")
+
+    worker = _Worker(0, factory, FacePoseEstimator())
+    source = LiveCameraSource(worker, PERIOD, TestScheduler(), 5, True)
+    with pytest.raises(CameraOpenError) as raised:
+        source.setup(open_timeout=0.2)
+    assert str(raised.value) == "camera 0: did not open within 0.2 s"
+    assert not worker.thread.is_alive()
+
+
+def test_a_reopen_that_fails_is_a_failed_read_not_a_crash() -> None:
+    frame = render_pose(base_faces()[0], 0.0, 0.0)
+    opened: list[int | str] = []
+
+    def factory(spec: int | str) -> Any:
+        opened.append(spec)
+        if len(opened) == 1:
+            return ScriptedCapture([frame])
+        raise OSError("unplugged")
 
     scheduler = TestScheduler()
     source = make_camera_driver(7, scheduler=scheduler, capture_factory=factory, failure_limit=2)(
         reactivex.never()
     )
     recorder = Recorder(source, scheduler)
-    run_ticks(source, scheduler, 3)
+    # tick  read                      facePresent  event
+    #  1    frame                     True
+    #  2    fail (script empty)       False
+    #  3    fail                      False        "camera lost", reopen asked
+    #  4    reopen raised: fail       False        (no capture: the next read opens again)
+    #  5    open raises: fail         False        reopen asked again (it raises)
+    run_ticks(source, scheduler, 5)
     source.dispose()
-    assert recorder.series("facePresent") == [False, False, False]
-    assert len(recorder.warnings) == 1
+    assert recorder.series("facePresent") == [True, False, False, False, False]
+    assert recorder.warnings == ["camera lost: 2 failed reads in a row; face inputs are NaN"]
+    assert opened == [7, 7, 7, 7]
 
 
 def test_a_read_that_has_not_returned_by_the_tick_counts_as_failed() -> None:
-    import threading
-
     release_read = threading.Event()
     in_read = threading.Event()
     frame = render_pose(base_faces()[0], 0.0, 0.0)

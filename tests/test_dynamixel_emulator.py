@@ -34,8 +34,10 @@ from sortsketch.drivers.dynamixel_emulator import (
 
 #: Assumed USB latency: the status timeout is twice this plus 2 ms. The emulator
 #: answers from a thread of this process, competing for the GIL with the SDK's
-#: busy-wait, so a few milliseconds are not always enough.
-LATENCY_MS = 10.0
+#: busy-wait and, on a loaded machine, for the CPU: tens of milliseconds are not
+#: always enough (22 ms failed several tests beside two CPU hogs). Only the tests
+#: of a mute or absent servo wait the timeout out.
+LATENCY_MS = 150.0
 
 
 class ManualClock:

@@ -8,6 +8,14 @@
 5. return a ``dispose`` that stops the replication and disposes every source
    (closing ports, turning the arm's torque off), in reverse driver order.
 
+Calling a driver opens its device, so startup is a sequence that can fail
+half-way (an arm port that does not exist after the camera opened): if a
+driver, ``main`` or a sink's subscription raises, or Ctrl-C arrives, the
+sources made so far are disposed, last first, and the error propagates. No
+device is left open, and no worker thread is left inside a C library when the
+process exits (a daemon thread in OpenCV at exit aborts the process with
+"terminate called without an active exception").
+
 A driver is any callable taking its sink observable and returning its source.
 Time is a driver too (:func:`make_time_driver`): its source tells ``main``
 the scheduler and the origin of tick 0.
@@ -15,6 +23,7 @@ the scheduler and the origin of tick 0.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from datetime import datetime
@@ -25,6 +34,8 @@ from reactivex.abc import SchedulerBase
 from reactivex.disposable import CompositeDisposable
 
 Driver = Callable[[Observable[Any]], Any]
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -44,6 +55,22 @@ def make_time_driver(scheduler: SchedulerBase) -> Driver:
     return time_driver
 
 
+def dispose_sources(sources: Mapping[str, Any]) -> BaseException | None:
+    """Dispose every source that has a ``dispose``, last first; one failing does not
+    stop the others. Returns the first error (logged), or None."""
+    first: BaseException | None = None
+    for name, source in reversed(list(sources.items())):
+        dispose = getattr(source, "dispose", None)
+        if not callable(dispose):
+            continue
+        try:
+            dispose()
+        except Exception as error:  # noqa: BLE001 (the others must still be released)
+            log.warning("disposing %s failed: %s", name, error)
+            first = first or error
+    return first
+
+
 @dataclass
 class Running:
     """What :func:`run` returns: the sources (for inspection) and ``dispose``."""
@@ -52,21 +79,37 @@ class Running:
     _replication: CompositeDisposable
 
     def dispose(self) -> None:
-        """Stop the sinks, then dispose every source that can be, last driver first."""
+        """Stop the sinks, then dispose every source that can be, last driver first.
+
+        Raises:
+            Exception: the first error of a source's ``dispose``, after all were tried.
+        """
         self._replication.dispose()
-        for source in reversed(list(self.sources.values())):
-            dispose = getattr(source, "dispose", None)
-            if callable(dispose):
-                dispose()
+        error = dispose_sources(self.sources)
+        if error is not None:
+            raise error
 
 
 def run(main: Callable[[dict[str, Any]], Mapping[str, Observable[Any]]],
         drivers: Mapping[str, Driver]) -> Running:
-    """Run ``main`` against ``drivers``; see the module docstring for the steps."""
+    """Run ``main`` against ``drivers``; see the module docstring for the steps.
+
+    Raises:
+        BaseException: whatever a driver, ``main`` or a subscription raised, after the
+            sources made so far were disposed in reverse order.
+    """
     proxies: dict[str, Subject[Any]] = {name: Subject() for name in drivers}
-    sources = {name: driver(proxies[name]) for name, driver in drivers.items()}
-    sinks = main(sources)
-    replication = CompositeDisposable(
-        [sink.subscribe(proxies[name]) for name, sink in sinks.items() if name in proxies]
-    )
+    sources: dict[str, Any] = {}
+    replication = CompositeDisposable()
+    try:
+        for name, driver in drivers.items():
+            sources[name] = driver(proxies[name])
+        sinks = main(sources)
+        for name, sink in sinks.items():
+            if name in proxies:
+                replication.add(sink.subscribe(proxies[name]))
+    except BaseException:
+        replication.dispose()
+        dispose_sources(sources)
+        raise
     return Running(sources, replication)
