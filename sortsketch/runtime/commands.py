@@ -43,24 +43,23 @@ def _record_path(program: Program, directory: str, label: str) -> Path:
 
 
 def _robot_drivers(args: argparse.Namespace, scheduler: Any) -> dict[str, Any]:
-    from sortsketch.drivers.arm import make_arm_driver
-    from sortsketch.drivers.camera import make_camera_driver
-    from sortsketch.drivers.microphone import make_microphone_driver
-    from sortsketch.drivers.speech import make_speech_driver
+    """The robot's device drivers from ``--camera``, ``--mic`` and ``--arm``, checked now,
+    in the order they are opened (:mod:`sortsketch.runtime.robot`)."""
+    from sortsketch.runtime.robot import robot_drivers
 
-    camera = int(args.camera) if args.camera.isdigit() else args.camera
-    drivers: dict[str, Any] = {
-        "camera": make_camera_driver(camera, scheduler=scheduler),
-        "microphone": make_microphone_driver(args.mic, scheduler=scheduler),
-        "speech": make_speech_driver(scheduler=scheduler),
-    }
-    if args.arm:
-        drivers["arm"] = make_arm_driver(args.arm, scheduler=scheduler)
-    return drivers
+    return robot_drivers(args.camera, args.mic, args.arm, scheduler)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    """Run a sketch with the simulated user (default) or the robot's sensors."""
+    """Run a sketch with the simulated user (default) or the robot's sensors.
+
+    Returns 0 when the run ends (its duration, or the simulated user is done) and 130 when
+    Ctrl-C stopped it; either way every driver was disposed (recording closed, camera
+    released, arm torque off). A device that cannot be opened raises a
+    :class:`SortsketchError` after the ones already opened were closed.
+    """
+    from reactivex.scheduler.eventloop import AsyncIOScheduler
+
     from sortsketch.drivers.record import make_record_driver, recording_header
     from sortsketch.drivers.simulated_user import make_simulated_user_driver
     from sortsketch.drivers.touchscreen import make_touchscreen_driver
@@ -94,28 +93,39 @@ def cmd_run(args: argparse.Namespace) -> int:
     drivers["screen"] = make_touchscreen_driver(
         taps, host, port, allow_remote=args.allow_remote
     )
-    try:
-        asyncio.run(_run_live(program, holes, drivers, args))
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-    if path is not None:
+    status = 0
+    # asyncio.Runner rather than asyncio.run: the devices' drivers are made (and their
+    # flags checked) on the loop's scheduler before anything is opened.
+    with asyncio.Runner() as runner:
+        scheduler = AsyncIOScheduler(runner.get_loop())
+        if args.user == "robot":
+            # devices first: one that cannot be opened stops the start before the
+            # recording file exists, and they are disposed last, after the recording
+            drivers = {**_robot_drivers(args, scheduler), **drivers}
+        try:
+            runner.run(_run_live(program, holes, drivers, scheduler, args))
+        except KeyboardInterrupt:
+            print("interrupted", file=sys.stderr)
+            status = 130
+    if path is not None and path.exists():
         print(f"recorded {path}")
-    return 0
+    return status
 
 
 async def _run_live(
-    program: Program, holes: dict[str, Any], drivers: dict[str, Any], args: argparse.Namespace
+    program: Program,
+    holes: dict[str, Any],
+    drivers: dict[str, Any],
+    scheduler: Any,
+    args: argparse.Namespace,
 ) -> None:
-    from reactivex.scheduler.eventloop import AsyncIOScheduler
-
+    """Open the drivers in order (``run`` rolls back those opened if one fails), serve the
+    face page, tick until the duration or the simulated user ends, then dispose them all."""
     from sortsketch.runtime.main import make_main
     from sortsketch.runtime.run import make_time_driver, run
 
-    loop = asyncio.get_running_loop()
-    scheduler = AsyncIOScheduler(loop)
-    if args.user == "robot":
-        drivers.update(_robot_drivers(args, scheduler))
-    running = run(make_main(program, holes), {"time": make_time_driver(scheduler), **drivers})
+    # the time driver after the devices: tick 0 starts once they are open
+    running = run(make_main(program, holes), {**drivers, "time": make_time_driver(scheduler)})
     screen = running.sources["screen"]
     try:
         await screen.start()
@@ -137,9 +147,11 @@ async def _run_live(
         finally:
             periodic.dispose()
     finally:
-        running.dispose()
-        with contextlib.suppress(Exception):
-            await screen.stop()
+        try:
+            running.dispose()
+        finally:
+            with contextlib.suppress(Exception):
+                await screen.stop()
 
 
 def _replay_program(args: argparse.Namespace, recording: Any) -> Program:
