@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +15,12 @@ from sortsketch.engine.vectorized import HoleGrid
 from sortsketch.errors import SortsketchError
 from sortsketch.language import compile_source, load
 from sortsketch.repair import joint_prior
-from sortsketch.repair.posterior import Posterior, load_posterior, save_posterior
+from sortsketch.repair.posterior import (
+    Posterior,
+    load_posterior,
+    save_posterior,
+    update_posterior,
+)
 
 
 def tiny_posterior() -> Posterior:
@@ -51,9 +58,10 @@ def test_a_failure_during_the_write_leaves_the_old_file(
         raise OSError(5, "Input/output error")
 
     monkeypatch.setattr(os, "fsync", broken_fsync)
-    with pytest.raises(OSError):
+    with pytest.raises(SortsketchError) as info:
         save_posterior(path, newer)
     monkeypatch.undo()
+    assert str(info.value) == f"{path}: cannot write: Input/output error"
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["p.npz"]  # no temporary left
 
@@ -130,3 +138,76 @@ def test_atomic_writes_are_not_private_and_keep_an_existing_files_mode(tmp_path)
     write_text_atomic(path, "{}\n")
     assert os.stat(path).st_mode & 0o777 == 0o640
     assert path.read_text() == "{}\n"
+
+
+UPDATER = """
+import sys
+
+import numpy as np
+
+from sortsketch.engine.vectorized import HoleGrid
+from sortsketch.repair.posterior import Posterior, update_posterior
+
+path, who, count = sys.argv[1], sys.argv[2], int(sys.argv[3])
+grid = HoleGrid(("a",), ((1.0, 2.0),))
+
+
+def append(k):
+    def update(current):
+        history = [] if current is None else current.history
+        return Posterior("p", "h", grid, np.array([0.5, 0.5]), [*history, {"by": who, "k": k}])
+
+    return update
+
+
+for k in range(count):
+    update_posterior(path, append(k))
+"""
+
+
+def test_two_processes_updating_one_posterior_lose_no_update(tmp_path: Path) -> None:
+    path = tmp_path / "p.npz"
+    count = 25
+    procs = [
+        subprocess.Popen([sys.executable, "-c", UPDATER, str(path), who, str(count)])
+        for who in ("a", "b")
+    ]
+    for proc in procs:
+        assert proc.wait(timeout=300) == 0
+    history = load_posterior(path).history
+    assert sorted((h["by"], h["k"]) for h in history) == sorted(
+        (who, k) for who in ("a", "b") for k in range(count)
+    )
+    for who in ("a", "b"):  # each process's updates stay in its own order
+        assert [h["k"] for h in history if h["by"] == who] == list(range(count))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.npz", "p.npz.lock"]
+
+
+def test_update_posterior_starts_from_none_and_saves_nothing_when_the_update_fails(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "p.npz"
+    seen: list[Posterior | None] = []
+
+    def first(current: Posterior | None) -> Posterior:
+        seen.append(current)
+        return tiny_posterior()
+
+    saved = update_posterior(path, first)
+    assert seen == [None]
+    assert load_posterior(path).history == saved.history
+
+    def failing(current: Posterior | None) -> Posterior:
+        raise SortsketchError("no examples")
+
+    before = path.read_bytes()
+    with pytest.raises(SortsketchError, match="no examples"):
+        update_posterior(path, failing)
+    assert path.read_bytes() == before
+
+
+def test_save_posterior_refuses_to_replace_a_device(tmp_path: Path) -> None:
+    with pytest.raises(SortsketchError) as info:
+        save_posterior("/dev/null", tiny_posterior())
+    assert str(info.value) == "/dev/null: not a regular file (a device); refusing to replace it"
+    assert not Path("/dev/null").is_file()

@@ -5,8 +5,11 @@ grid and a JSON metadata record: the sketch's name and content hash, the grid
 (hole names and values), and the history of updates. It is written to a
 temporary file in the same folder, fsynced and renamed over the old one, so a
 crash or Ctrl-C leaves either the old file or the new one, never a mix. Loading
-checks the zip's CRCs, the array's shape and sum, and that the sketch and grid
-match the program it is loaded for; any mismatch is a clear error.
+checks the archive's members' headers before reading them (dtype, shape, size),
+the zip's CRCs, the probabilities (finite, non-negative, summing to 1, one per
+grid point), and that the sketch and grid match the program it is loaded for;
+any mismatch is a clear error. :func:`update_posterior` is the locked
+read-modify-write for processes sharing one file.
 """
 
 from __future__ import annotations
@@ -15,15 +18,24 @@ import io
 import json
 import os
 import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from sortsketch.atomic import write_bytes_atomic
+from sortsketch.atomic import locked, write_bytes_atomic
 from sortsketch.engine.vectorized import HoleGrid
 from sortsketch.errors import SortsketchError
 from sortsketch.language import Program
+from sortsketch.limits import (
+    MAX_FILE_BYTES,
+    MAX_GRID_POINTS,
+    MAX_META_BYTES,
+    JsonError,
+    parse_json,
+    read_input_bytes,
+)
 
 FORMAT = "sortsketch-posterior"
 VERSION = 1
@@ -80,7 +92,12 @@ def _meta(p: Posterior) -> dict[str, Any]:
 
 
 def save_posterior(path: str | os.PathLike[str], posterior: Posterior) -> None:
-    """Write atomically (see :mod:`sortsketch.atomic`)."""
+    """Write atomically (see :mod:`sortsketch.atomic`); only over a regular file.
+
+    Raises:
+        SortsketchError: the target is a directory, FIFO, device or link, its
+            folder is missing, or the write fails (the old file is intact).
+    """
     buffer = io.BytesIO()
     np.savez(
         buffer,
@@ -90,31 +107,173 @@ def save_posterior(path: str | os.PathLike[str], posterior: Posterior) -> None:
     write_bytes_atomic(path, buffer.getvalue())
 
 
-def load_posterior(path: str | os.PathLike[str]) -> Posterior:
-    """Read a posterior file; :class:`SortsketchError` if it is missing, corrupt or truncated."""
+def update_posterior(
+    path: str | os.PathLike[str], update: Callable[[Posterior | None], Posterior]
+) -> Posterior:
+    """Read-modify-write the posterior file ``path`` under a lock; return what was saved.
+
+    Takes :func:`sortsketch.atomic.locked` on ``path``, loads the current
+    posterior (None if the file does not exist yet), saves ``update(current)``
+    atomically and releases the lock. Two processes updating one file this way
+    compose: the second sees the first's result (its ``history`` included),
+    so no update is lost, as it would be if both loaded, then both saved.
+
+    ``update`` runs while the lock is held: do the slow part (the repair
+    itself) inside it only if it depends on the current posterior.
+
+    Raises:
+        SortsketchError: the file exists but is not a valid posterior, or
+            cannot be written; nothing is saved then.
+    """
     name = os.fspath(path)
+    with locked(name):
+        current = load_posterior(name) if os.path.lexists(name) else None
+        new = update(current)
+        save_posterior(name, new)
+    return new
+
+
+def _bad(name: str, reason: str) -> SortsketchError:
+    return SortsketchError(f"{name}: not a readable posterior file ({reason})")
+
+
+def load_posterior(path: str | os.PathLike[str]) -> Posterior:
+    """Read a posterior file, validating everything before trusting it.
+
+    The file must be an ``.npz`` archive (a renamed ``.npy`` is named as
+    such) of at most :data:`MAX_FILE_BYTES`; each member's ``.npy`` header is
+    read first, so a declared shape of 10^11 values, a complex, object or
+    structured dtype or a size that disagrees with the member is refused
+    before any allocation; the zip's CRCs are checked; the probabilities must
+    be finite, non-negative and sum to 1, one per grid point.
+
+    Raises:
+        SortsketchError: missing, not a regular file, corrupt, truncated or
+            invalid, with the reason.
+    """
+    name = os.fspath(path)
+    if not os.path.lexists(name):
+        raise SortsketchError(f"{name}: no such posterior file")
+    data = read_input_bytes(name, "posterior file", MAX_FILE_BYTES)
+    if data.startswith(b"\x93NUMPY"):
+        raise _bad(name, "a single .npy array, not an .npz archive: was a .npy file renamed?")
     try:
-        with np.load(name, allow_pickle=False) as data:
-            probs = np.array(data["probs"], dtype=np.float64)
-            meta = json.loads(bytes(data["meta"]).decode())
-    except FileNotFoundError:
-        raise SortsketchError(f"{name}: no such posterior file") from None
-    except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError, UnicodeDecodeError) as e:
-        raise SortsketchError(f"{name}: not a readable posterior file (corrupt or truncated: {e})") from None
+        with zipfile.ZipFile(io.BytesIO(data)) as archive:
+            probs = _member(name, archive, "probs", "f", MAX_GRID_POINTS)
+            meta_bytes = _member(name, archive, "meta", "u", MAX_META_BYTES)
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, OSError, EOFError,
+            NotImplementedError, RuntimeError) as e:
+        raise _bad(name, f"corrupt or truncated: {e}") from None
+    try:
+        meta = parse_json(meta_bytes.astype(np.uint8).tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, JsonError) as e:
+        raise _bad(name, f"corrupt or truncated: the metadata is not JSON ({e})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("version") != VERSION:
         raise SortsketchError(f"{name}: not a sortsketch posterior (version {VERSION})")
-    try:
-        grid = HoleGrid(
-            tuple(str(h["name"]) for h in meta["holes"]),
-            tuple(tuple(h["values"]) for h in meta["holes"]),
-        )
-        posterior = Posterior(
-            str(meta["program"]), str(meta["sketch_hash"]), grid, probs, list(meta["history"])
-        )
-    except (KeyError, TypeError) as e:
-        raise SortsketchError(f"{name}: posterior metadata is incomplete ({e})") from None
-    if probs.shape != (grid.size,) or not np.isfinite(probs).all() or (probs < 0).any():
-        raise SortsketchError(f"{name}: posterior has {probs.shape} values for a grid of {grid.size}")
-    if not abs(float(probs.sum()) - 1.0) < 1e-6:
-        raise SortsketchError(f"{name}: posterior probabilities sum to {probs.sum():g}, not 1")
+    posterior = Posterior(
+        _field(name, meta, "program", str),
+        _field(name, meta, "sketch_hash", str),
+        _grid(name, meta),
+        probs.astype(np.float64),
+        _field(name, meta, "history", list),
+    )
+    _check_probs(name, posterior.probs, posterior.grid.size)
     return posterior
+
+
+def _member(name: str, archive: zipfile.ZipFile, key: str, kind: str, max_size: int) -> np.ndarray:
+    """Array ``key`` of the archive, its header checked before its data is read.
+
+    ``kind`` is the numpy dtype kind wanted ("f" real floats, "u" bytes);
+    the array must be 1-D, hold at most ``max_size`` values, and its declared
+    size must match the member's length exactly.
+    """
+    try:
+        info = archive.getinfo(f"{key}.npy")
+    except KeyError:
+        raise _bad(name, f"corrupt or truncated: no '{key}' array in the archive") from None
+    with archive.open(info) as member:
+        version = np.lib.format.read_magic(member)
+        readers = {
+            (1, 0): np.lib.format.read_array_header_1_0,
+            (2, 0): np.lib.format.read_array_header_2_0,
+        }
+        what = f"'{key}'"
+        if version not in readers:
+            raise _bad(name, f"{what} is in .npy format version {version[0]}.{version[1]}")
+        shape, _, dtype = readers[version](member, max_header_size=10_000)
+        header_bytes = member.tell()
+        if dtype.hasobject or dtype.fields is not None or dtype.subdtype is not None:
+            raise _bad(name, f"{what} has the dtype {dtype}, not plain numbers")
+        if dtype.kind == "c" and kind == "f":
+            raise _bad(name, f"{what} holds complex numbers ({dtype}); probabilities are real")
+        if (dtype.kind != kind and not (kind == "f" and dtype.kind in "iu")) or (
+            kind == "u" and dtype.itemsize != 1
+        ):
+            raise _bad(name, f"{what} has the dtype {dtype}")
+        if len(shape) != 1:
+            raise _bad(name, f"{what} has the shape {shape}; expected one axis")
+        count = int(shape[0])
+        if count > max_size:
+            raise _bad(name, f"{what} declares {count} values; at most {max_size} are read")
+        if header_bytes + count * dtype.itemsize != info.file_size:
+            raise _bad(
+                name,
+                f"corrupt or truncated: {what} declares {count} values of {dtype.itemsize} bytes "
+                f"in a member of {info.file_size - header_bytes}",
+            )
+        raw = member.read()  # the zip checks the CRC at the end of the member
+    return np.frombuffer(raw, dtype=dtype)
+
+
+def _field(name: str, meta: dict[str, Any], key: str, kind: type) -> Any:
+    value = meta.get(key)
+    if not isinstance(value, kind):
+        raise SortsketchError(
+            f"{name}: posterior metadata is incomplete ('{key}' is not a {kind.__name__})"
+        )
+    return value
+
+
+def _grid(name: str, meta: dict[str, Any]) -> HoleGrid:
+    holes = _field(name, meta, "holes", list)
+    names: list[str] = []
+    values: list[tuple[Any, ...]] = []
+    for k, hole in enumerate(holes):
+        if (
+            not isinstance(hole, dict)
+            or not isinstance(hole.get("name"), str)
+            or not isinstance(hole.get("values"), list)
+            or not all(isinstance(v, bool | int | float | str) for v in hole["values"])
+        ):
+            raise SortsketchError(
+                f"{name}: posterior metadata is incomplete (hole {k} is not "
+                f'{{"name": string, "values": [numbers, booleans or strings]}})'
+            )
+        names.append(hole["name"])
+        values.append(tuple(hole["values"]))
+    return HoleGrid(tuple(names), tuple(values))
+
+
+def _check_probs(name: str, probs: np.ndarray, grid_size: int) -> None:
+    """Probabilities: one per grid point, finite, non-negative, summing to 1."""
+    if probs.shape != (grid_size,):
+        raise SortsketchError(
+            f"{name}: posterior has {probs.size} values for a grid of {grid_size} points"
+        )
+    for mask, what in (
+        (np.isnan(probs), "NaN"),
+        (np.isinf(probs), "infinite"),
+        (probs < 0, "negative"),
+    ):
+        bad = int(np.count_nonzero(mask))
+        if bad:
+            first = int(np.flatnonzero(mask)[0])
+            raise SortsketchError(
+                f"{name}: posterior has {bad} {what} probabilities (the first at point {first})"
+            )
+    total = float(probs.sum())
+    if total == 0:
+        raise SortsketchError(f"{name}: posterior probabilities are all 0")
+    if not abs(total - 1.0) < 1e-6:
+        raise SortsketchError(f"{name}: posterior probabilities sum to {total:g}, not 1")
