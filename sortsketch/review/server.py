@@ -174,6 +174,10 @@ async def errors_as_json(request: web.Request, handler: Handler) -> web.StreamRe
         return refusal(400, str(e))
     except web.HTTPRequestEntityTooLarge:
         return refusal(413, f"the request body is larger than {MAX_BODY_BYTES} bytes")
+    except web.HTTPNotFound:
+        return refusal(404, f"no such URL: {request.path[:200]}")
+    except web.HTTPMethodNotAllowed:
+        return refusal(405, f"{request.method[:20]} is not allowed on {request.path[:200]}")
     except web.HTTPException as e:
         if e.status >= 400:
             return refusal(e.status, e.reason)
