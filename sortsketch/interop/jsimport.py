@@ -40,7 +40,6 @@ placeholder ``1970-01-01T00:00:00Z`` and ``"started_known": false`` says so.
 
 from __future__ import annotations
 
-import json
 import math
 from collections import Counter
 from collections.abc import Mapping
@@ -49,6 +48,7 @@ from pathlib import Path
 from typing import Any
 
 from sortsketch.errors import SortsketchError
+from sortsketch.limits import MAX_DURATION_MS, JsonError, parse_json, read_input_bytes
 from sortsketch.traces.recording import RecordingWriter
 
 PROGRAM = "neck-reference"
@@ -137,25 +137,18 @@ def pose_features(poses: list[Any]) -> tuple[float, float]:
     return face, math.degrees(math.acos(cosine) - math.pi / 2)
 
 
-def _reject_constant(name: str) -> Any:
-    """NaN and Infinity are not JSON (and cannot be recorded); refuse them up front."""
-    raise ValueError(f"{name} is not a JSON number")
-
-
 def _read_source(src: Path) -> tuple[dict[str, list[dict[str, Any]]], dict[str, Any]]:
-    """Load and shape-check the JS file; return its traces and settings."""
+    """Load and shape-check the JS file (within :mod:`sortsketch.limits`); traces, settings."""
+    raw = read_input_bytes(src, "JSON file")
     try:
-        text = src.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise SortsketchError(f"{src}: no such file") from None
+        text = raw.decode("utf-8")
     except UnicodeDecodeError:
         raise _fail(src, "not UTF-8 text") from None
     try:
-        data = json.loads(text, parse_constant=_reject_constant)
-    except json.JSONDecodeError as error:
-        raise _fail(src, f"invalid JSON at line {error.lineno}: {error.msg}") from None
-    except ValueError as error:
-        raise _fail(src, f"invalid JSON: {error}") from None
+        data = parse_json(text)
+    except JsonError as error:
+        at = f" at line {error.line}" if error.line is not None else ""
+        raise _fail(src, f"invalid JSON{at}: {error.msg}") from None
     if not isinstance(data, dict):
         raise _fail(src, "the top level is not a JSON object")
     traces = data.get("traces")
@@ -174,6 +167,19 @@ def _read_source(src: Path) -> tuple[dict[str, list[dict[str, Any]]], dict[str, 
             if not _is_number(stamp) or not math.isfinite(stamp):
                 raise _fail(src, f"traces.{name}[{k}].stamp is not a number")
     return traces, settings
+
+
+def _check_stamps(src: Path, traces: Mapping[str, list[dict[str, Any]]], start: float) -> None:
+    """Every stamp at most 24 h after time 0 (earlier ones are dropped, not checked)."""
+    for name, records in traces.items():
+        for k, record in enumerate(records):
+            stamp = float(record["stamp"])
+            if stamp - start > MAX_DURATION_MS:
+                raise _fail(
+                    src,
+                    f"traces.{name}[{k}].stamp is {stamp:g} ms, more than 24 h after "
+                    f"the start ({start:g} ms)",
+                )
 
 
 def _start_stamp(traces: Mapping[str, list[dict[str, Any]]]) -> float:
@@ -236,6 +242,7 @@ def _convert(src: Path) -> tuple[dict[str, Any], list[JsRecord], int]:
     """:func:`import_js`, also counting the records dropped before time 0."""
     traces, settings = _read_source(src)
     start = _start_stamp(traces)
+    _check_stamps(src, traces, start)
     dropped = 0
     has_angles = "faceAngle" in traces or "noseAngle" in traces
     records: list[JsRecord] = []
@@ -275,13 +282,32 @@ def _convert(src: Path) -> tuple[dict[str, Any], list[JsRecord], int]:
 def import_js_file(src: Path, dst: Path) -> ImportSummary:
     """Import ``src`` (a JS recording) into a new JSONL recording ``dst``.
 
+    ``dst`` is created exclusively; if the import fails after that (a record
+    too long for a recording line, Ctrl-C), the partial ``dst`` is removed.
+    The header's hole values are copied as they are, the authors' ``±MAX``
+    sentinels (``±1.7976931348623157e308``, "no limit") included.
+
     Raises:
-        SortsketchError: ``src`` is not a JS recording, or ``dst`` exists.
+        SortsketchError: ``src`` is not a JS recording (or holds what a
+            recording cannot: a record line over the limit), or ``dst`` exists.
     """
     header, records, dropped = _convert(Path(src))
-    with RecordingWriter(dst, header) as writer:
+    writer = RecordingWriter(dst, header)
+    try:
+        writer.open()
+    except ValueError as error:
+        raise _fail(src, f"the header cannot be recorded: {error}") from None
+    try:
         for t, stream, value in records:
-            writer.write(t, stream, value)
+            try:
+                writer.write(t, stream, value)
+            except ValueError as error:
+                raise _fail(src, f"{stream} at {t:g} ms cannot be recorded: {error}") from None
+    except BaseException:
+        writer.close()
+        Path(dst).unlink(missing_ok=True)
+        raise
+    writer.close()
     return ImportSummary(
         records_per_stream=dict(Counter(stream for _, stream, _ in records)),
         duration_ms=records[-1][0] if records else 0.0,
