@@ -175,7 +175,7 @@ async def errors_as_json(request: web.Request, handler: Handler) -> web.StreamRe
     except web.HTTPRequestEntityTooLarge:
         return refusal(413, f"the request body is larger than {MAX_BODY_BYTES} bytes")
     except web.HTTPNotFound:
-        return refusal(404, f"no such URL: {request.path[:200]}")
+        return refusal(404, "no such page or API route")  # the path is not echoed back
     except web.HTTPMethodNotAllowed:
         return refusal(405, f"{request.method[:20]} is not allowed on {request.path[:200]}")
     except web.HTTPException as e:
