@@ -116,20 +116,6 @@ def parse_sets(program: Program, sets: Sequence[str]) -> dict[str, Any]:
     return overrides
 
 
-def load_input(program: Program, path: str, without: Sequence[str] = ()) -> Any:
-    from sortsketch.traces import load_trace
-
-    return load_trace(path, program.inputs, program.tick_ms, without=without)
-
-
-def states_of(
-    program: Program, inputs: dict[str, Any], n_ticks: int, holes: dict[str, Any]
-) -> list[str]:
-    from sortsketch.engine.interpreter import run_trace
-
-    return run_trace(program, inputs, n_ticks, holes).states
-
-
 def print_timeline(program: Program, states: Sequence[str]) -> None:
     out = sys.stdout
     for t, s in enumerate(states):
@@ -152,10 +138,13 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def cmd_trace(args: argparse.Namespace) -> int:
+    from sortsketch.engine.interpreter import run_trace
+    from sortsketch.traces import load_trace
+
     program = load(args.sketch)
     holes = program.bind(parse_sets(program, args.sets))
-    trace = load_input(program, args.input, args.without)
-    states = states_of(program, trace.inputs, trace.n_ticks, holes)
+    trace = load_trace(args.input, program.inputs, program.tick_ms, without=args.without)
+    states = run_trace(program, trace.inputs, trace.n_ticks, holes).states
     if args.json:
         print_json(
             {
@@ -169,139 +158,98 @@ def cmd_trace(args: argparse.Namespace) -> int:
     return 0
 
 
-def corrected_trace(
-    program: Program,
-    trace: Any,
-    holes: dict[str, Any],
-    window_ms: float,
-    corrections_path: str | None,
-) -> tuple[list[str], list[str]]:
-    """``(states, corrected)``: the trace to correct and its correction.
+def _evidence_args(program: Program, args: argparse.Namespace) -> list[Any]:
+    """Each INPUT's evidence (see :mod:`sortsketch.repair.pipeline`), with its
+    ``--target`` or ``--corrections`` file when given (once per INPUT)."""
+    from sortsketch.repair.pipeline import load_evidence
 
-    The trace to correct is the input's recorded ``state`` if it has one, else
-    the sketch's own trace on it. Implicit correction comes first, then the
-    programmer's corrections file (if any) on top.
-    """
-    from sortsketch.repair.corrections import (
-        apply_corrections,
-        implicit_correction,
-        load_corrections,
-        window_ticks,
-    )
-
-    if trace.states is not None:
-        unknown = sorted(set(trace.states) - set(program.states))
-        if unknown:
-            raise SortsketchError(
-                f"{trace.path}: recorded state \"{unknown[0]}\" is not a state of {program.name}"
+    inputs = args.inputs if hasattr(args, "inputs") else [args.input]
+    per_input: dict[str, list[str | None]] = {}
+    for flag in ("target", "corrections"):
+        given = getattr(args, flag, None) or []
+        if isinstance(given, str):
+            given = [given]
+        if given and len(given) != len(inputs):
+            raise UsageError(
+                f"give --{flag} once per INPUT ({len(inputs)} inputs, {len(given)} {flag} files)"
             )
-        states = list(trace.states)
-    else:
-        states = states_of(program, trace.inputs, trace.n_ticks, holes)
-    feedback = [(kind, trace.inputs[name]) for name, kind in program.feedback]
-    corrected = implicit_correction(states, feedback, window_ticks(window_ms, program.tick_ms))
-    if corrections_path is not None:
-        corrected = apply_corrections(
-            corrected, load_corrections(corrections_path), program.tick_ms, program.states
+        per_input[flag] = list(given) or [None] * len(inputs)
+    overrides = parse_sets(program, args.sets)
+    return [
+        load_evidence(
+            program,
+            path,
+            target_path=per_input["target"][i],
+            corrections_path=per_input["corrections"][i],
+            window_ms=args.window_ms,
+            without=args.without,
+            keep_feedback=getattr(args, "keep_feedback", False),
+            holes=overrides or None,
         )
-    return states, corrected
+        for i, path in enumerate(inputs)
+    ]
 
 
 def cmd_correct(args: argparse.Namespace) -> int:
     program = load(args.sketch)
-    holes = program.bind(parse_sets(program, args.sets))
-    trace = load_input(program, args.input, args.without)
-    states, corrected = corrected_trace(program, trace, holes, args.window_ms, args.corrections)
+    (evidence,) = _evidence_args(program, args)
+    corrected = list(evidence.example.target)
     if args.json:
-        print_json({"tick_ms": json_number(program.tick_ms), "states": states, "corrected": corrected})
+        print_json(
+            {
+                "tick_ms": json_number(program.tick_ms),
+                "states": evidence.recorded,
+                "corrected": corrected,
+            }
+        )
     else:
         print_timeline(program, corrected)
     return 0
 
 
-def _examples(program: Program, args: argparse.Namespace, holes: dict[str, Any]) -> list[Any]:
-    """Each INPUT with its desired trace: ``--target`` or the implicit correction."""
-    from sortsketch.repair import Example, without_feedback
-    from sortsketch.traces import load_target
-
-    if args.target and len(args.target) != len(args.inputs):
-        raise UsageError(
-            f"give --target once per INPUT ({len(args.inputs)} inputs, {len(args.target)} targets)"
-        )
-    examples = []
-    for i, path in enumerate(args.inputs):
-        trace = load_input(program, path, args.without)
-        if args.target:
-            target = load_target(args.target[i], program.tick_ms, trace.n_ticks)
-            unknown = sorted(set(target) - set(program.states))
-            if unknown:
-                raise SortsketchError(
-                    f"{args.target[i]}: state \"{unknown[0]}\" is not a state of {program.name}"
-                )
-            inputs = trace.inputs
-        else:
-            _, target = corrected_trace(program, trace, holes, args.window_ms, None)
-            inputs = trace.inputs if args.keep_feedback else without_feedback(program, trace.inputs)
-        examples.append(Example(inputs, trace.n_ticks, target))
-    return examples
-
-
 def cmd_repair(args: argparse.Namespace) -> int:
-    import time
-
-    from sortsketch.engine.vectorized import VectorizedEngine
-    from sortsketch.repair import bayes, joint_prior, search
-    from sortsketch.repair.corrections import overlap
-    from sortsketch.repair.posterior import Posterior, load_posterior, save_posterior
+    from sortsketch.repair.pipeline import repair_files
 
     program = load(args.sketch)
-    holes = program.bind(parse_sets(program, args.sets))
-    examples = _examples(program, args, holes)
-    prior_post = None
-    if args.prior:
-        prior_post = load_posterior(args.prior)
-        prior_post.check_for(program, args.prior)
-    started = time.perf_counter()
-    engine = VectorizedEngine(program)
-    if args.method == "search":
-        repaired = search(engine, examples)
-        posterior = None
-    else:
-        prior = prior_post.probs if prior_post is not None else joint_prior(program)
-        repaired, probs = bayes(engine, examples, prior)
-        posterior = Posterior.prior_of(program, probs)
-        posterior.history = (prior_post.history if prior_post else []) + [
-            {"inputs": [str(p) for p in args.inputs], "method": "bayes"}
-        ]
-    seconds = time.perf_counter() - started
-    if args.save_posterior:
-        if posterior is None:
-            raise UsageError("--save-posterior needs --method bayes")
-        save_posterior(args.save_posterior, posterior)
-    before = [
-        overlap(states_of(program, ex.inputs, ex.n_ticks, holes), ex.target) for ex in examples
-    ]
+    evidence = _evidence_args(program, args)
+    outcome = repair_files(
+        program,
+        evidence,
+        method=args.method,
+        prior_path=args.prior,
+        save_path=args.save_posterior,
+    )
     if args.json:
         print_json(
             {
-                "method": args.method,
-                "holes": {k: json_value(v) for k, v in repaired.holes.items()},
-                "overlap": repaired.overlap,
-                "overlap_before": before,
-                "grid_size": engine.grid.size,
-                "seconds": seconds,
+                "method": outcome.method,
+                "verdict": outcome.verdict,
+                "holes": {k: json_value(v) for k, v in outcome.holes.items()},
+                "old_holes": {k: json_value(v) for k, v in outcome.old.items()},
+                "changed": outcome.changed_names,
+                "overlap": outcome.overlap_after,
+                "overlap_before": outcome.overlap_before,
+                "grid_size": outcome.grid_size,
+                "seconds": outcome.seconds,
             }
         )
         return 0
+    if outcome.verdict == "nothing to repair":
+        print(f"nothing to repair in {program.name}: the current holes already give the desired "
+              "trace on every input (no taps or corrections ask for a change); holes"
+              + (" and posterior" if args.save_posterior else "") + " unchanged")
+    elif outcome.verdict == "kept":
+        print(f"kept the holes of {program.name}: they are among the best of "
+              f"{outcome.grid_size} grid points by {args.method} ({outcome.seconds:.3f} s)")
+    else:
+        print(f"repaired {program.name} by {args.method} over {outcome.grid_size} grid points "
+              f"in {outcome.seconds:.3f} s")
     width = max([len(h.name) for h in program.holes] + [4])
-    print(f"repaired {program.name} by {args.method} over {engine.grid.size} grid points "
-          f"in {seconds:.3f} s")
-    for name, value in repaired.holes.items():
-        old = holes[name]
-        mark = "" if old == value else "   (changed)"
-        print(f"  {name:<{width}}  {fmt_value(old):>8} -> {fmt_value(value):<8}{mark}")
-    for path, b, a in zip(args.inputs, before, repaired.overlap, strict=True):
-        print(f"  overlap {path}: {b:.3f} -> {a:.3f}")
+    for name, value in outcome.holes.items():
+        mark = "   (changed)" if name in outcome.changed_names else ""
+        print(f"  {name:<{width}}  {fmt_value(outcome.old[name]):>8} -> {fmt_value(value):<8}{mark}")
+    for ev, b, a in zip(evidence, outcome.overlap_before, outcome.overlap_after, strict=True):
+        print(f"  overlap {ev.label}: {b:.3f} -> {a:.3f}")
     return 0
 
 
@@ -324,11 +272,9 @@ def read_holes_file(program: Program, path: str) -> dict[str, Any]:
     """Hole values from a JSON file (``{NAME: VALUE}``, or ``repair --json`` output),
     or the MAP of a saved posterior (``.npz``)."""
     if path.endswith(".npz"):
-        from sortsketch.repair.posterior import load_posterior
+        from sortsketch.repair.pipeline import holes_from_posterior, load_prior
 
-        post = load_posterior(path)
-        post.check_for(program, path)
-        return post.map_holes()
+        return holes_from_posterior(program, load_prior(program, path))
     try:
         with open(path, encoding="utf-8") as f:
             data = json.load(f)
@@ -458,6 +404,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--target", action="append", default=[], metavar="FILE",
                    help="desired trace per INPUT (CSV t,state; JSON list; .jsonl state stream)")
     add_window_flag(p)
+    p.add_argument("--corrections", action="append", default=[], metavar="FILE",
+                   help="programmer corrections (JSON) per INPUT, on top of the implicit ones")
     p.add_argument("--prior", metavar="FILE", help="a saved posterior to start from")
     p.add_argument("--save-posterior", metavar="FILE")
     p.add_argument(

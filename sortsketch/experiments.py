@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import os
-import time
 from collections.abc import Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -30,8 +29,9 @@ from sortsketch.atomic import write_text_atomic
 from sortsketch.engine.vectorized import VectorizedEngine
 from sortsketch.errors import UsageError
 from sortsketch.language import load
-from sortsketch.repair import Example, bayes_update, joint_prior, without_feedback
+from sortsketch.repair import Example
 from sortsketch.repair.corrections import DEFAULT_WINDOW_MS
+from sortsketch.repair.pipeline import repair
 
 ALGORITHMS = ("search", "bayes", "bayes_noisy")
 
@@ -71,34 +71,38 @@ def _test_overlap(task: str, seeds: Sequence[int]) -> np.ndarray:
 
 
 def one_run(task: str, iterations: int, seed: int) -> dict[str, Any]:
-    """One run of all three algorithms; grid indices and seconds per iteration."""
+    """One run of all three algorithms from the sketch's initial holes; the grid index
+    each iteration repairs to and the seconds it took (see :mod:`sortsketch.repair.pipeline`:
+    a trace the current holes already reproduce changes nothing)."""
     from sortsketch.simulation.humans import noisy_truth
 
     program = load(task)
     engine = VectorizedEngine(program)
-    prior = joint_prior(program)
     rng = np.random.default_rng(seed)
-    post = {"bayes": prior, "bayes_noisy": prior}
+    current = {a: program.initial_holes() for a in ALGORITHMS}
+    post: dict[str, Any] = {"bayes": None, "bayes_noisy": None}
     kept: list[Example] = []
     out: dict[str, Any] = {a: {"index": [], "seconds": []} for a in ALGORITHMS}
     for _ in range(iterations):
         sim = _sim(task, int(rng.integers(2**31)))
         noisy = noisy_truth(sim, rng)
         kept.append(Example(sim.inputs, sim.n_ticks, sim.truth))
-
-        started = time.perf_counter()
-        total = np.zeros(engine.grid.size)
-        for ex in kept:
-            total += engine.run(ex.inputs, ex.n_ticks).overlap(ex.target)
-        out["search"]["index"].append(int(np.argmax(total)))
-        out["search"]["seconds"].append(time.perf_counter() - started)
-
-        for algo, target in (("bayes", sim.truth), ("bayes_noisy", noisy)):
-            started = time.perf_counter()
-            likelihood = engine.run(sim.inputs, sim.n_ticks).overlap(target)
-            post[algo] = bayes_update(post[algo], likelihood)
-            out[algo]["index"].append(int(np.argmax(post[algo])))
-            out[algo]["seconds"].append(time.perf_counter() - started)
+        runs = (
+            ("search", kept, None),
+            ("bayes", [kept[-1]], post["bayes"]),
+            ("bayes_noisy", [Example(sim.inputs, sim.n_ticks, noisy)], post["bayes_noisy"]),
+        )
+        for algo, examples, prior in runs:
+            method = "search" if algo == "search" else "bayes"
+            outcome = repair(
+                program, examples, method=method, current=current[algo], prior=prior,
+                engine=engine,
+            )
+            current[algo] = outcome.holes
+            if method == "bayes":
+                post[algo] = outcome.posterior
+            out[algo]["index"].append(outcome.index)
+            out[algo]["seconds"].append(outcome.seconds)
     return out
 
 
@@ -288,48 +292,53 @@ def adaptation(
     ``noisy_from`` interactions happen in a quiet room, the rest in a loud,
     variable one. Between interactions the holes are Bayes-repaired from the
     implicit correction of the interaction just recorded. Per iteration: the
-    taps, the overlap of the robot's trace with the corrected trace before
-    repair and of the repaired program's trace on the same inputs (taps
-    removed, see :func:`~sortsketch.repair.without_feedback`) after it, and
-    both against the user's own truth.
+    taps; against the corrected trace, the overlap of the old holes' trace
+    (``overlap_before``, the paper's: on the inputs without the taps, see
+    :func:`~sortsketch.repair.without_feedback`), of the recorded trace (which
+    the taps already steered) and of the repaired holes' trace; and the
+    recorded and repaired traces against the user's own truth.
     """
     from sortsketch.engine.interpreter import run_trace
-    from sortsketch.repair.corrections import implicit_correction, overlap, window_ticks
+    from sortsketch.repair.corrections import overlap
+    from sortsketch.repair.pipeline import evidence_of
     from sortsketch.simulation.user import SimulatedUser, run_closed_loop
 
     program = load("qa")
     engine = VectorizedEngine(program)
-    prior = joint_prior(program)
+    posterior = None
     holes = program.initial_holes()
     rng = np.random.default_rng(seed)
-    window = window_ticks(window_ms, program.tick_ms)
     rows = []
     for i in range(iterations):
         room = NOISY_ROOM_DB if i >= noisy_from else QUIET_ROOM_DB
         user = SimulatedUser("qa", rng, program.tick_ms, background_db=room)
         run = run_closed_loop(program, user, holes)
-        feedback = [(kind, run.inputs[name]) for name, kind in program.feedback]
-        corrected = implicit_correction(run.states, feedback, window)
-        inputs = without_feedback(program, run.inputs)
-        started = time.perf_counter()
-        prior = bayes_update(prior, engine.run(inputs, run.n_ticks).overlap(corrected))
-        repaired = engine.grid.point(int(np.argmax(prior)))
-        seconds = time.perf_counter() - started
-        after = run_trace(program, inputs, run.n_ticks, repaired).states
+        evidence = evidence_of(
+            program, run.inputs, run.n_ticks, label=f"adaptation {i + 1}", states=run.states,
+            holes=holes, window_ms=window_ms,
+        )
+        outcome = repair(
+            program, [evidence.example], current=holes, prior=posterior, engine=engine
+        )
+        posterior = outcome.posterior
+        ex = evidence.example
+        after = run_trace(program, ex.inputs, ex.n_ticks, outcome.holes).states
         rows.append(
             {
                 "iteration": i + 1,
                 "room": "noisy" if room else "quiet",
                 "taps": run.taps,
-                "overlap_before": overlap(run.states, corrected),
-                "overlap_after": overlap(after, corrected),
+                "overlap_before": outcome.overlap_before[0],
+                "overlap_recorded": overlap(run.states, ex.target),
+                "overlap_after": outcome.overlap_after[0],
                 "truth_before": overlap(run.states, run.truth),
                 "truth_after": overlap(after, run.truth),
-                "seconds": seconds,
-                "holes": dict(repaired),
+                "seconds": outcome.seconds,
+                "verdict": outcome.verdict,
+                "holes": dict(outcome.holes),
             }
         )
-        holes = repaired
+        holes = outcome.holes
     return rows
 
 

@@ -316,7 +316,7 @@ def test_correct_rejects_a_recorded_state_the_sketch_lacks(
     data = tmp_path / "odd.csv"
     data.write_text("level,tap,back,state\n0,0,0,idle\n0,0,0,dancing\n", encoding="utf-8")
     assert one_error(["correct", sketch, str(data)], capsys) == (
-        f'sortsketch: error: {data}: recorded state "dancing" is not a state of toggle'
+        f'sortsketch: error: {data}: recorded state "dancing" is not a state of toggle (states: idle, on)'
     )
 
 

@@ -12,6 +12,7 @@ import pytest
 
 from sortsketch.cli import main
 from sortsketch.language import load
+from sortsketch.repair.pipeline import holes_from_posterior
 from sortsketch.repair.posterior import load_posterior
 from sortsketch.runtime.session import RealtimeInteraction, repair_loop, replay
 from sortsketch.traces import read_recording
@@ -24,7 +25,8 @@ def test_storytelling_session_repairs_taps_fall_and_overlap_rises(tmp_path: Path
     assert its[-1].taps < its[0].taps
     assert its[-1].overlap_before > its[0].overlap_before
     assert its[0].overlap_after >= its[0].overlap_before
-    assert load_posterior(tmp_path / "p.npz").map_holes() == its[-1].repaired
+    saved = load_posterior(tmp_path / "p.npz")
+    assert holes_from_posterior(program, saved) == its[-1].repaired
     assert len(list(tmp_path.glob("*.jsonl"))) == 4
 
 
@@ -140,13 +142,16 @@ def test_cli_session_realtime_serves_the_page_repairs_and_replays(
     assert main(args) == 0
     out = capsys.readouterr().out.splitlines()
     assert out[0].split() == ["iter", "taps", "ticks", "overlap-before", "overlap-after",
-                              "with-user-wish"]
+                              "with-user-wish", "repair"]
     assert out[1].startswith("face page: http://127.0.0.1:")
+    # one second without a tap: nothing to repair, so nothing is written but the recording
     assert out[2].split()[:3] == ["1", "0", "10"]
+    assert out[2].endswith("nothing to repair")
     assert out[3].startswith("repaired holes: minTiltAngle=")
+    assert out[4] == "no posterior saved: nothing to repair in 1 interaction(s)"
     recording = sorted(tmp_path.glob("*.jsonl"))
     assert [p.name for p in recording] == ["neck-session-seed0-iter1.jsonl"]
-    assert load_posterior(tmp_path / "p.npz").history[0]["recording"] == recording[0].name
+    assert not (tmp_path / "p.npz").exists()
     assert main(["replay", str(recording[0])]) == 0
     assert "reproduces the recording exactly" in capsys.readouterr().out
 

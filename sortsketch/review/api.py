@@ -11,7 +11,6 @@ request raises :class:`ReviewRequestError` (HTTP 400) or :class:`NotFoundError`
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,13 +24,10 @@ from sortsketch.language import Program, ast, load
 from sortsketch.repair.corrections import (
     DEFAULT_WINDOW_MS,
     Correction,
-    apply_corrections,
-    implicit_correction,
     load_corrections,
-    overlap,
     save_corrections,
-    window_ticks,
 )
+from sortsketch.repair.pipeline import Evidence, correct, evidence_of
 from sortsketch.traces import Trace, load_trace, read_recording
 
 DEFAULT_MAX_POINTS = 2000
@@ -317,38 +313,30 @@ class ReviewSession:
         return load_trace(entry.path, program.inputs, program.tick_ms)
 
     def _holes(self, program: Program, trace: Trace) -> dict[str, Any]:
-        recorded = (trace.header or {}).get("holes", {})
-        known = {h.name for h in program.holes}
-        return program.bind({k: v for k, v in recorded.items() if k in known})
+        """The holes the recording ran with (read leniently: what ran, even off the grid)."""
+        recorded = (trace.header or {}).get("holes")
+        return program.bind_recorded(recorded if isinstance(recorded, dict) else {})
 
     def _corrections(self, entry: _Entry) -> list[Correction]:
         path = self.corrections_path(entry)
         return load_corrections(path) if path.exists() else []
 
-    def _states(self, program: Program, trace: Trace, holes: Mapping[str, Any]) -> list[str]:
-        from sortsketch.engine.interpreter import run_trace
-
-        if trace.states is not None:
-            unknown = sorted(set(trace.states) - set(program.states))
-            if unknown:
-                raise ReviewRequestError(
-                    f"{trace.path}: recorded state {unknown[0]!r} is not a state of {program.name}"
-                )
-            return list(trace.states)
-        return run_trace(program, trace.inputs, trace.n_ticks, holes).states
-
-    def _corrected(
-        self,
-        program: Program,
-        trace: Trace,
-        states: Sequence[str],
-        corrections: Sequence[Correction],
-    ) -> tuple[list[str], list[str]]:
-        feedback = [(kind, trace.inputs[name]) for name, kind in program.feedback]
-        implicit = implicit_correction(
-            states, feedback, window_ticks(self.window_ms, program.tick_ms)
+    def _evidence(
+        self, entry: _Entry, program: Program, corrections: Sequence[Correction] | None = None
+    ) -> Evidence:
+        """The recording as repair sees it: recorded states, the corrected target, taps
+        removed from the scoring inputs (see :mod:`sortsketch.repair.pipeline`)."""
+        trace = self._trace(entry, program)
+        return evidence_of(
+            program,
+            trace.inputs,
+            trace.n_ticks,
+            label=entry.name,
+            states=trace.states,
+            holes=self._holes(program, trace),
+            window_ms=self.window_ms,
+            corrections=self._corrections(entry) if corrections is None else corrections,
         )
-        return implicit, apply_corrections(implicit, corrections, program.tick_ms, program.states)
 
     # operations --------------------------------------------------------------
 
@@ -379,9 +367,9 @@ class ReviewSession:
         program = self.program_for(entry)
         trace = self._trace(entry, program)
         holes = self._holes(program, trace)
-        states = self._states(program, trace, holes)
         corrections = self._corrections(entry)
-        implicit, corrected = self._corrected(program, trace, states, corrections)
+        states = self._evidence(entry, program, corrections).recorded
+        implicit, corrected = correct(program, states, trace.inputs, self.window_ms, corrections)
         tick = program.tick_ms
         inputs: dict[str, Any] = {}
         for input_name, kind in program.inputs.items():
@@ -542,9 +530,7 @@ class ReviewSession:
         corrections = parse_corrections(data, program.states)
         path = self.corrections_path(entry)
         save_corrections(path, corrections)
-        trace = self._trace(entry, program)
-        states = self._states(program, trace, self._holes(program, trace))
-        _, corrected = self._corrected(program, trace, states, corrections)
+        corrected = self._evidence(entry, program, corrections).example.target
         return {
             "file": path.name,
             "corrections": [vars(c) for c in corrections],
@@ -554,16 +540,18 @@ class ReviewSession:
     def repair(self, names: Any, method: Any = "bayes") -> dict[str, Any]:
         """Repair the holes over the named recordings, targets being their corrected bands.
 
-        Returns the holes before and after, overlap before/after per recording,
-        each hole's marginal (posterior for Bayes, normalized summed overlap for
+        The current holes are those of the last recording named (the newest
+        when the page lists a session's iterations in order); they stay when
+        nothing asks for a change or they tie with the best. Returns the holes
+        before and after, the verdict, overlap before/after per recording, each
+        hole's marginal (posterior for Bayes, normalized summed overlap for
         search) and the state band the repaired program produces on each.
         """
         from sortsketch.engine.interpreter import run_trace
-        from sortsketch.engine.vectorized import HoleGrid, VectorizedEngine
-        from sortsketch.repair import Example, bayes, joint_prior, search, without_feedback
-        from sortsketch.repair.posterior import Posterior
+        from sortsketch.repair.pipeline import METHODS
+        from sortsketch.repair.pipeline import repair as repair_holes
 
-        if method not in ("bayes", "search"):
+        if method not in METHODS:
             raise ReviewRequestError(f"method must be 'bayes' or 'search', not {method!r}")
         if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
             raise ReviewRequestError("recordings must be a non-empty array of recording names")
@@ -572,71 +560,48 @@ class ReviewSession:
         if len(programs) != 1:
             raise ReviewRequestError("the selected recordings are for different sketches")
         program = next(iter(programs.values()))
-        loaded = []
-        for e in entries:
-            trace = self._trace(e, program)
-            holes = self._holes(program, trace)
-            states = self._states(program, trace, holes)
-            _, target = self._corrected(program, trace, states, self._corrections(e))
-            loaded.append((e, trace, holes, target))
-        before_holes = loaded[0][2]
-        started = time.perf_counter()
-        engine = VectorizedEngine(program)
-        # candidates are scored without the taps (see sortsketch.repair.without_feedback)
-        examples = [
-            Example(without_feedback(program, tr.inputs), tr.n_ticks, tg) for _, tr, _, tg in loaded
-        ]
-        posterior = None
-        if method == "search":
-            repaired = search(engine, examples)
-            scores = repaired.scores / max(float(repaired.scores.sum()), 1e-300)
-        else:
-            repaired, scores = bayes(engine, examples, joint_prior(program))
-            posterior = Posterior.prior_of(program, scores)
-            posterior.history = [{"inputs": [e.name for e in entries], "method": "bayes"}]
-        seconds = time.perf_counter() - started
-        grid = HoleGrid.of(program)
-        joint = scores.reshape(grid.shape) if grid.names else scores
-        marginals = {}
-        for axis, h in enumerate(program.holes):
-            others = tuple(i for i in range(joint.ndim) if i != axis)
-            probs = joint.sum(axis=others)
-            marginals[h.name] = {
-                "values": [json_value(v) for v in h.grid],
-                "probs": [float(p) for p in probs],
-            }
+        evidence = [self._evidence(e, program) for e in entries]
+        outcome = repair_holes(
+            program,
+            [ev.example for ev in evidence],
+            method=method,
+            current=evidence[-1].holes,
+            history={"inputs": [e.name for e in entries], "method": method},
+        )
         per_recording = []
-        for e, tr, holes, target in loaded:
-            old = run_trace(program, tr.inputs, tr.n_ticks, holes).states
-            new = run_trace(
-                program, without_feedback(program, tr.inputs), tr.n_ticks, repaired.holes
-            ).states
+        for ev, before, after in zip(
+            evidence, outcome.overlap_before, outcome.overlap_after, strict=True
+        ):
+            ex = ev.example
+            new = run_trace(program, ex.inputs, ex.n_ticks, outcome.holes).states
             per_recording.append(
                 {
-                    "name": e.name,
-                    "overlap_before": overlap(old, target),
-                    "overlap_after": overlap(new, target),
+                    "name": ev.label,
+                    "overlap_before": before,
+                    "overlap_after": after,
                     "repaired": segments(new),
                 }
             )
         summary = {
             "program": program.name,
             "method": method,
+            "verdict": outcome.verdict,
             "holes": [
                 {
                     "name": h.name,
-                    "old": json_value(before_holes[h.name]),
-                    "new": json_value(repaired.holes[h.name]),
-                    "changed": before_holes[h.name] != repaired.holes[h.name],
+                    "old": json_value(outcome.old[h.name]),
+                    "new": json_value(outcome.holes[h.name]),
+                    "changed": h.name in outcome.changed_names,
                 }
                 for h in program.holes
             ],
-            "marginals": marginals,
+            "marginals": outcome.marginals(program),
             "recordings": per_recording,
-            "grid_size": engine.grid.size,
-            "seconds": seconds,
+            "grid_size": outcome.grid_size,
+            "seconds": outcome.seconds,
         }
-        self.last_repair = RepairResult(program, dict(repaired.holes), posterior, summary)
+        posterior = outcome.posterior if outcome.verdict != "nothing to repair" else None
+        self.last_repair = RepairResult(program, dict(outcome.holes), posterior, summary)
         return summary
 
     def save_repair(self) -> dict[str, Any]:

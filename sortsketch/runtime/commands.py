@@ -314,14 +314,15 @@ def cmd_session(args: argparse.Namespace) -> int:
         program, args.iterations, args.seed, args.record, args.posterior, interaction,
         args.window_ms,
     )
-    print("iter  taps  ticks  overlap-before  overlap-after  with-user-wish", flush=True)
+    print("iter  taps  ticks  overlap-before  overlap-after  with-user-wish  repair", flush=True)
     bar = tqdm(loop, total=args.iterations, unit="interaction", file=sys.stderr, leave=False)
     done = 0
     try:
         for it in bar:
             done += 1
             tqdm.write(f"{it.index:>4}  {it.taps:>4}  {it.n_ticks:>5}  {it.overlap_before:>14.3f}"
-                       f"  {it.overlap_after:>13.3f}  {it.truth_overlap:>14.3f}", file=sys.stdout)
+                       f"  {it.overlap_after:>13.3f}  {it.truth_overlap:>14.3f}  {it.verdict}",
+                       file=sys.stdout)
     except KeyboardInterrupt:
         bar.close()
         print(f"interrupted after {done} interaction(s)", file=sys.stderr)
@@ -329,7 +330,8 @@ def cmd_session(args: argparse.Namespace) -> int:
     holes = ", ".join(f"{k}={v}" for k, v in it.repaired.items())
     print(f"repaired holes: {holes}")
     if args.posterior:
-        print(f"posterior saved to {args.posterior}")
+        print(f"posterior saved to {args.posterior}" if Path(args.posterior).exists()
+              else f"no posterior saved: nothing to repair in {done} interaction(s)")
     return 0
 
 

@@ -11,7 +11,8 @@
   a duration cap.
 - :func:`repair_loop` is the loop: interact, derive the corrected trace from
   the taps (implicit correction), Bayes-repair with the previous posterior as
-  prior, save the posterior atomically, interact again with the MAP holes.
+  prior (:mod:`sortsketch.repair.pipeline`), save the posterior atomically,
+  interact again with the repaired holes.
 """
 
 from __future__ import annotations
@@ -41,18 +42,13 @@ from sortsketch.drivers.touchscreen import TouchscreenSource, make_touchscreen_d
 from sortsketch.engine.interpreter import Value
 from sortsketch.engine.vectorized import VectorizedEngine
 from sortsketch.language import Program
-from sortsketch.repair import Example, bayes, joint_prior, without_feedback
-from sortsketch.repair.corrections import (
-    DEFAULT_WINDOW_MS,
-    implicit_correction,
-    overlap,
-    window_ticks,
-)
-from sortsketch.repair.posterior import Posterior, load_posterior, save_posterior
+from sortsketch.repair import joint_prior
+from sortsketch.repair.corrections import DEFAULT_WINDOW_MS, overlap
+from sortsketch.repair.pipeline import holes_from_posterior, load_evidence, load_prior, repair
+from sortsketch.repair.posterior import Posterior, save_posterior
 from sortsketch.runtime.main import TickOutput, make_main
 from sortsketch.runtime.run import Driver, make_time_driver, run
 from sortsketch.traces.recording import Recording
-from sortsketch.traces.sampling import load_trace
 
 VIRTUAL_EPOCH = datetime(2020, 7, 12)
 
@@ -350,7 +346,12 @@ def recorded_outputs(
 
 @dataclass
 class Iteration:
-    """One turn of the loop; overlaps are against the corrected trace of this turn."""
+    """One turn of the loop; overlaps are against the corrected trace of this turn.
+
+    ``overlap_before`` is the paper's: the trace the old holes give on the
+    interaction's inputs without the taps (not the recorded trace, which the
+    taps already steered), against the corrected trace.
+    """
 
     index: int
     recording: Path | None
@@ -361,25 +362,7 @@ class Iteration:
     overlap_after: float
     truth_overlap: float
     repaired: dict[str, Value] = field(default_factory=dict)
-
-
-def example_from(
-    program: Program, path: Path, window_ms: float = DEFAULT_WINDOW_MS
-) -> tuple[Example, list[str]]:
-    """The recorded inputs (taps removed) and the implicitly corrected state trace.
-
-    Candidates are scored without the taps: see :func:`sortsketch.repair.without_feedback`.
-    """
-    trace = load_trace(path, program.inputs, program.tick_ms)
-    if trace.states is None:
-        raise ValueError(f"{path}: the recording has no state stream")
-    feedback = [(kind, trace.inputs[name]) for name, kind in program.feedback]
-    corrected = implicit_correction(
-        trace.states, feedback, window_ticks(window_ms, program.tick_ms)
-    )
-    return Example(without_feedback(program, trace.inputs), trace.n_ticks, corrected), list(
-        trace.states
-    )
+    verdict: str = "repaired"
 
 
 def repair_loop(
@@ -396,13 +379,15 @@ def repair_loop(
     ``interaction`` runs each interaction: :func:`interact` (virtual time, the
     default) or a :class:`RealtimeInteraction`; ``window_ms`` is the implicit
     correction's window (how late a "Next" tap comes after the missed change).
+    Each repair goes through :func:`sortsketch.repair.pipeline.repair`: an
+    interaction without complaints changes nothing, and the posterior (when
+    ``posterior_path`` is given) is saved after every repair that changed it.
     """
     directory = check_recording_dir(record_dir)
     engine = VectorizedEngine(program)
     if posterior_path is not None and Path(posterior_path).exists():
-        posterior = load_posterior(posterior_path)
-        posterior.check_for(program, os.fspath(posterior_path))
-        holes = posterior.map_holes()
+        posterior = load_prior(program, posterior_path)
+        holes = holes_from_posterior(program, posterior)
     else:
         posterior = Posterior.prior_of(program, joint_prior(program))
         holes = program.initial_holes()
@@ -410,19 +395,20 @@ def repair_loop(
         path = free_path(directory, f"{program.name}-session-seed{seed}-iter{k + 1}")
         run_seed = seed * 1000 + k
         done = interaction(program, holes, run_seed, path, header_extra={"iteration": k + 1})
-        example, states = example_from(program, path, window_ms)
-        before = overlap(states, example.target)
-        repaired, probs = bayes(engine, [example], posterior.probs)
-        posterior = Posterior(
-            program.name, program.content_hash, posterior.grid, probs,
-            [*posterior.history, {"recording": path.name, "taps": done.taps}],
+        evidence = load_evidence(program, path, window_ms=window_ms)
+        outcome = repair(
+            program, [evidence.example], method="bayes", current=holes, prior=posterior,
+            engine=engine, history={"recording": path.name, "taps": done.taps},
         )
-        if posterior_path is not None:
-            save_posterior(posterior_path, posterior)
+        assert outcome.posterior is not None
+        if posterior_path is not None and outcome.verdict != "nothing to repair":
+            save_posterior(posterior_path, outcome.posterior)
+        posterior = outcome.posterior
+        states = evidence.recorded
         truth = done.truth[: len(states)]
-        truth_overlap = overlap(states[: len(truth)], truth)
         yield Iteration(
-            k + 1, path, dict(holes), done.taps, example.n_ticks, before,
-            float(np.round(repaired.overlap[0], 6)), truth_overlap, dict(repaired.holes),
+            k + 1, path, dict(holes), done.taps, evidence.example.n_ticks,
+            outcome.overlap_before[0], float(np.round(outcome.overlap_after[0], 6)),
+            overlap(states[: len(truth)], truth), dict(outcome.holes), outcome.verdict,
         )
-        holes = repaired.holes
+        holes = outcome.holes
