@@ -12,6 +12,7 @@ leaves a file that loads (at most its last line is dropped).
 
 from __future__ import annotations
 
+import atexit
 import os
 import re
 from collections.abc import Callable, Mapping
@@ -27,28 +28,77 @@ from sortsketch.traces.recording import Record, RecordingWriter
 
 
 def check_recording_dir(directory: str | os.PathLike[str]) -> Path:
-    """The folder as a Path, created if missing; :class:`SortsketchError` if not writable."""
+    """The folder as a Path, created if missing; :class:`SortsketchError` if not writable.
+
+    A path that exists and is not a folder (a file, a FIFO) is one clear line,
+    whether it is the folder itself or one of its parents.
+    """
     path = Path(directory)
+    if path.exists() and not path.is_dir():
+        raise SortsketchError(f"{path}: not a folder (cannot record into it)")
     try:
         path.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise SortsketchError(f"{path}: not a folder (cannot record into it)") from None
+    except NotADirectoryError:
+        raise SortsketchError(
+            f"{path}: cannot create the recording folder (a parent is not a folder)"
+        ) from None
     except OSError as e:
         raise SortsketchError(f"{path}: cannot create the recording folder ({e.strerror})") from None
     if not path.is_dir():
-        raise SortsketchError(f"{path}: not a folder")
+        raise SortsketchError(f"{path}: not a folder (cannot record into it)")
     if not os.access(path, os.W_OK | os.X_OK):
         raise SortsketchError(f"{path}: recording folder is not writable")
     return path
 
 
+_RESERVED: set[Path] = set()
+"""Paths :func:`free_path` created (empty) in this process and no writer has opened yet."""
+
+MAX_NAME_TRIES = 10_000
+
+
 def free_path(directory: Path, stem: str) -> Path:
-    """``DIR/STEM.jsonl``, or ``DIR/STEM-2.jsonl`` etc. if taken."""
-    stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", stem)
-    candidate = directory / f"{stem}.jsonl"
-    k = 2
-    while candidate.exists():
-        candidate = directory / f"{stem}-{k}.jsonl"
-        k += 1
-    return candidate
+    """Reserve ``DIR/STEM.jsonl``, or ``DIR/STEM-2.jsonl`` etc. if taken; return it.
+
+    The name is claimed by creating the file, empty, with ``O_CREAT | O_EXCL``
+    (atomic even across processes): two runs with the same seed started at
+    once get two different files, never one file each believes is its own.
+    :func:`make_record_driver` then writes into the reserved file. A reserved
+    file still empty when the process exits (the run failed before recording)
+    is removed, so no empty non-recording is left in the folder.
+
+    Raises:
+        SortsketchError: the folder cannot be written, or every name up to
+            ``STEM-10000`` is taken.
+    """
+    stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", stem).lstrip(".") or "recording"
+    for k in range(1, MAX_NAME_TRIES + 1):
+        candidate = directory / (f"{stem}.jsonl" if k == 1 else f"{stem}-{k}.jsonl")
+        try:
+            fd = os.open(candidate, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
+        except FileExistsError:
+            continue
+        except OSError as e:
+            raise SortsketchError(f"{candidate}: cannot create a recording: {e.strerror}") from None
+        os.close(fd)
+        if not _RESERVED:
+            atexit.register(_release_unused)
+        _RESERVED.add(candidate.absolute())
+        return candidate
+    raise SortsketchError(f"{directory}: {MAX_NAME_TRIES} recordings named {stem}-N exist already")
+
+
+def _release_unused() -> None:
+    """Remove reserved files never written (still empty) when the process exits."""
+    for path in list(_RESERVED):
+        try:
+            if path.stat().st_size == 0:
+                path.unlink()
+        except OSError:
+            pass
+    _RESERVED.clear()
 
 
 def recording_header(
@@ -94,19 +144,24 @@ def make_record_driver(
 ) -> Callable[[Observable[Record]], RecordSource]:
     """A driver writing the recording ``path`` (never overwriting one).
 
+    ``path`` may be one :func:`free_path` reserved in this process (an empty
+    file it created); any other existing file is refused.
+
     Raises:
         SortsketchError: the folder is missing or not writable, or the file exists
             (checked now, before any other driver starts).
     """
     target = Path(path)
     check_recording_dir(target.parent)
-    if target.exists():
+    reserved = target.absolute() in _RESERVED
+    if not reserved and os.path.lexists(target):
         raise SortsketchError(f"{target}: file exists; refusing to overwrite a recording")
     fields = dict(header)
 
     def record_driver(sink: Observable[Record]) -> RecordSource:
-        source = RecordSource(RecordingWriter(target, fields))
+        source = RecordSource(RecordingWriter(target, fields, reserved=reserved))
         source.setup(sink)
+        _RESERVED.discard(target.absolute())  # written now: no longer to be cleaned up
         return source
 
     return record_driver
