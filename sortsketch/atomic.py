@@ -153,7 +153,8 @@ def locked(path: str | os.PathLike[str]) -> Iterator[None]:
     ``fcntl.flock`` on a sidecar ``PATH.lock`` file, created if missing and
     left in place afterwards (removing it would race with a process about to
     lock it). It is released when the block ends or the process dies, so a
-    killed holder never leaves it stuck. Blocks until the lock is free. POSIX
+    killed holder never leaves it stuck. Blocks until the lock is free. Not
+    reentrant: nesting ``locked(p)`` inside ``locked(p)`` deadlocks. POSIX
     only; advisory (it orders our own writers, not other programs).
 
     Raises:
