@@ -325,3 +325,41 @@ def test_a_growing_recording_is_explained_anew_and_an_unchanged_one_from_memory(
     path.unlink()
     write_neck_recording(path, n_ticks=60)
     assert session.explain_tick("live.jsonl", 45)["tick"] == 45
+
+
+@pytest.mark.parametrize(
+    "program",
+    ["/proc/self/environ", "/etc/passwd", "../outside/secret", "secret.txt", "x" * 500],
+)
+def test_a_header_program_is_a_name_never_a_path(tmp_path: Path, program: object) -> None:
+    (tmp_path / "outside").mkdir()
+    (tmp_path / "outside" / "secret.sks").write_text("SECRET-CONTENT\n")
+    recs = tmp_path / "recs"
+    recs.mkdir()
+    with RecordingWriter(recs / "r.jsonl", {"program": program, "tick_ms": 100}) as w:
+        w.write(0, "headTiltAngle", 0.0)
+    session = ReviewSession([recs])
+    session.setup()
+    with pytest.raises(ReviewRequestError) as raised:
+        session.recording("r.jsonl")
+    message = str(raised.value)
+    assert message.startswith("r.jsonl: the header's program ")
+    assert "\n" not in message
+    assert "SECRET" not in message and "root:" not in message and "PATH=" not in message
+
+
+def test_an_imported_recording_with_sentinel_holes_opens_and_repairs(tmp_path: Path) -> None:
+    # the authors' JS recordings hold +-Number.MAX_VALUE for holes they did not use
+    path = write_neck_recording(tmp_path / "js.jsonl")
+    lines = path.read_text().splitlines()
+    header = json.loads(lines[0])
+    header["holes"] = {"minTiltAngle": -1.7976931348623157e308}
+    path.write_text("\n".join([json.dumps(header), *lines[1:]]) + "\n")
+    session = ReviewSession([path])
+    session.setup()
+    shown = session.recording("js.jsonl")
+    assert shown["holes"][0]["value"] == -1.7976931348623157e308
+    assert session.explain_tick("js.jsonl", 5)["holes"]["minTiltAngle"] == -1.7976931348623157e308
+    summary = session.repair(["js.jsonl"])
+    assert summary["holes"][0]["old"] == -1.7976931348623157e308
+    assert summary["verdict"] in ("repaired", "nothing to repair")

@@ -9,6 +9,7 @@ assignments ("parse once, evaluate many").
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -218,6 +219,28 @@ class Program:
                     raise UsageError(f"recorded value {shown} for hole '{name}' is not a string")
                 holes[name] = value
         return holes
+
+    def admitting(self, holes: Mapping[str, ast.Value]) -> Program:
+        """This program with hole specs that admit ``holes`` as they are: the program to
+        run a recording's own holes on (see :meth:`bind_recorded`).
+
+        A recording may hold values outside a hole's range or grid (an imported JS
+        recording's ``±Number.MAX_VALUE``, a sketch whose grid changed since); the
+        engines run any value of the right type, but :meth:`bind` (which the
+        runtime and the interpreter call) checks ranges and grids, as it must for
+        user input. Here each number hole's range is widened to every number but
+        NaN, and a string hole's grid gains the value given; names, types,
+        statements and the content hash are unchanged, so the run is the sketch's.
+        """
+        specs = []
+        for spec in self.holes:
+            value = holes.get(spec.name, spec.init)
+            if spec.type == "number":
+                spec = dataclasses.replace(spec, low=-math.inf, high=math.inf)
+            elif spec.type == "string" and isinstance(value, str) and value not in spec.grid:
+                spec = dataclasses.replace(spec, grid=(*spec.grid, value))
+            specs.append(spec)
+        return dataclasses.replace(self, holes=tuple(specs))
 
     def type_of(self, expr: ast.Expr) -> AnyType:
         return self.types[ast.node_key(expr)]

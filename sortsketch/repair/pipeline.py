@@ -146,7 +146,8 @@ def evidence_of(
         raise SortsketchError(f"{label}: the trace has no ticks; there is nothing to repair on")
     bound = dict(holes) if holes is not None else None
     if states is None:
-        recorded = run_trace(program, dict(inputs), n_ticks, bound or program.initial_holes()).states
+        holes_run = bound or program.initial_holes()
+        recorded = run_trace(program.admitting(holes_run), dict(inputs), n_ticks, holes_run).states
     else:
         check_states(program, states, label, "recorded state")
         recorded = list(states)
@@ -279,9 +280,8 @@ def _trace_overlaps(
 ) -> list[float]:
     """Each example's overlap under one hole setting (any values of the right types, in
     the grid or not), by the scalar interpreter."""
-    from sortsketch.runtime.session import admitting
 
-    runnable = admitting(program, holes)
+    runnable = program.admitting(holes)
     return [
         overlap(run_trace(runnable, ex.inputs, ex.n_ticks, dict(holes)).states, ex.target)
         for ex in examples

@@ -28,6 +28,7 @@ from sortsketch.repair.corrections import (
     save_corrections,
 )
 from sortsketch.repair.pipeline import Evidence, correct, evidence_of
+from sortsketch.sketches import load_program_name, resolve_program_name
 from sortsketch.traces import Trace, load_trace, read_recording
 
 DEFAULT_MAX_POINTS = 2000
@@ -237,7 +238,7 @@ class ReviewSession:
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self.entries: dict[str, _Entry] = {}
         self.last_repair: RepairResult | None = None
-        self._programs: dict[str, Program] = {}
+        self._programs: dict[tuple[str, object], Program] = {}
         self._explained: dict[str, tuple[tuple[int, int], _Explained]] = {}
 
     # setup -------------------------------------------------------------------
@@ -288,22 +289,29 @@ class ReviewSession:
         return found
 
     def program_for(self, entry: _Entry) -> Program:
-        """The sketch of a recording: ``--sketch``, else the header's ``"program"``
-        (a bundled name, or a path relative to the recording's folder)."""
-        spec = self.sketch
-        if spec is None:
-            header = read_recording(entry.path).header
-            spec = header.get("program")
-            if not spec:
-                raise ReviewRequestError(
-                    f"{entry.name}: the header names no program; start the review with --sketch"
-                )
-            local = entry.path.parent / spec
-            if ("/" in spec or spec.endswith(".sks")) and local.is_file():
-                spec = str(local)
-        if spec not in self._programs:
-            self._programs[spec] = load(spec)
-        return self._programs[spec]
+        """The sketch of a recording: ``--sketch``, else the one its header names (a
+        bundled sketch or a ``NAME.sks`` beside it, never a path: see
+        :func:`sortsketch.sketches.resolve_program_name`)."""
+        if self.sketch is not None:
+            key = ("sketch", self.sketch)
+            if key not in self._programs:
+                self._programs[key] = load(self.sketch)
+            return self._programs[key]
+        name = read_recording(entry.path).header.get("program")
+        if not name:
+            raise ReviewRequestError(
+                f"{entry.name}: the header names no program; start the review with --sketch"
+            )
+        try:
+            key = (str(entry.path.parent), str(resolve_program_name(name, entry.path.parent)))
+        except SortsketchError as e:
+            raise ReviewRequestError(f"{entry.name}: {e}") from None
+        if key not in self._programs:
+            try:
+                self._programs[key] = load_program_name(name, entry.path.parent)
+            except SortsketchError as e:
+                raise ReviewRequestError(f"{entry.name}: {e}") from None
+        return self._programs[key]
 
     def corrections_path(self, entry: _Entry) -> Path:
         """``REC.corrections.json`` next to ``REC.jsonl``."""
@@ -426,7 +434,7 @@ class ReviewSession:
             return recorded
         from sortsketch.engine.interpreter import run_trace
 
-        result = run_trace(program, trace.inputs, trace.n_ticks, holes)
+        result = run_trace(program.admitting(holes), trace.inputs, trace.n_ticks, holes)
         return [
             {"t_ms": t * program.tick_ms, "output": n, "value": json_value(v)}
             for t, n, v in result.outputs
@@ -504,7 +512,7 @@ class ReviewSession:
             return cached[1]
         trace = self._trace(entry, program)
         holes = self._holes(program, trace)
-        interp = Interpreter(program, holes, explain=True)
+        interp = Interpreter(program.admitting(holes), holes, explain=True)
         interp.reset()
         vars_before: dict[str, Any] = {n: v for n, (_, v) in program.vars.items()}
         ticks = []
@@ -573,7 +581,9 @@ class ReviewSession:
             evidence, outcome.overlap_before, outcome.overlap_after, strict=True
         ):
             ex = ev.example
-            new = run_trace(program, ex.inputs, ex.n_ticks, outcome.holes).states
+            new = run_trace(
+                program.admitting(outcome.holes), ex.inputs, ex.n_ticks, outcome.holes
+            ).states
             per_recording.append(
                 {
                     "name": ev.label,

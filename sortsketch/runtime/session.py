@@ -249,31 +249,6 @@ class Replayed:
     n_ticks: int
 
 
-def admitting(program: Program, holes: Mapping[str, Value]) -> Program:
-    """``program`` with hole specs that admit ``holes`` as they are: the program to run
-    a recording's own holes on.
-
-    A recording may hold values outside a hole's range or grid (an imported JS
-    recording's ``±Number.MAX_VALUE``, a sketch whose grid changed since); the
-    engines run any value of the right type, but :meth:`Program.bind` (which
-    ``make_main`` and the interpreter call) checks ranges and grids, as it must
-    for user input. Here each number hole's range is widened to every number
-    but NaN, and a string hole's grid gains the value given; names, types,
-    statements and the content hash are unchanged, so the run is the sketch's.
-    """
-    import dataclasses
-
-    specs = []
-    for spec in program.holes:
-        value = holes.get(spec.name, spec.init)
-        if spec.type == "number":
-            spec = dataclasses.replace(spec, low=-math.inf, high=math.inf)
-        elif spec.type == "string" and isinstance(value, str) and value not in spec.grid:
-            spec = dataclasses.replace(spec, grid=(*spec.grid, value))
-        specs.append(spec)
-    return dataclasses.replace(program, holes=tuple(specs))
-
-
 def replay(
     program: Program,
     recording: str | os.PathLike[str] | Recording,
@@ -283,7 +258,7 @@ def replay(
     """Replay the recorded inputs through ``make_main(program, holes)`` on virtual time.
 
     ``holes`` run as they are, in their hole's range and grid or not (see
-    :func:`admitting`; a recording's header is bound with
+    :meth:`Program.admitting`; a recording's header is bound with
     :meth:`Program.bind_recorded`); an unknown name or a value of the wrong
     type is a :class:`UsageError`.
 
@@ -294,7 +269,7 @@ def replay(
     from sortsketch.engine.interpreter import Interpreter
     from sortsketch.errors import SortsketchError
 
-    program = admitting(program, holes)
+    program = program.admitting(holes)
     try:
         Interpreter(program, holes).reset()
     except OverflowError:  # a window of more ticks than an index can count (e.g. 1e308 ms)
