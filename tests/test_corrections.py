@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -272,10 +273,37 @@ def test_a_failed_save_keeps_the_old_file(tmp_path: Path) -> None:
     assert os.listdir(tmp_path) == ["c.json"]
 
 
-def test_a_failed_replace_removes_the_temporary(tmp_path: Path) -> None:
+def test_saving_over_a_folder_is_refused_without_a_temporary(tmp_path: Path) -> None:
     target = tmp_path / "taken"
     target.mkdir()
     (target / "inside").write_text("x")
-    with pytest.raises(OSError):
+    with pytest.raises(SortsketchError) as info:
         save_corrections(target, [Correction(0, 1, "S1")])
+    assert str(info.value) == f"{target}: not a regular file (a directory); refusing to replace it"
     assert sorted(os.listdir(tmp_path)) == ["taken"]
+    assert os.listdir(target) == ["inside"]
+
+
+def test_a_large_corrections_file_loads_in_linear_time(tmp_path: Path) -> None:
+    path = tmp_path / "c.json"
+    items = [{"from_ms": k * 100.5, "to_ms": k * 100.5 + 50, "state": f"S{k % 7}"} for k in range(20_000)]
+    path.write_text(json.dumps(items, indent=2))
+    assert path.stat().st_size > 1_500_000
+    start = time.perf_counter()
+    corrections = load_corrections(path)
+    elapsed = time.perf_counter() - start
+    assert len(corrections) == 20_000
+    assert corrections[-1] == Correction(19_999 * 100.5, 19_999 * 100.5 + 50, "S0")
+    assert elapsed < 10  # 0.2 s here; the quadratic reader took 13 s (a generous bound)
+
+
+def test_too_many_corrections_are_refused_at_the_first_one_too_many(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr("sortsketch.repair.corrections.MAX_CORRECTIONS", 2)
+    path = tmp_path / "c.json"
+    item = '{"from_ms": 0, "to_ms": 1, "state": "A"}'
+    path.write_text(f"[{item},\n{item},\n{item}]")
+    with pytest.raises(TraceFormatError) as info:
+        load_corrections(path)
+    assert str(info.value) == f"{path}:3: error: corrections may hold at most 2 items"
