@@ -8,7 +8,7 @@ it connects). The page sends taps as ``{"type": "tap", "label": "Go back"}``;
 a tap on a label becomes the event input named ``lowerCamel(label) +
 "Tapped"`` ("Go back" -> ``goBackTapped``, "Next" -> ``nextTapped``), if the
 program has such an input. Malformed messages (not JSON, nested deeper than
-:data:`~sortsketch.netguard.MAX_JSON_DEPTH`, over :data:`MAX_MESSAGE_BYTES`)
+:data:`~sortsketch.limits.MAX_JSON_DEPTH`, over :data:`MAX_MESSAGE_BYTES`)
 are logged in one line and ignored; an oversized one closes that socket (the
 page reconnects).
 
@@ -44,7 +44,7 @@ from reactivex.abc import DisposableBase
 
 from sortsketch.errors import UsageError
 from sortsketch.netguard import (
-    JsonLimitError,
+    JsonRequestError,
     RequestRefusedError,
     check_bind,
     check_request,
@@ -155,8 +155,8 @@ class TouchscreenSource:
     def receive(self, text: str) -> None:
         """Handle one message from a page: a tap becomes an event; anything else is logged."""
         try:
-            message = loads_limited(text, max_bytes=MAX_MESSAGE_BYTES)
-        except JsonLimitError as e:
+            message = loads_limited(text, "the message", max_bytes=MAX_MESSAGE_BYTES)
+        except JsonRequestError as e:
             log.warning("touchscreen: ignored a message (%s): %.80r", e, text)
             return
         if not isinstance(message, dict) or message.get("type") != "tap":

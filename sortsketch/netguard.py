@@ -25,9 +25,10 @@ Both servers follow one policy, enforced by :func:`guard_middleware` (HTTP) and
   never grant.
 
 Refusals are JSON ``{"error": MESSAGE}`` with status 403. Input limits:
-:func:`loads_limited` parses JSON with a byte and a nesting-depth limit (no
-``RecursionError`` is reachable from a request), :data:`MAX_BODY_BYTES` caps
-request bodies.
+:data:`MAX_BODY_BYTES` caps request bodies; :func:`loads_limited` parses a
+request or message with the JSON limits of :mod:`sortsketch.limits` (depth
+checked before parsing, so no ``RecursionError`` is reachable from a request;
+no huge integers, no ``NaN``).
 """
 
 from __future__ import annotations
@@ -47,19 +48,17 @@ from urllib.parse import urlsplit
 from aiohttp import web
 
 from sortsketch.errors import SortsketchError, UsageError
+from sortsketch.limits import DECODER, MAX_JSON_DEPTH, JsonError, check_depth
 
 TOKEN_HEADER = "X-Sortsketch-Token"
 MAX_BODY_BYTES = 1024 * 1024
 """Largest request body either server reads (1 MiB); larger ones get a 413."""
-MAX_JSON_DEPTH = 32
-"""Deepest nesting of arrays/objects accepted in a JSON request or message."""
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 CROSS_SITE_TYPES = frozenset(
     {"text/plain", "application/x-www-form-urlencoded", "multipart/form-data"}
 )
 """The content types a page of another site can send without a CORS preflight."""
 _TOKEN_RE = re.compile(r"[A-Za-z0-9_~.-]{16,256}")
-_JSON_TOKENS = re.compile(r'"(?:[^"\\]|\\.)*"|[\[\]{}]', re.DOTALL)
 
 Handler = Callable[[web.Request], Awaitable[web.StreamResponse]]
 
@@ -68,7 +67,7 @@ class RequestRefusedError(SortsketchError):
     """A request refused by the access policy (HTTP 403)."""
 
 
-class JsonLimitError(SortsketchError):
+class JsonRequestError(SortsketchError):
     """A JSON body or message that is malformed, too large or nested too deep (HTTP 400)."""
 
 
@@ -129,39 +128,38 @@ def listen_error(what: str, host: str, port: int, error: OSError) -> SortsketchE
 
 
 def loads_limited(
-    data: bytes | str, *, max_bytes: int = MAX_BODY_BYTES, max_depth: int = MAX_JSON_DEPTH
+    data: bytes | str,
+    what: str = "the request body",
+    *,
+    max_bytes: int = MAX_BODY_BYTES,
+    max_depth: int = MAX_JSON_DEPTH,
 ) -> Any:
-    """Parse JSON no larger than ``max_bytes`` and nested no deeper than ``max_depth``.
-
-    The depth is measured before parsing by a scan over strings and brackets,
-    so Python's recursive decoder never sees a deep document.
+    """Parse a JSON request or message no larger than ``max_bytes``, within the limits
+    of :mod:`sortsketch.limits` (depth scanned before parsing; numbers bounded).
 
     Raises:
-        JsonLimitError: too large, not UTF-8, nested too deep, or not JSON.
+        JsonRequestError: ``WHAT is larger than N bytes``, ``WHAT is not UTF-8``,
+            ``WHAT: nested deeper than ...`` (or another limit), ``WHAT is not valid JSON``.
     """
     size = len(data) if isinstance(data, bytes) else len(data.encode("utf-8", "surrogatepass"))
     if size > max_bytes:
-        raise JsonLimitError(f"the JSON is larger than {max_bytes} bytes")
+        raise JsonRequestError(f"{what} is larger than {max_bytes} bytes")
     if isinstance(data, bytes):
         try:
             text = data.decode("utf-8")
         except UnicodeDecodeError:
-            raise JsonLimitError("the JSON is not UTF-8") from None
+            raise JsonRequestError(f"{what} is not UTF-8") from None
     else:
         text = data
-    depth = 0
-    for match in _JSON_TOKENS.finditer(text):
-        c = match.group()
-        if c in "[{":
-            depth += 1
-            if depth > max_depth:
-                raise JsonLimitError(f"the JSON is nested deeper than {max_depth} levels")
-        elif c in "]}":
-            depth -= 1
     try:
-        return json.loads(text)
-    except (ValueError, RecursionError):
-        raise JsonLimitError("the request body is not valid JSON") from None
+        check_depth(text, max_depth)
+        return DECODER.decode(text)
+    except json.JSONDecodeError:
+        raise JsonRequestError(f"{what} is not valid JSON") from None
+    except JsonError as e:  # a limit: depth, an integer's digits, a number's range, NaN
+        raise JsonRequestError(f"{what}: {e.msg}") from None
+    except RecursionError:  # not reachable after check_depth; kept as the last guard
+        raise JsonRequestError(f"{what} is nested too deep") from None
 
 
 def given_token(request: web.Request) -> str:

@@ -24,7 +24,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_review_api import write_neck_recording
 
-from sortsketch.netguard import MAX_BODY_BYTES, MAX_JSON_DEPTH, TOKEN_HEADER
+from sortsketch.limits import MAX_JSON_DEPTH
+from sortsketch.netguard import MAX_BODY_BYTES, TOKEN_HEADER
 from sortsketch.review.api import ReviewSession
 from sortsketch.review.server import MAX_CORRECTIONS, make_app, serve_until_stopped
 
@@ -165,15 +166,21 @@ CORPUS: list[tuple[str, str, dict[str, str], Any, int, str | None]] = [
     ("PUT", "/api/recordings/a.jsonl/corrections", JSON, b"[" + b" " * MAX_BODY_BYTES + b"]",
      413, f"the request body is larger than {MAX_BODY_BYTES} bytes"),
     ("PUT", "/api/recordings/a.jsonl/corrections", JSON, DEEP, 400,
-     f"the request body is nested deeper than {MAX_JSON_DEPTH} levels"),
+     f"the request body: nested deeper than {MAX_JSON_DEPTH} levels of arrays and objects"),
     ("POST", "/api/repair", JSON, b'{"recordings": ' + DEEP + b"}", 400,
-     f"the request body is nested deeper than {MAX_JSON_DEPTH} levels"),
+     f"the request body: nested deeper than {MAX_JSON_DEPTH} levels of arrays and objects"),
     ("PUT", "/api/recordings/a.jsonl/corrections", JSON, [CORRECTION] * (MAX_CORRECTIONS + 1),
      400, f"at most {MAX_CORRECTIONS} corrections per recording, got {MAX_CORRECTIONS + 1}"),
     ("PUT", "/api/recordings/a.jsonl/corrections", JSON, b"[{", 400,
      "the request body is not valid JSON"),
     ("PUT", "/api/recordings/a.jsonl/corrections", JSON, b"\xff\xfe[]", 400,
      "the request body is not UTF-8"),
+    ("PUT", "/api/recordings/a.jsonl/corrections", JSON, b"[NaN]", 400,
+     "the request body: NaN is not valid JSON"),
+    ("PUT", "/api/recordings/a.jsonl/corrections", JSON, b"[" + b"9" * 5000 + b"]", 400,
+     "the request body: an integer with 5000 digits (at most 100)"),
+    ("POST", "/api/repair", JSON, b'{"recordings": ["a.jsonl"], "method": 1e999}', 400,
+     "the request body: the number 1e999 is out of range"),
     ("POST", "/api/repair", JSON, {"recordings": ["a.jsonl", "a.jsonl"]}, 400,
      "recordings: each recording may be named once"),
     ("GET", "/api/recordings/a.jsonl?max_points=" + "9" * 5000, {}, None, 400,

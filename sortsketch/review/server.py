@@ -33,7 +33,6 @@ from aiohttp import web
 from sortsketch.errors import SortsketchError
 from sortsketch.netguard import (
     MAX_BODY_BYTES,
-    JsonLimitError,
     RequestRefusedError,
     guard_middleware,
     listen_error,
@@ -199,11 +198,7 @@ async def _change(request: web.Request, fn: Callable[..., Any], *args: Any) -> A
 
 async def _json_body(request: web.Request) -> Any:
     """The body as JSON, within the size and depth limits (:func:`loads_limited`)."""
-    try:
-        return loads_limited(await request.read())
-    except JsonLimitError as e:
-        message = str(e).replace("the JSON", "the request body")
-        raise JsonLimitError(message) from None
+    return loads_limited(await request.read(), "the request body")
 
 
 async def page(request: web.Request) -> web.Response:
