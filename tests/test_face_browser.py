@@ -188,3 +188,29 @@ def test_the_page_reconnects_by_itself_after_a_server_restart(
     page.wait_for_selector("body[data-state='left2']", timeout=WAIT_MS)
     assert page.locator("#message").inner_text() == "Tilt your head LEFT"
     assert app.states == ["left1", "right1", "left2"]
+
+
+def test_with_a_token_the_page_loads_its_script_connects_and_taps(browser_page: Any) -> None:
+    from browser import serve_in_thread
+    from reactivex import Subject
+
+    token = "face-browser-0123456789"
+    sink: Subject[dict[str, Any]] = Subject()
+    source = make_touchscreen_driver(["nextTapped"], token=token)(sink)
+    taps: list[bool] = []
+    tapped = threading.Event()
+    source.streams()["nextTapped"].subscribe(lambda v: (taps.append(v), tapped.set()))
+    sink.on_next({"show": "With a token", "buttons": ["Next"], "state": "read"})
+    page = browser_page
+    with serve_in_thread(source.app) as url:
+        refused = page.goto(url)
+        assert refused is not None and refused.status == 403
+        page.goto(f"{url}/?token={token}")
+        page.wait_for_selector("body[data-connected='true'][data-state='read']", timeout=WAIT_MS)
+        assert page.locator("#message").inner_text() == "With a token"
+        assert page.evaluate("getComputedStyle(document.body).margin") == "0px"  # face.css loaded
+        tap(page, "Next")
+        assert tapped.wait(WAIT_MS / 1000)
+        page.goto("about:blank")  # closes the websocket, so the server can stop at once
+    source.dispose()
+    assert taps == [True]

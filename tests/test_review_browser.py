@@ -137,3 +137,40 @@ def test_repair_shows_the_repaired_holes_and_bands_and_saves_them(
     holes = json.loads((folder / "neck.holes.json").read_text())
     assert holes["minTiltAngle"] == float(cells["minTiltAngle"][3])
     assert (folder / "neck.posterior.npz").exists()
+
+
+def test_with_a_token_the_page_loads_corrects_repairs_and_saves_and_without_it_is_refused(
+    browser_page: Any, tmp_path: Path
+) -> None:
+    token = "browser-0123456789abcdef"
+    write_neck_recording(tmp_path / "session1.jsonl")
+    session = ReviewSession([tmp_path])
+    session.setup()
+    page = browser_page
+    with serve_in_thread(make_app(session, token)) as url:
+        refused = page.goto(url)
+        assert refused is not None and refused.status == 403
+        page.goto(f"{url}/?token={token}")
+        page.wait_for_function("review.data !== null && review.rows.length > 0")
+        assert page.locator("#recording option").all_inner_texts() == ["session1.jsonl (neck)"]
+        x0, y = band_point(page, "corrected", 8000)
+        x1, _ = band_point(page, "corrected", 10000)
+        page.mouse.move(x0, y)
+        page.mouse.down()
+        page.mouse.move(x1, y, steps=4)
+        page.mouse.up()
+        page.wait_for_function("review.data.corrections.length === 1")
+        assert len(load_corrections(tmp_path / "session1.corrections.json")) == 1
+        page.click("#repair")
+        page.locator("#repaired-holes").wait_for()
+        page.click("#save")
+        page.wait_for_function(
+            "document.getElementById('status').textContent.startsWith('saved holes')"
+        )
+        assert (tmp_path / "neck.holes.json").exists()
+        # A script of the page without the token (as another site would send it) is refused.
+        status = page.evaluate(
+            """async () => (await fetch("/api/repair/save", {method: "POST",
+                headers: {"Content-Type": "application/json"}, body: "{}"})).status"""
+        )
+        assert status == 403
