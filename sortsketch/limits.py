@@ -73,10 +73,13 @@ class JsonError(ValueError):
         column: 1-based column when known, else None.
     """
 
-    def __init__(self, msg: str, line: int | None = None, column: int | None = None):
+    def __init__(
+        self, msg: str, line: int | None = None, column: int | None = None, literal: str = ""
+    ):
         self.msg = msg
         self.line = line
         self.column = column
+        self.literal = literal
         super().__init__(msg)
 
 
@@ -205,7 +208,10 @@ def _line_of_depth(text: str, limit: int) -> int | None:
 def _parse_int(literal: str) -> int:
     digits = len(literal) - literal.startswith("-")
     if digits > MAX_INT_DIGITS:
-        raise JsonLimitError(f"an integer with {digits} digits (at most {MAX_INT_DIGITS})")
+        raise JsonLimitError(
+            f"a {digits}-digit integer (numbers have at most {MAX_INT_DIGITS} digits)",
+            literal=literal,
+        )
     return int(literal)
 
 
@@ -213,12 +219,12 @@ def _parse_float(literal: str) -> float:
     value = float(literal)
     if value in (float("inf"), float("-inf")):
         shown = literal if len(literal) <= 20 else literal[:17] + "..."
-        raise JsonLimitError(f"the number {shown} is out of range")
+        raise JsonLimitError(f"the number {shown} is out of range", literal=literal)
     return value
 
 
 def _reject_constant(name: str) -> Any:
-    raise JsonLimitError(f"{name} is not valid JSON")
+    raise JsonLimitError(f"{name} is not valid JSON", literal=name)
 
 
 DECODER = json.JSONDecoder(
@@ -231,7 +237,8 @@ def parse_json(text: str) -> Any:
     """Parse one JSON document within the limits.
 
     Raises:
-        JsonLimitError: too deep, a number out of range, ``NaN``/``Infinity``.
+        JsonLimitError: too deep, a number out of range, ``NaN``/``Infinity``
+            (with the line of the offending literal).
         JsonError: not JSON (then ``msg``, ``line`` and ``column`` are ``json``'s).
     """
     check_depth(text)
@@ -239,3 +246,19 @@ def parse_json(text: str) -> Any:
         return DECODER.decode(text)
     except json.JSONDecodeError as error:
         raise JsonError(error.msg, error.lineno, error.colno) from None
+    except JsonLimitError as error:
+        if error.line is None and error.literal:
+            error.line = line_of_literal(text, error.literal)
+        raise
+
+
+def line_of_literal(text: str, literal: str) -> int | None:
+    """The line of the first ``literal`` (a number, ``NaN``) outside strings, on error only.
+
+    Strings are blanked to spaces of the same length first (escapes too), so
+    a literal quoted inside a string is not mistaken for the offending one.
+    """
+    masked = text.replace("\\\\", "  ").replace('\\"', "  ")
+    masked = _STRING.sub(lambda m: " " * len(m.group()), masked)
+    at = masked.find(literal)
+    return None if at < 0 else masked.count("\n", 0, at) + 1

@@ -177,9 +177,14 @@ def _check_stamps(src: Path, traces: Mapping[str, list[dict[str, Any]]], start: 
             if stamp - start > MAX_DURATION_MS:
                 raise _fail(
                     src,
-                    f"traces.{name}[{k}].stamp is {stamp:g} ms, more than 24 h after "
-                    f"the start ({start:g} ms)",
+                    f"traces.{name}[{k}].stamp is {_ms(record['stamp'])} ms, more than 24 h "
+                    f"after the start ({start:g} ms)",
                 )
+
+
+def _ms(stamp: float) -> str:
+    """A stamp for a message: integers as written, other numbers in ``%g``."""
+    return str(stamp) if isinstance(stamp, int) and abs(stamp) < 10**16 else f"{float(stamp):g}"
 
 
 def _start_stamp(traces: Mapping[str, list[dict[str, Any]]]) -> float:

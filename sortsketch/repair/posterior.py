@@ -167,7 +167,7 @@ def load_posterior(path: str | os.PathLike[str]) -> Posterior:
     try:
         meta = parse_json(meta_bytes.astype(np.uint8).tobytes().decode("utf-8"))
     except (UnicodeDecodeError, JsonError) as e:
-        raise _bad(name, f"corrupt or truncated: the metadata is not JSON ({e})") from None
+        raise _bad(name, f"its metadata is not valid JSON: {e}") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("version") != VERSION:
         raise SortsketchError(f"{name}: not a sortsketch posterior (version {VERSION})")
     posterior = Posterior(
@@ -270,7 +270,8 @@ def _check_probs(name: str, probs: np.ndarray, grid_size: int) -> None:
         if bad:
             first = int(np.flatnonzero(mask)[0])
             raise SortsketchError(
-                f"{name}: posterior has {bad} {what} probabilities (the first at point {first})"
+                f"{name}: posterior has {what} probabilities ({bad} of {probs.size}, "
+                f"the first at point {first})"
             )
     total = float(probs.sum())
     if total == 0:

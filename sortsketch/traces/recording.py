@@ -458,7 +458,7 @@ def read_json_array(
             many items.
     """
     name = os.fspath(path)
-    text = read_json_text(name, what)
+    text = read_json_text(name, "JSON file")
     try:
         check_depth(text)
         return _array_items(name, text, what, max_items)
