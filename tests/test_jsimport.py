@@ -238,7 +238,7 @@ def test_pose_features_of_a_nose_on_the_eye_midpoint_has_no_nose_angle() -> None
         ('{"traces": {}, "settings": []}', '"settings" is not an object'),
         (
             '{"traces": {"voiceLevel": [{"value": Infinity, "stamp": 0}]}}',
-            "invalid JSON: Infinity is not valid JSON",
+            "invalid JSON at line 1: Infinity is not valid JSON",
         ),
     ],
 )
