@@ -68,6 +68,38 @@ def print_json(obj: Any) -> None:
 # shared argument handling -------------------------------------------------------
 
 
+def bounded(
+    kind: type[int] | type[float], low: float, high: float, *, above: bool = False
+) -> Callable[[str], Any]:
+    """An argparse ``type=``: a finite ``kind`` number in ``[low, high]`` (``(low, high]``
+    with ``above``); anything else is a one-line usage error naming the range."""
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        finite = not isinstance(value, float) or math.isfinite(value)
+        if not finite or not (value > low if above else value >= low) or value > high:
+            opening = "(" if above else "["
+            raise argparse.ArgumentTypeError(
+                f"{text} is outside {opening}{fmt_value(float(low))}, {fmt_value(float(high))}]"
+            )
+        return value
+
+    parse.__name__ = kind.__name__  # argparse names the type in its messages
+    return parse
+
+
+SEED = bounded(int, 0, 2**32 - 1)
+"""A random seed: numpy's generators take any non-negative integer; 32 bits is plenty."""
+COUNT = bounded(int, 1, 100_000)
+"""How many runs, iterations or traces."""
+SECONDS = bounded(float, 0, 24 * 3600, above=True)
+"""A duration in seconds: positive, at most a day."""
+WINDOW_MS = bounded(float, 0, 3600 * 1000)
+"""The correction window in ms: from 0 to an hour."""
+
+
 def add_set_flag(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--set",
@@ -84,7 +116,7 @@ def add_window_flag(p: argparse.ArgumentParser) -> None:
 
     p.add_argument(
         "--window-ms",
-        type=float,
+        type=WINDOW_MS,
         default=DEFAULT_WINDOW_MS,
         metavar="MS",
         help=f"how far back a Next tap corrects (default {DEFAULT_WINDOW_MS:g}, the paper's)",
@@ -134,6 +166,14 @@ def cmd_check(args: argparse.Namespace) -> int:
         + (f" [{holes}]" if holes else "")
         + f", grid {program.grid_size} points, tick {fmt_ms(program.tick_ms)} ms"
     )
+    from sortsketch.language.limits import MAX_GRID_POINTS
+
+    if program.grid_size > MAX_GRID_POINTS:
+        warnings.warn(
+            f"{program.filename}: the hole grid has {program.grid_size:.3g} points; repair "
+            f"enumerates at most {MAX_GRID_POINTS:.3g} and will refuse it",
+            stacklevel=1,
+        )
     return 0
 
 
@@ -275,13 +315,9 @@ def read_holes_file(program: Program, path: str) -> dict[str, Any]:
         from sortsketch.repair.pipeline import holes_from_posterior, load_prior
 
         return holes_from_posterior(program, load_prior(program, path))
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except FileNotFoundError:
-        raise SortsketchError(f"{path}: no such holes file") from None
-    except (OSError, ValueError) as e:
-        raise SortsketchError(f"{path}: not a JSON holes file ({e})") from None
+    from sortsketch.traces.recording import read_json_file
+
+    data = read_json_file(path, "holes file")
     if isinstance(data, dict) and isinstance(data.get("holes"), dict):
         data = data["holes"]
     if not isinstance(data, dict):
@@ -322,9 +358,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
     from sortsketch import experiments
 
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a folder")
     if args.which == "adaptation":
         rows = experiments.adaptation(seed=args.seed)
-        out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         table = experiments.adaptation_table(rows)
         from sortsketch.atomic import write_text_atomic
@@ -338,9 +376,6 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if args.quick:
         config = experiments.quick_config(tasks)
     else:
-        for flag in ("runs", "iterations", "test_traces"):
-            if getattr(args, flag) < 1:
-                raise UsageError(f"--{flag.replace('_', '-')} must be at least 1")
         config = experiments.Config(tasks, args.runs, args.iterations, args.test_traces, args.seed)
     progress = sys.stderr.isatty()
     if args.dask:
@@ -356,7 +391,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             results = experiments.run_experiment(config, client.get_executor(), progress)
     else:
         results = experiments.run_experiment(config, None, progress)
-    paths = experiments.write_results(results, Path(args.out))
+    paths = experiments.write_results(results, out)
     sys.stdout.write(experiments.markdown_table(results))
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
@@ -433,17 +468,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("simulate", help="simulate a user for a bundled task; write a recording")
     p.add_argument("task", choices=("storytelling", "neck", "qa"))
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=SEED, default=0)
     p.add_argument("--out", required=True, metavar="FILE.jsonl")
     p.set_defaults(run=cmd_simulate)
 
     p = sub.add_parser("experiment", help="the paper's experiments")
     p.add_argument("which", choices=("simulation", "adaptation"))
-    p.add_argument("--runs", type=int, default=64)
-    p.add_argument("--iterations", type=int, default=5)
-    p.add_argument("--test-traces", type=int, default=100)
+    p.add_argument("--runs", type=COUNT, default=64)
+    p.add_argument("--iterations", type=COUNT, default=5)
+    p.add_argument("--test-traces", type=COUNT, default=100)
     p.add_argument("--tasks", nargs="+", default=["storytelling", "neck", "qa"])
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=SEED, default=0)
     p.add_argument("--out", default="out/experiment", metavar="DIR")
     p.add_argument("--quick", action="store_true", help="a small run (CI)")
     p.add_argument("--dask", metavar="ADDRESS", help="run on a Dask cluster")
@@ -460,7 +495,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``sortsketch`` console script."""
     warnings.showwarning = _show_warning
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # a bad flag (one line already written) or --help
+        return e.code if isinstance(e.code, int) else EXIT_USAGE
     try:
         return int(args.run(args))
     except SortsketchError as e:

@@ -305,7 +305,7 @@ def test_correct_rejects_bad_corrections_and_windows(
         "(the program's states: idle, on)"
     )
     assert one_error(["correct", *files, "--window-ms", "-5"], capsys) == (
-        "sortsketch: error: the correction window must be >= 0 ms, got -5.0"
+        "sortsketch correct: error: argument --window-ms: -5 is outside [0, 3600000] (see --help)"
     )
 
 

@@ -174,7 +174,7 @@ def test_cli_session_realtime_on_a_taken_port_is_a_one_line_error_leaving_no_fil
 @pytest.mark.parametrize(
     ("flags", "message"),
     [
-        (["--duration", "0"], "--duration must be > 0 seconds"),
+        (["--duration", "0"], "argument --duration: 0 is outside (0, 86400]"),
         (["--realtime", "--screen", "nowhere"], "--screen must be HOST:PORT"),
         (["--realtime", "--screen", "0.0.0.0:0"], "without --allow-remote"),
     ],
@@ -230,4 +230,4 @@ def test_the_session_takes_the_correction_window_and_rejects_a_negative_one(tmp_
     assert narrow[1] == wide[1]  # the same interaction and taps ...
     assert float(narrow[3]) != float(wide[3])  # ... corrected differently
     assert main([*argv, "--window-ms", "-1"]) == 2
-    assert "--window-ms must be >= 0" in capsys.readouterr().err
+    assert "argument --window-ms: -1 is outside [0, 3600000]" in capsys.readouterr().err

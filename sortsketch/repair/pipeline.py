@@ -34,12 +34,14 @@ from typing import Any, Literal
 
 import numpy as np
 
+from sortsketch.atomic import check_replaceable, locked
 from sortsketch.engine.interpreter import run_trace
 from sortsketch.engine.vectorized import VectorizedEngine
 from sortsketch.errors import SortsketchError, UsageError
 from sortsketch.jsonvalues import json_value
 from sortsketch.language import Program
 from sortsketch.language.ast import Value
+from sortsketch.language.limits import MAX_GRID_POINTS
 from sortsketch.repair import (
     Example,
     RepairError,
@@ -296,6 +298,16 @@ def _prior_probs(program: Program, prior: Posterior | np.ndarray | None, size: i
     return probs
 
 
+def check_grid(program: Program) -> None:
+    """Refuse a hole grid larger than the engine enumerates (:data:`MAX_GRID_POINTS`)."""
+    if program.grid_size > MAX_GRID_POINTS:
+        sizes = " x ".join(str(len(h.grid)) for h in program.holes)
+        raise RepairError(
+            f"{program.name}: the hole grid has {program.grid_size:.3g} points ({sizes}); "
+            f"repair enumerates at most {MAX_GRID_POINTS:.3g} (coarsen a hole's step or bins)"
+        )
+
+
 def repair(
     program: Program,
     examples: Sequence[Example],
@@ -323,6 +335,7 @@ def repair(
         raise UsageError(f"the method must be bayes or search, not {method!r}")
     if not examples:
         raise RepairError("repair needs at least one trace")
+    check_grid(program)
     old = program.bind_recorded(current) if current is not None else program.initial_holes()
     engine = engine or VectorizedEngine(program)
     grid = engine.grid
@@ -429,21 +442,10 @@ def repair_files(
 
     if save_path is None:
         return run(load_prior(program, prior_path) if prior_path is not None else None)
-    with _locked(save_path):
+    check_replaceable(save_path)  # before the lock's sidecar file is made beside it
+    with locked(save_path):
         prior = load_prior(program, prior_path) if prior_path is not None else None
         outcome = run(prior)
         if outcome.verdict != "nothing to repair" and outcome.posterior is not None:
             save_posterior(save_path, outcome.posterior)
     return outcome
-
-
-def _locked(path: str | os.PathLike[str]) -> Any:
-    """An exclusive lock for a read-modify-write of ``path`` (across processes)."""
-    from sortsketch import atomic
-
-    locker = getattr(atomic, "locked", None)
-    if locker is None:
-        import contextlib
-
-        return contextlib.nullcontext()
-    return locker(path)

@@ -297,15 +297,8 @@ def cmd_session(args: argparse.Namespace) -> int:
     """The repair loop with the simulated user: interact, correct, repair, repeat."""
     from tqdm import tqdm
 
-    from sortsketch.runtime.session import repair_loop
-
-    if args.iterations < 1:
-        raise UsageError(f"--iterations must be >= 1, got {args.iterations}")
-    if args.duration is not None and not args.duration > 0:
-        raise UsageError(f"--duration must be > 0 seconds, got {args.duration}")
-    if not args.window_ms >= 0:
-        raise UsageError(f"--window-ms must be >= 0, got {args.window_ms}")
     from sortsketch.drivers.record import check_recording_dir
+    from sortsketch.runtime.session import repair_loop
 
     program = load(args.sketch)
     check_recording_dir(args.record)
@@ -337,7 +330,7 @@ def cmd_session(args: argparse.Namespace) -> int:
 
 def add_runtime_commands(sub: Any) -> None:
     """Register ``run``, ``replay`` and ``session`` on the CLI's sub-parsers."""
-    from sortsketch.cli import add_set_flag, add_window_flag, add_without_flag
+    from sortsketch.cli import COUNT, SECONDS, SEED, add_set_flag, add_window_flag, add_without_flag
 
     p = sub.add_parser("run", help="run a sketch on the robot or with the simulated user")
     p.add_argument("sketch", metavar="SKETCH")
@@ -353,8 +346,8 @@ def add_runtime_commands(sub: Any) -> None:
     group.add_argument("--posterior", metavar="FILE")
     p.add_argument("--record", default=DEFAULT_RECORD_DIR, metavar="DIR",
                    help="recording folder ('off' for none)")
-    p.add_argument("--duration", type=float, default=None, metavar="S")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--duration", type=SECONDS, default=None, metavar="S")
+    p.add_argument("--seed", type=SEED, default=0)
     speed = p.add_mutually_exclusive_group()
     speed.add_argument("--realtime", action="store_true", help="real time (the default)")
     speed.add_argument("--fast", action="store_true", help="virtual time, no face page")
@@ -369,12 +362,12 @@ def add_runtime_commands(sub: Any) -> None:
 
     p = sub.add_parser("session", help="interact, correct and repair, N times (paper Fig. 1)")
     p.add_argument("sketch", metavar="SKETCH")
-    p.add_argument("--iterations", type=int, default=5, metavar="N")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--iterations", type=COUNT, default=5, metavar="N")
+    p.add_argument("--seed", type=SEED, default=0)
     p.add_argument("--record", default=DEFAULT_RECORD_DIR, metavar="DIR")
     p.add_argument("--posterior", metavar="FILE")
     add_window_flag(p)
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    p.add_argument("--duration", type=SECONDS, default=None, metavar="S",
                    help="cap each interaction at S seconds (default: until the user is done)")
     speed = p.add_mutually_exclusive_group()
     speed.add_argument("--fast", action="store_true", help="virtual time (the default)")

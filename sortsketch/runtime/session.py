@@ -44,7 +44,13 @@ from sortsketch.engine.vectorized import VectorizedEngine
 from sortsketch.language import Program
 from sortsketch.repair import joint_prior
 from sortsketch.repair.corrections import DEFAULT_WINDOW_MS, overlap
-from sortsketch.repair.pipeline import holes_from_posterior, load_evidence, load_prior, repair
+from sortsketch.repair.pipeline import (
+    check_grid,
+    holes_from_posterior,
+    load_evidence,
+    load_prior,
+    repair,
+)
 from sortsketch.repair.posterior import Posterior, save_posterior
 from sortsketch.runtime.main import TickOutput, make_main
 from sortsketch.runtime.run import Driver, make_time_driver, run
@@ -358,6 +364,7 @@ def repair_loop(
     interaction without complaints changes nothing, and the posterior (when
     ``posterior_path`` is given) is saved after every repair that changed it.
     """
+    check_grid(program)
     directory = check_recording_dir(record_dir)
     engine = VectorizedEngine(program)
     if posterior_path is not None and Path(posterior_path).exists():
