@@ -19,6 +19,7 @@ from sortsketch.traces.recording import (
     RecordingWriter,
     TruncatedRecordingWarning,
     read_json_array,
+    read_json_file,
     read_recording,
     write_json_atomic,
 )
@@ -274,3 +275,117 @@ def test_write_json_atomic_replaces_the_file_and_leaves_no_temporary(tmp_path: P
     write_json_atomic(path, [{"x": float("nan")}])
     assert json.loads(path.read_text()) == [{"x": None}]
     assert os.listdir(tmp_path) == ["c.json"]
+
+
+def test_writer_refuses_what_the_reader_would_refuse(tmp_path: Path) -> None:
+    path = tmp_path / "r.jsonl"
+    deep: list[object] = []
+    for _ in range(100):
+        deep = [deep]
+    with RecordingWriter(path, HEADER) as writer:
+        with pytest.raises(ValueError, match="beyond the 24 h"):
+            writer.write(86_400_001, "x", 1)
+        with pytest.raises(ValueError, match="longer than a recording line may be"):
+            writer.write(0, "x", "y" * 1_100_000)
+        with pytest.raises(ValueError, match="nested deeper than 64 levels"):
+            writer.write(0, "x", deep)
+        writer.write(86_400_000, "x", 1)
+    assert [r.t for r in read_recording(path).records] == [86_400_000.0]
+
+
+def test_writer_errors_about_the_folder_are_one_line(tmp_path: Path) -> None:
+    (tmp_path / "file").write_text("")
+    for path, reason in (
+        (tmp_path / "none" / "r.jsonl", "no such directory"),
+        (tmp_path / "file" / "r.jsonl", "no such directory (a parent is a file)"),
+    ):
+        with pytest.raises(SortsketchError) as info:
+            RecordingWriter(path, HEADER).open()
+        assert str(info.value) == f"{path}: {reason}"
+
+
+def test_a_reserved_recording_is_written_only_while_still_empty(tmp_path: Path) -> None:
+    path = tmp_path / "r.jsonl"
+    path.write_bytes(b"")
+    with RecordingWriter(path, HEADER, reserved=True) as writer:
+        writer.write(0, "x", 1)
+    assert len(read_recording(path).records) == 1
+    with pytest.raises(SortsketchError) as info:
+        RecordingWriter(path, HEADER, reserved=True).open()
+    assert str(info.value) == f"{path}: file exists; refusing to overwrite a recording"
+    assert len(read_recording(path).records) == 1
+
+
+def test_free_path_reserves_distinct_names_and_the_driver_writes_into_them(
+    tmp_path: Path,
+) -> None:
+    from sortsketch.drivers.record import free_path, make_record_driver
+
+    first = free_path(tmp_path, "neck-sim-seed1")
+    second = free_path(tmp_path, "neck-sim-seed1")
+    assert (first.name, second.name) == ("neck-sim-seed1.jsonl", "neck-sim-seed1-2.jsonl")
+    assert first.read_bytes() == b"" and second.read_bytes() == b""
+    make_record_driver(first, {"program": "neck"})  # reserved by us: accepted
+    (tmp_path / "other.jsonl").write_bytes(b"")
+    with pytest.raises(SortsketchError, match="refusing to overwrite a recording"):
+        make_record_driver(tmp_path / "other.jsonl", {"program": "neck"})
+    assert free_path(tmp_path, "../../etc/passwd").parent == tmp_path  # names are not paths
+
+
+RESERVER = """
+import sys
+from pathlib import Path
+from sortsketch.drivers.record import free_path, make_record_driver
+import reactivex
+
+folder, count, keep = Path(sys.argv[1]), int(sys.argv[2]), sys.argv[3] == "keep"
+for _ in range(count):
+    path = free_path(folder, "qa-sim-seed1")
+    print(path.name, flush=True)
+if keep:  # record into the last one; the others stay unused
+    make_record_driver(path, {"program": "qa"})(reactivex.empty()).dispose()
+"""
+
+
+def test_concurrent_same_seed_runs_get_distinct_recordings_and_unused_ones_vanish(
+    tmp_path: Path,
+) -> None:
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", RESERVER, str(tmp_path), "30", keep],
+            stdout=subprocess.PIPE, text=True,
+        )
+        for keep in ("keep", "drop")
+    ]
+    outputs = [proc.communicate(timeout=300)[0].split() for proc in procs]
+    assert [proc.returncode for proc in procs] == [0, 0]
+    names = outputs[0] + outputs[1]
+    assert len(names) == 60 and len(set(names)) == 60  # no name handed out twice
+    kept = outputs[0][-1]
+    assert os.listdir(tmp_path) == [kept]  # the empty reservations are removed at exit
+    assert read_recording(tmp_path / kept).header["program"] == "qa"
+
+
+def test_a_recording_folder_that_is_a_file_is_one_line(tmp_path: Path) -> None:
+    from sortsketch.drivers.record import check_recording_dir
+
+    (tmp_path / "recordings").write_text("")
+    with pytest.raises(SortsketchError) as info:
+        check_recording_dir(tmp_path / "recordings")
+    assert str(info.value) == f"{tmp_path / 'recordings'}: not a folder (cannot record into it)"
+    with pytest.raises(SortsketchError) as info:
+        check_recording_dir(tmp_path / "recordings" / "sub")
+    assert str(info.value) == (
+        f"{tmp_path / 'recordings' / 'sub'}: cannot create the recording folder "
+        f"(a parent is not a folder)"
+    )
+
+
+def test_read_json_file_applies_the_limits_and_locates_literals(tmp_path: Path) -> None:
+    path = tmp_path / "h.json"
+    path.write_text('{"name": "1e400",\n "level": 1e400}')
+    with pytest.raises(TraceFormatError) as info:
+        read_json_file(path, "holes file")
+    assert str(info.value) == f"{path}:2: error: invalid JSON: the number 1e400 is out of range"
+    path.write_text('{"level": 3, "deep": "[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[["}')
+    assert read_json_file(path, "holes file")["level"] == 3  # brackets in strings do not nest
