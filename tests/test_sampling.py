@@ -13,11 +13,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sortsketch.errors import SortsketchError, TraceFormatError, UsageError
-from sortsketch.traces.recording import Record, Recording, RecordingWriter
+from sortsketch.traces.recording import Record, Recording, RecordingWriter, read_recording
 from sortsketch.traces.sampling import (
     InputKind,
     NoInputsWarning,
     load_trace,
+    require_ticks,
     tick_count,
     trace_from_recording,
 )
@@ -346,3 +347,50 @@ def test_malformed_targets_are_rejected(tmp_path: Path, name: str, text: str, me
 def test_unknown_target_format_is_a_user_error(tmp_path: Path) -> None:
     with pytest.raises(SortsketchError, match=r"unknown target format '\.txt'"):
         load_target(tmp_path / "t.txt", 100)
+
+
+def test_tick_count_of_huge_times_is_an_error_not_a_hang() -> None:
+    # 1e300 / 100 rounds so that (k + 1) * 100 == 1e300 forever: the old loop never ended
+    for last, tick in ((1e300, 100), (1734280000000, 100), (86_400_000, 1e-3)):
+        with pytest.raises(SortsketchError) as info:
+            tick_count(last, tick)
+        assert "; a trace may have at most 10000000 ticks" in str(info.value)
+    with pytest.raises(TraceFormatError) as info:
+        tick_count(1e300, 100, "r.jsonl")
+    assert str(info.value) == (
+        "r.jsonl: error: 1e+298 ticks of 100 ms; a trace may have at most 10000000 ticks"
+    )
+    assert tick_count(86_400_000, 10) == 8_640_001  # 24 h at 10 ms is within the limit
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    ticks=st.integers(0, 9_999_990),
+    offset=st.floats(0, 1, exclude_max=True),
+    tick=st.sampled_from([100.0, 33.3, 0.1, 7.0, 100 / 3, 1.0]),
+)
+def test_tick_count_agrees_with_the_interval_test_up_to_the_limit(
+    ticks: int, offset: float, tick: float
+) -> None:
+    last = (ticks + offset) * tick
+    count = tick_count(last, tick)
+    assert (count - 1) * tick <= last < count * tick
+
+
+def test_require_ticks_passes_traces_with_ticks_and_names_empty_ones(tmp_path: Path) -> None:
+    trace = load_trace(DATA / "neck.csv", NECK_INPUTS, 100)
+    assert require_ticks(trace) is trace
+    path = tmp_path / "r.jsonl"
+    with RecordingWriter(path, {"program": "p"}):
+        pass
+    with pytest.raises(TraceFormatError) as info:
+        require_ticks(load_trace(path, NECK_INPUTS, 100), "compare")
+    assert str(info.value) == f"{path}: error: no ticks to compare (the file has a header and no records)"
+
+
+def test_an_explicit_tick_count_beyond_the_limit_is_refused(tmp_path: Path) -> None:
+    recording = read_recording(DATA / "neck.jsonl")
+    with pytest.raises(TraceFormatError, match="a trace may have at most 10000000 ticks"):
+        trace_from_recording(recording, NECK_INPUTS, 100, n_ticks=10**12)
+    with pytest.raises(TraceFormatError, match="a trace may have at most 10000000 ticks"):
+        load_target(DATA / "neck.jsonl", 100, n_ticks=10**12)
