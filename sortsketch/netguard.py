@@ -46,6 +46,7 @@ from typing import Any
 from urllib.parse import urlsplit
 
 from aiohttp import web
+from aiohttp.typedefs import Middleware
 
 from sortsketch.errors import SortsketchError, UsageError
 from sortsketch.limits import DECODER, MAX_JSON_DEPTH, JsonError, check_depth
@@ -211,7 +212,7 @@ def refusal(status: int, message: str) -> web.Response:
     return web.json_response({"error": message}, status=status)
 
 
-def guard_middleware(token: str | None) -> Callable[[web.Request, Handler], Awaitable[Any]]:
+def guard_middleware(token: str | None) -> Middleware:
     """An aiohttp middleware applying :func:`check_request` before every handler, and
     refusing bodies over :data:`MAX_BODY_BYTES` from their ``Content-Length``, before
     reading them."""

@@ -315,13 +315,13 @@ async def serve_until_stopped(
 ) -> None:
     """Serve ``app`` on ``host:port`` until SIGTERM or SIGINT (or ``stop`` is set).
 
-    Stopping closes the listening socket, gives requests in flight 0.2 s and
+    Stopping closes the listening socket, gives requests in flight 50 ms and
     cancels them; it never waits for a worker thread.
 
     Raises:
         SortsketchError: the port is taken, or the address cannot be bound.
     """
-    runner = web.AppRunner(app, shutdown_timeout=0.2, access_log=None)
+    runner = web.AppRunner(app, shutdown_timeout=0.05, access_log=None)
     await runner.setup()
     site = web.TCPSite(runner, host, port)
     try:
