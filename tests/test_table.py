@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -138,3 +139,26 @@ def test_write_table_round_trips(tmp_path: Path) -> None:
 def test_write_table_rejects_ragged_columns(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="different lengths"):
         write_table(tmp_path / "o.csv", 100, {"a": [1, 2], "b": [1]})
+
+
+def test_a_table_at_the_column_limit_loads_and_one_more_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "wide.csv"
+    names = [f"c{k}" for k in range(1000)]
+    path.write_text(",".join(names) + "\n" + ",".join("1" for _ in names) + "\n")
+    table = read_table(path)
+    assert table.columns == names and table.n_ticks == 1
+    path.write_text(",".join([*names, "c1000"]) + "\n")
+    with pytest.raises(TraceFormatError) as info:
+        read_table(path)
+    assert str(info.value) == f"{path}:1: error: 1001 columns; a tick table may have at most 1000"
+
+
+def test_write_table_replaces_atomically(tmp_path: Path) -> None:
+    path = tmp_path / "t.csv"
+    path.write_text("old\n")
+    write_table(path, 100, {"x": [1.0]})
+    assert path.read_text() == "t,x\n0,1.0\n"
+    assert os.listdir(tmp_path) == ["t.csv"]
+    (tmp_path / "d.csv").mkdir()
+    with pytest.raises(SortsketchError, match="refusing to replace it"):
+        write_table(tmp_path / "d.csv", 100, {"x": [1.0]})
