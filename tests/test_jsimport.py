@@ -261,3 +261,22 @@ def test_import_refuses_to_overwrite_and_reports_missing_files(tmp_path: Path) -
     with pytest.raises(SortsketchError) as info:
         import_js(tmp_path / "nope.json")
     assert str(info.value) == f"{tmp_path / 'nope.json'}: no such file"
+
+
+def test_the_authors_max_sentinels_in_the_header_are_kept_as_they_are(tmp_path: Path) -> None:
+    dst = tmp_path / "recorded.jsonl"
+    import_js_file(RECORDED, dst)
+    holes = read_recording(dst).header["holes"]
+    assert holes == {"minLevel": -1.7976931348623157e308, "maxLevel": 1.7976931348623157e308}
+
+
+def test_epoch_stamps_are_fine_when_the_start_is_an_epoch_stamp_too(tmp_path: Path) -> None:
+    src = tmp_path / "epoch.json"
+    base = 1734280000000
+    src.write_text(json.dumps({"traces": {
+        "state": [{"value": "S1", "stamp": base}],
+        "voiceLevel": [{"value": -80, "stamp": base + 150}, {"value": -70, "stamp": base - 5}],
+    }}))
+    summary = import_js_file(src, tmp_path / "out.jsonl")
+    assert (summary.duration_ms, summary.dropped_before_start) == (150.0, 1)
+    assert [r.t for r in read_recording(tmp_path / "out.jsonl").records] == [0.0, 150.0]
