@@ -180,6 +180,14 @@ def own_origin(request: web.Request) -> str:
     return f"{request.scheme}://{request.host}".lower()
 
 
+def _hostname(host: str) -> str:
+    """The name in a ``Host`` header (``"[::1]:8765"`` -> ``"::1"``); ``""`` if malformed."""
+    try:
+        return urlsplit(f"//{host}").hostname or ""
+    except ValueError:
+        return ""
+
+
 def check_request(request: web.Request, token: str | None) -> None:
     """Apply the policy of the module docstring to one request (websocket handshakes too).
 
@@ -187,11 +195,11 @@ def check_request(request: web.Request, token: str | None) -> None:
         RequestRefusedError: with the reason, for a 403.
     """
     if not token_ok(request, token):
-        raise RequestRefusedError("missing or wrong access token (?token=... from the URL printed at start)")
-    if token is None:
-        hostname = urlsplit(f"//{request.host}").hostname or ""
-        if not is_loopback(hostname):
-            raise RequestRefusedError(f"unexpected Host {request.host!r} for a loopback server")
+        raise RequestRefusedError(
+            "missing or wrong access token (?token=... from the URL printed at start)"
+        )
+    if token is None and not is_loopback(_hostname(request.host)):
+        raise RequestRefusedError(f"unexpected Host {request.host[:100]!r} for a loopback server")
     origin = request.headers.get("Origin")
     if origin is not None and origin.lower() != own_origin(request):
         raise RequestRefusedError(f"cross-origin request refused (Origin {origin[:100]!r})")

@@ -24,7 +24,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_review_api import write_neck_recording
 
-from sortsketch.limits import MAX_JSON_DEPTH
+from sortsketch.limits import MAX_JSON_DEPTH, JsonLimitError, parse_json
 from sortsketch.netguard import MAX_BODY_BYTES, TOKEN_HEADER
 from sortsketch.review.api import ReviewSession
 from sortsketch.review.server import MAX_CORRECTIONS, make_app, serve_until_stopped
@@ -123,6 +123,14 @@ async def test_changes_with_the_token_and_no_origin_are_accepted(
     assert (folder / "a.corrections.json").exists()
 
 
+def limit_message(text: str) -> str:
+    """What :mod:`sortsketch.limits` says of JSON beyond its number limits (the server
+    prefixes it with "the request body: ")."""
+    with pytest.raises(JsonLimitError) as err:
+        parse_json(text)
+    return err.value.msg
+
+
 # (method, path, headers, body, status, error). Bodies: bytes are sent as they are,
 # anything else as JSON.
 DEEP = b"[" * 2000 + b"]" * 2000
@@ -162,6 +170,11 @@ CORPUS: list[tuple[str, str, dict[str, str], Any, int, str | None]] = [
     ("POST", "/api/repair/save", {"Origin": "ORIGIN", "Sec-Fetch-Site": "same-origin"}, b"",
      400, "nothing to save: run Repair first"),
     ("GET", "/api/recordings", {"Host": "localhost:8765"}, None, 200, None),
+    ("GET", "/api/recordings", {"Host": "[::1]:8765"}, None, 200, None),
+    ("GET", "/api/recordings", {"Host": "[::1"}, None, 403,
+     "unexpected Host '[::1' for a loopback server"),
+    ("GET", "/api/recordings", {"Host": "127.0.0.1.nip.io"}, None, 403,
+     "unexpected Host '127.0.0.1.nip.io' for a loopback server"),
     # limits
     ("PUT", "/api/recordings/a.jsonl/corrections", JSON, b"[" + b" " * MAX_BODY_BYTES + b"]",
      413, f"the request body is larger than {MAX_BODY_BYTES} bytes"),
@@ -176,11 +189,11 @@ CORPUS: list[tuple[str, str, dict[str, str], Any, int, str | None]] = [
     ("PUT", "/api/recordings/a.jsonl/corrections", JSON, b"\xff\xfe[]", 400,
      "the request body is not UTF-8"),
     ("PUT", "/api/recordings/a.jsonl/corrections", JSON, b"[NaN]", 400,
-     "the request body: NaN is not valid JSON"),
+     "the request body: " + limit_message("[NaN]")),
     ("PUT", "/api/recordings/a.jsonl/corrections", JSON, b"[" + b"9" * 5000 + b"]", 400,
-     "the request body: an integer with 5000 digits (at most 100)"),
+     "the request body: " + limit_message("[" + "9" * 5000 + "]")),
     ("POST", "/api/repair", JSON, b'{"recordings": ["a.jsonl"], "method": 1e999}', 400,
-     "the request body: the number 1e999 is out of range"),
+     "the request body: " + limit_message('{"method": 1e999}')),
     ("POST", "/api/repair", JSON, {"recordings": ["a.jsonl", "a.jsonl"]}, 400,
      "recordings: each recording may be named once"),
     ("GET", "/api/recordings/a.jsonl?max_points=" + "9" * 5000, {}, None, 400,
