@@ -51,6 +51,7 @@ from sortsketch.netguard import (
     listen_error,
     loads_limited,
     page_with_token,
+    quiet_protocol_errors,
     refusal,
     secure_headers,
 )
@@ -181,6 +182,7 @@ class TouchscreenSource:
 
     async def start(self) -> None:
         """Bind the port and serve."""
+        quiet_protocol_errors()
         runner = web.AppRunner(self.app, shutdown_timeout=1.0)
         await runner.setup()
         try:

@@ -37,6 +37,7 @@ import errno as errno_codes
 import hmac
 import ipaddress
 import json
+import logging
 import os
 import re
 import secrets
@@ -46,6 +47,7 @@ from typing import Any
 from urllib.parse import urlsplit
 
 from aiohttp import web
+from aiohttp.http_exceptions import HttpProcessingError
 from aiohttp.typedefs import Middleware
 
 from sortsketch.errors import SortsketchError, UsageError
@@ -267,3 +269,29 @@ def secure_headers(app: web.Application) -> None:
             response.headers.setdefault(name, value)
 
     app.on_response_prepare.append(add)
+
+
+class _OneLineProtocolErrors(logging.Filter):
+    """Turns aiohttp's log of a malformed HTTP request (bad request line, header too
+    long, bad ``Content-Length``), a traceback of its parser, into one warning line."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        if isinstance(exc, HttpProcessingError):
+            reason = (exc.message or type(exc).__name__).strip().splitlines()[0][:120]
+            peer = record.args[0] if isinstance(record.args, tuple) and record.args else "?"
+            record.msg, record.args = "refused a malformed HTTP request from %s: %s", (peer, reason)
+            record.exc_info, record.exc_text = None, None
+            record.levelno, record.levelname = logging.WARNING, "WARNING"
+        return True
+
+
+_ONE_LINE = _OneLineProtocolErrors()
+
+
+def quiet_protocol_errors() -> None:
+    """Log malformed HTTP requests to our servers in one line, never with a traceback
+    (aiohttp answers them 400 before any route runs). Idempotent."""
+    logger = logging.getLogger("aiohttp.server")
+    if _ONE_LINE not in logger.filters:
+        logger.addFilter(_ONE_LINE)

@@ -292,3 +292,28 @@ def test_the_review_command_beyond_loopback_prints_a_token_that_every_request_ne
         proc.wait(timeout=10)
     assert proc.returncode == 0
 
+
+
+def test_malformed_http_gets_a_400_and_one_log_line_never_a_traceback(folder: Path) -> None:
+    proc, url = start_review(folder)
+    port = int(url.rsplit(":", 1)[1].strip("/"))
+    malformed = [
+        b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nX: " + b"a" * 9000 + b"\r\n\r\n",
+        b"PUT /api/recordings/a.jsonl/corrections HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+        b"Content-Type: application/json\r\nContent-Length: abc\r\n\r\n[]",
+        b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nTransfer-Encoding: chunked\r\n\r\nzz\r\n",
+    ]
+    try:
+        for raw in malformed:
+            with socket.create_connection(("127.0.0.1", port), timeout=10) as client:
+                client.sendall(raw)
+                assert client.recv(100).startswith(b"HTTP/1.0 400 Bad Request")
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=10)
+    assert proc.stderr is not None
+    lines = proc.stderr.read().splitlines()
+    assert lines[-1] == "sortsketch review: stopped"
+    assert len(lines) == len(malformed) + 1, lines
+    for line in lines[:-1]:
+        assert line.startswith("refused a malformed HTTP request from 127.0.0.1: "), line

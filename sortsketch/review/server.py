@@ -38,6 +38,7 @@ from sortsketch.netguard import (
     listen_error,
     loads_limited,
     page_with_token,
+    quiet_protocol_errors,
     refusal,
     secure_headers,
 )
@@ -321,6 +322,7 @@ async def serve_until_stopped(
     Raises:
         SortsketchError: the port is taken, or the address cannot be bound.
     """
+    quiet_protocol_errors()
     runner = web.AppRunner(app, shutdown_timeout=0.05, access_log=None)
     await runner.setup()
     site = web.TCPSite(runner, host, port)
