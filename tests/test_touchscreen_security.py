@@ -7,6 +7,7 @@ and busy or invalid ports as one line, exit 2, for ``run`` and ``session --realt
 
 from __future__ import annotations
 
+import json
 import logging
 import socket
 from collections.abc import Iterator
@@ -15,6 +16,8 @@ from typing import Any
 
 import aiohttp
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from reactivex import Subject
 
 from sortsketch.cli import main
@@ -250,3 +253,45 @@ def test_run_and_session_on_a_busy_or_invalid_screen_port_end_with_one_line_and_
     else:
         assert last == "sortsketch: error: --screen must be HOST:PORT, got '127.0.0.1:-1'"
     assert list(tmp_path.iterdir()) == []  # no recording stub was left
+
+
+MESSAGES = st.one_of(
+    st.text(max_size=200),
+    st.recursive(
+        st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=10),
+        lambda inner: st.lists(inner, max_size=4)
+        | st.dictionaries(st.sampled_from(["type", "label", "x"]) | st.text(max_size=4), inner,
+                          max_size=4),
+        max_leaves=10,
+    ).map(json.dumps),
+    st.integers(0, 3000).map(lambda d: "[" * d + "]" * d),
+    st.integers(0, 3000).map(lambda d: '{"a":' * d + "1" + "}" * d),
+)
+
+
+def reference_taps(text: str) -> list[str]:
+    """The taps a message should cause: a JSON object of type "tap" on a shown label."""
+    try:
+        message = json.loads(text)
+    except (ValueError, RecursionError):
+        return []
+    if not isinstance(message, dict) or message.get("type") != "tap":
+        return []
+    names = {"Go back": "goBackTapped", "Next": "nextTapped"}
+    label = message.get("label")
+    return [names[label]] if isinstance(label, str) and label in names else []
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
+@given(MESSAGES, st.sampled_from([None, "Go back", "Next"]))
+def test_any_message_from_a_page_is_handled_without_raising_and_only_a_shown_tap_taps(
+    text: str, label: str | None
+) -> None:
+    source, _, taps = face()
+    source.receive(text)
+    assert taps == reference_taps(text)
+    if label is not None:
+        source.receive(json.dumps({"type": "tap", "label": label}))
+        tapped = {"Go back": "goBackTapped", "Next": "nextTapped"}[label]
+        assert taps == [*reference_taps(text), tapped]  # the page is still heard
+    source.dispose()
