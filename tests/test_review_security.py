@@ -337,7 +337,7 @@ RAW = st.sampled_from([b"", b"[", b"{\"a\":", b"nul", b"\x00\xff", b"[" * 40 + b
 
 
 @st.composite
-def requests(draw: Any) -> tuple[str, str, bytes]:
+def requests(draw: Any) -> tuple[str, str, bytes, dict[str, str]]:
     name = quote(draw(NAMES), safe="")
     route = draw(st.sampled_from([
         ("GET", "/api/recordings"),
@@ -357,7 +357,15 @@ def requests(draw: Any) -> tuple[str, str, bytes]:
         REPAIR_LIKE.map(lambda v: json.dumps(v).encode()),
         RAW,
     ))
-    return route[0], route[1], body
+    headers = {}
+    kind = draw(st.sampled_from(["application/json", "application/json", "text/plain", None,
+                                 "application/octet-stream", "application/json; charset=utf-8"]))
+    if kind is not None:
+        headers["Content-Type"] = kind
+    origin = draw(st.sampled_from([None, None, "OWN", "http://evil.example", "null"]))
+    if origin is not None:
+        headers["Origin"] = origin
+    return route[0], route[1], body, headers
 
 
 def tree(root: Path) -> dict[str, bytes]:
@@ -373,12 +381,14 @@ def test_fuzzed_requests_to_every_route_get_2xx_or_4xx_json_and_write_only_in_th
 
     @settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
     @given(requests())
-    def fuzz(request: tuple[str, str, bytes]) -> None:
-        method, path, body = request
+    def fuzz(request: tuple[str, str, bytes, dict[str, str]]) -> None:
+        method, path, body, headers = request
+        if headers.get("Origin") == "OWN":
+            headers["Origin"] = f"http://{host}:{port}"
         outside = {k: v for k, v in tree(root).items() if not k.startswith("recs")}
         conn = http.client.HTTPConnection(host, port, timeout=30)
         started = time.monotonic()
-        conn.request(method, path, body=body, headers=JSON)
+        conn.request(method, path, body=body, headers=headers)
         resp = conn.getresponse()
         answer = resp.read()
         conn.close()
@@ -390,6 +400,11 @@ def test_fuzzed_requests_to_every_route_get_2xx_or_4xx_json_and_write_only_in_th
         assert resp.getheader("Content-Type", "").startswith(kind)
         if resp.status >= 400:
             assert set(json.loads(answer)) == {"error"}
+        foreign = headers.get("Origin") not in (None, f"http://{host}:{port}")
+        not_json = method != "GET" and bool(body) and not headers.get(
+            "Content-Type", "").startswith("application/json")
+        if foreign or not_json:
+            assert resp.status == 403, (method, path, headers, answer)
         assert {k: v for k, v in tree(root).items() if not k.startswith("recs")} == outside
         written = {p.name for p in folder.iterdir()} - {"a.jsonl", "b.jsonl"}
         assert written <= {"a.corrections.json", "b.corrections.json", "neck.holes.json",
@@ -399,4 +414,4 @@ def test_fuzzed_requests_to_every_route_get_2xx_or_4xx_json_and_write_only_in_th
         host, port_text = url.removeprefix("http://").split(":")
         port = int(port_text)
         fuzz()
-    assert {200, 400, 404} <= statuses, statuses  # the fuzz reached answers of every kind
+    assert {200, 400, 403, 404} <= statuses, statuses  # the fuzz reached answers of every kind
