@@ -102,7 +102,10 @@ async def test_work_beyond_the_timeout_is_a_503_and_keeps_its_slot_until_it_ends
     )
     resp = await client.get("/api/recordings")
     assert resp.status == 503
-    assert await resp.json() == {"error": "the request took longer than 0.3 s; it was given up"}
+    assert await resp.json() == {
+        "error": "the request took longer than 0.3 s; "
+        "its answer was given up (the work may still finish)"
+    }
     busy = await client.get("/api/recordings/a.jsonl/corrections")
     assert busy.status == 503  # the one worker is still in the given-up call
     session.list_recordings = fast  # type: ignore[method-assign]

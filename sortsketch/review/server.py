@@ -142,7 +142,8 @@ class Workers:
             return await asyncio.wait_for(asyncio.shield(future), self.timeout)
         except TimeoutError:
             raise ServerBusyError(
-                f"the request took longer than {self.timeout:g} s; it was given up"
+                f"the request took longer than {self.timeout:g} s; "
+                "its answer was given up (the work may still finish)"
             ) from None
 
 
