@@ -199,8 +199,13 @@ async def _change(request: web.Request, fn: Callable[..., Any], *args: Any) -> A
 
 
 async def _json_body(request: web.Request) -> Any:
-    """The body as JSON, within the size and depth limits (:func:`loads_limited`)."""
-    return loads_limited(await request.read(), "the request body")
+    """The body as JSON, within the size and depth limits (:func:`loads_limited`).
+
+    Parsed by a worker: a 1 MiB array of numbers takes a few tenths of a second,
+    which the event loop (serving every other request) should not spend.
+    """
+    data = await request.read()
+    return await request.app[WORKERS_KEY].run(loads_limited, data, "the request body")
 
 
 async def page(request: web.Request) -> web.Response:
