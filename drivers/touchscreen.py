@@ -45,14 +45,12 @@ from reactivex.abc import DisposableBase
 from sortsketch.errors import UsageError
 from sortsketch.netguard import (
     JsonRequestError,
-    RequestRefusedError,
     check_bind,
-    check_request,
+    guard_middleware,
     listen_error,
     loads_limited,
     page_with_token,
     quiet_protocol_errors,
-    refusal,
     secure_headers,
 )
 
@@ -106,7 +104,10 @@ class TouchscreenSource:
         self._subscription = sink.subscribe(self._show)
 
     def _make_app(self) -> web.Application:
-        app = web.Application(client_max_size=MAX_MESSAGE_BYTES)
+        app = web.Application(
+            middlewares=[guard_middleware(self.token, MAX_MESSAGE_BYTES, log, "touchscreen")],
+            client_max_size=MAX_MESSAGE_BYTES,
+        )
         secure_headers(app)
         for route, name in STATIC.items():
             app.router.add_get(route, self._static(name))
@@ -115,10 +116,6 @@ class TouchscreenSource:
 
     def _static(self, name: str) -> Callable[[web.Request], Any]:
         async def handler(request: web.Request) -> web.StreamResponse:
-            try:
-                check_request(request, self.token)
-            except RequestRefusedError as e:
-                return refusal(403, str(e))
             path = self.web_dir / name
             body = path.read_bytes()
             if path.suffix == ".html":
@@ -132,11 +129,6 @@ class TouchscreenSource:
         return handler
 
     async def _websocket(self, request: web.Request) -> web.StreamResponse:
-        try:
-            check_request(request, self.token)
-        except RequestRefusedError as e:
-            log.warning("touchscreen: refused a websocket from %s: %s", request.remote, e)
-            return refusal(403, str(e))
         ws = web.WebSocketResponse(heartbeat=10, max_msg_size=MAX_MESSAGE_BYTES)
         await ws.prepare(request)
         self._sockets.add(ws)

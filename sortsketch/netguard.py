@@ -222,19 +222,28 @@ def refusal(status: int, message: str) -> web.Response:
     return web.json_response({"error": message}, status=status)
 
 
-def guard_middleware(token: str | None) -> Middleware:
-    """An aiohttp middleware applying :func:`check_request` before every handler, and
-    refusing bodies over :data:`MAX_BODY_BYTES` from their ``Content-Length``, before
-    reading them."""
+def guard_middleware(
+    token: str | None,
+    max_body: int = MAX_BODY_BYTES,
+    log: logging.Logger | None = None,
+    what: str = "server",
+) -> Middleware:
+    """An aiohttp middleware applying :func:`check_request` before every handler (routes
+    and unknown URLs alike), and refusing bodies over ``max_body`` bytes from their
+    ``Content-Length``, before reading them; ``log``, if given, gets one line per refusal
+    (``WHAT: refused GET /ws from 127.0.0.1: REASON``)."""
 
     @web.middleware
     async def guard(request: web.Request, handler: Handler) -> web.StreamResponse:
         try:
             check_request(request, token)
         except RequestRefusedError as e:
+            if log is not None:
+                log.warning("%s: refused %s %s from %s: %s", what, request.method,
+                            request.path[:100], request.remote, e)
             return refusal(403, str(e))
-        if (request.content_length or 0) > MAX_BODY_BYTES:
-            return refusal(413, f"the request body is larger than {MAX_BODY_BYTES} bytes")
+        if (request.content_length or 0) > max_body:
+            return refusal(413, f"the request body is larger than {max_body} bytes")
         return await handler(request)
 
     return guard

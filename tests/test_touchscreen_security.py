@@ -52,10 +52,7 @@ async def test_every_route_of_a_token_server_refuses_a_missing_or_wrong_token(
     source, _, _ = face(token=TOKEN)
     client = await aiohttp_client(source.app)
     resp = await client.get(path + query)
-    if path == "/nope":
-        assert resp.status in (403, 404)
-    else:
-        assert (resp.status, await resp.json()) == (403, {"error": NO_TOKEN})
+    assert (resp.status, await resp.json()) == (403, {"error": NO_TOKEN})
 
 
 async def test_the_page_passes_its_token_to_its_script_style_and_websocket(
@@ -92,7 +89,7 @@ async def test_a_websocket_from_another_origin_or_a_rebound_name_is_refused(
     with pytest.raises(aiohttp.WSServerHandshakeError) as refused:
         await client.ws_connect("/ws", headers=headers)
     assert refused.value.status == 403
-    assert f"touchscreen: refused a websocket from 127.0.0.1: {error}" in caplog.text
+    assert f"touchscreen: refused GET /ws from 127.0.0.1: {error}" in caplog.text
     page = await client.get("/", headers=headers)
     assert (page.status, await page.json()) == (403, {"error": error})
     assert taps == []
