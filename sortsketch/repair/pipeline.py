@@ -20,8 +20,16 @@ loop, the experiments) goes through here, so that they cannot drift apart:
    - *ties keep the current holes*: when the current holes are among the
      best-scoring points they are kept; other ties go to the first point in
      grid order.
-3. **Files** (:func:`repair_files`, :func:`holes_from_posterior`): a saved
-   posterior is the prior; the new one replaces it atomically, under a lock.
+3. **Algorithm** (:func:`choose_algorithm`): a grid of at most ``max_grid``
+   points (:data:`DEFAULT_MAX_GRID`, ``--max-grid``) is enumerated: the
+   answer is exact. A larger one is searched by block coordinate ascent over
+   exact one- and two-hole conditionals with restarts
+   (:mod:`sortsketch.repair.scalable`): a local optimum, and its posterior is
+   factorized (:mod:`sortsketch.repair.particles`). The outcome names the
+   algorithm and what it guarantees.
+4. **Files** (:func:`repair_files`, :func:`holes_from_posterior`): a saved
+   posterior (dense or factored) is the prior; the new one replaces it
+   atomically, under a lock.
 """
 
 from __future__ import annotations
@@ -35,6 +43,7 @@ from typing import Any, Literal
 import numpy as np
 
 from sortsketch.atomic import check_replaceable, locked
+from sortsketch.engine.grid import HoleGrid
 from sortsketch.engine.interpreter import run_trace
 from sortsketch.engine.vectorized import VectorizedEngine
 from sortsketch.errors import SortsketchError, UsageError
@@ -42,12 +51,14 @@ from sortsketch.jsonvalues import json_value
 from sortsketch.language import Program
 from sortsketch.language.ast import Value
 from sortsketch.language.limits import MAX_GRID_POINTS
+from sortsketch.limits import MAX_FILE_BYTES, read_input_bytes
 from sortsketch.repair import (
     Example,
     RepairError,
     bayes_update,
     joint_prior,
     overlaps,
+    scalable,
     without_feedback,
 )
 from sortsketch.repair.corrections import (
@@ -59,6 +70,12 @@ from sortsketch.repair.corrections import (
     overlap,
     window_ticks,
 )
+from sortsketch.repair.particles import (
+    FactorPosterior,
+    is_factored,
+    load_factored,
+    save_factored,
+)
 from sortsketch.repair.posterior import Posterior, load_posterior, save_posterior
 
 Method = Literal["bayes", "search"]
@@ -68,6 +85,21 @@ TIE_RTOL = 1e-9
 """Scores within this relative distance of the best count as tied with it."""
 
 Verdict = Literal["repaired", "kept", "nothing to repair"]
+
+Algorithm = Literal["auto", "exhaustive", "coordinate"]
+ALGORITHMS: tuple[Algorithm, ...] = ("auto", "exhaustive", "coordinate")
+
+DEFAULT_MAX_GRID = 300_000
+"""Largest grid enumerated by default: one update on a few hundred ticks stays
+under ~1 s on this machine (see ``benchmarks/README.md``); larger grids are
+searched (:mod:`sortsketch.repair.scalable`)."""
+
+EXHAUSTIVE_GUARANTEE = "exact: every grid point scored"
+
+KEPT_PARTICLES = 64
+"""Most particles (distinct local optima) a factored posterior keeps."""
+
+AnyPosterior = Posterior | FactorPosterior
 
 
 @dataclass(frozen=True)
@@ -230,10 +262,20 @@ class Outcome:
         overlap_before, overlap_after: per example, the overlap of the old and
             the new holes' traces with the desired trace (on the scoring inputs).
         scores: shape ``(N,)``: the posterior (bayes) or the summed overlap
-            (search); ``None`` when nothing was scored.
+            (search); ``None`` when nothing was scored or the grid was searched,
+            not enumerated.
         posterior: the new posterior (bayes), or the prior unchanged when there
-            was nothing to repair; ``None`` for search.
+            was nothing to repair; ``None`` for search. Dense
+            (:class:`Posterior`) when the grid was enumerated, factored
+            (:class:`FactorPosterior`) when it was searched.
         grid_size, seconds: the grid's size and the time scoring took.
+        changed_names: the holes whose value changed.
+        algorithm: ``"exhaustive"`` or ``"coordinate"``
+            (:mod:`sortsketch.repair.scalable`); ``guarantee`` says what it
+            guarantees.
+        factors: per hole, its normalized conditional at the chosen point,
+            shape ``(k_h,)`` (searched grids only).
+        evaluations: engine runs (one grid block on one trace) the search made.
     """
 
     method: Method
@@ -244,10 +286,14 @@ class Outcome:
     overlap_before: list[float]
     overlap_after: list[float]
     scores: np.ndarray | None
-    posterior: Posterior | None
+    posterior: AnyPosterior | None
     grid_size: int
     seconds: float
     changed_names: list[str] = field(default_factory=list)
+    algorithm: str = "exhaustive"
+    guarantee: str = EXHAUSTIVE_GUARANTEE
+    factors: list[np.ndarray] | None = None
+    evaluations: int = 0
 
     @property
     def changed(self) -> bool:
@@ -256,7 +302,17 @@ class Outcome:
 
     def marginals(self, program: Program) -> dict[str, dict[str, list[Any]]]:
         """Per hole: its grid values and the normalized score mass on each (the
-        posterior marginal for Bayes, the summed overlap for search)."""
+        posterior marginal for Bayes, the summed overlap for search). On a searched
+        grid, each hole's conditional at the chosen point (see
+        :mod:`sortsketch.repair.particles`)."""
+        factors = self.factors
+        if factors is None and self.scores is None and isinstance(self.posterior, FactorPosterior):
+            factors = self.posterior.factors
+        if factors is not None:
+            return {
+                h.name: {"values": [json_value(v) for v in h.grid], "probs": [float(p) for p in f]}
+                for h, f in zip(program.holes, factors, strict=True)
+            }
         if self.scores is None:
             if self.posterior is None:
                 return {}
@@ -290,21 +346,70 @@ def _trace_overlaps(
     ]
 
 
-def _prior_probs(program: Program, prior: Posterior | np.ndarray | None, size: int) -> np.ndarray:
-    probs = joint_prior(program) if prior is None else getattr(prior, "probs", prior)
+def _prior_probs(
+    program: Program, prior: AnyPosterior | np.ndarray | None, size: int
+) -> np.ndarray:
+    if isinstance(prior, FactorPosterior):
+        probs = prior.dense()
+    else:
+        probs = joint_prior(program) if prior is None else getattr(prior, "probs", prior)
     probs = np.asarray(probs, dtype=np.float64)
     if probs.shape != (size,):
         raise RepairError(f"the prior has {probs.size} grid points but the grid has {size}")
     return probs
 
 
+def _sizes(program: Program) -> str:
+    return " x ".join(str(len(h.grid)) for h in program.holes)
+
+
+def check_max_grid(max_grid: int) -> int:
+    """``max_grid`` if it is a budget the engine can enumerate, else :class:`UsageError`."""
+    if isinstance(max_grid, bool) or not isinstance(max_grid, int) or not (
+        1 <= max_grid <= MAX_GRID_POINTS
+    ):
+        raise UsageError(
+            f"--max-grid must be a whole number from 1 to {MAX_GRID_POINTS} (the most points "
+            f"the engine enumerates), not {max_grid!r}"
+        )
+    return max_grid
+
+
+def choose_algorithm(
+    program: Program, algorithm: Algorithm = "auto", max_grid: int | None = None
+) -> Literal["exhaustive", "coordinate"]:
+    """The algorithm that repairs ``program``: exhaustive when its grid has at most
+    ``max_grid`` points (default :data:`DEFAULT_MAX_GRID`), else coordinate ascent
+    (:mod:`sortsketch.repair.scalable`); or the one asked for.
+
+    Raises:
+        UsageError: an unknown algorithm or a budget out of range.
+        RepairError: exhaustive asked for on a grid over the budget.
+    """
+    if algorithm not in ALGORITHMS:
+        raise UsageError(
+            f"the algorithm must be {', '.join(ALGORITHMS)}, not {algorithm!r}"
+        )
+    budget = check_max_grid(DEFAULT_MAX_GRID if max_grid is None else max_grid)
+    size = program.grid_size
+    if algorithm == "exhaustive" and size > budget:
+        raise RepairError(
+            f"{program.name}: the hole grid has {size:.3g} points ({_sizes(program)}), more "
+            f"than the exhaustive budget of {budget} (--max-grid); use --algorithm auto or "
+            f"coordinate, or raise --max-grid (at most {MAX_GRID_POINTS})"
+        )
+    if algorithm == "auto":
+        return "exhaustive" if size <= budget else "coordinate"
+    return algorithm
+
+
 def check_grid(program: Program) -> None:
     """Refuse a hole grid larger than the engine enumerates (:data:`MAX_GRID_POINTS`)."""
     if program.grid_size > MAX_GRID_POINTS:
-        sizes = " x ".join(str(len(h.grid)) for h in program.holes)
         raise RepairError(
-            f"{program.name}: the hole grid has {program.grid_size:.3g} points ({sizes}); "
-            f"repair enumerates at most {MAX_GRID_POINTS:.3g} (coarsen a hole's step or bins)"
+            f"{program.name}: the hole grid has {program.grid_size:.3g} points "
+            f"({_sizes(program)}); repair enumerates at most {MAX_GRID_POINTS:.3g} "
+            "(coarsen a hole's step or bins)"
         )
 
 
@@ -314,9 +419,13 @@ def repair(
     *,
     method: Method = "bayes",
     current: Mapping[str, Value] | None = None,
-    prior: Posterior | np.ndarray | None = None,
+    prior: AnyPosterior | np.ndarray | None = None,
     engine: VectorizedEngine | None = None,
     history: Mapping[str, Any] | None = None,
+    algorithm: Algorithm = "auto",
+    max_grid: int | None = None,
+    seed: int = 0,
+    restarts: int = scalable.DEFAULT_RESTARTS,
 ) -> Outcome:
     """Repair the holes on ``examples``: search or a Bayes update from ``prior``.
 
@@ -325,17 +434,26 @@ def repair(
             ones); they stay on ties and when there is nothing to repair, and
             may lie outside the grid (a recording's own values).
         prior: a posterior to update (bayes; default the holes' joint prior).
-        engine: a compiled engine to reuse across calls (parse once, evaluate many).
+        engine: a compiled engine to reuse across calls (parse once, evaluate
+            many); used when the grid is enumerated.
         history: an entry appended to the posterior's history (bayes).
+        algorithm, max_grid: see :func:`choose_algorithm`.
+        seed, restarts: the searched grid's restarts (deterministic per seed).
 
     Raises:
-        RepairError: no examples, or every grid point has zero posterior mass.
+        RepairError: no examples, every grid point has zero posterior mass, or
+            exhaustive asked for on a grid over the budget.
     """
     if method not in METHODS:
         raise UsageError(f"the method must be bayes or search, not {method!r}")
     if not examples:
         raise RepairError("repair needs at least one trace")
-    check_grid(program)
+    chosen = choose_algorithm(program, algorithm, max_grid)
+    if chosen == "coordinate":
+        return _repair_searched(
+            program, examples, method=method, current=current, prior=prior,
+            history=history, seed=seed, restarts=restarts,
+        )
     old = program.bind_recorded(current) if current is not None else program.initial_holes()
     engine = engine or VectorizedEngine(program)
     grid = engine.grid
@@ -346,6 +464,8 @@ def repair(
         prior_post = prior
     elif method == "bayes":
         prior_post = Posterior.prior_of(program, _prior_probs(program, prior, grid.size))
+        if isinstance(prior, FactorPosterior):
+            prior_post.history = list(prior.history)
 
     per = overlaps(engine, examples)  # (n_examples, N)
     if current_index is not None:
@@ -387,11 +507,148 @@ def repair(
     )
 
 
-def holes_from_posterior(program: Program, posterior: Posterior) -> dict[str, Value]:
+def _coords(program: Program, holes: Mapping[str, Value]) -> tuple[int, ...] | None:
+    """Grid coordinates of an assignment, or ``None`` if a value is off the grid."""
+    out = []
+    for h in program.holes:
+        try:
+            out.append(h.grid.index(holes[h.name]))
+        except ValueError:
+            return None
+    return tuple(out)
+
+
+def _snapped(program: Program, holes: Mapping[str, Value]) -> tuple[int, ...]:
+    """The grid point nearest an assignment: each off-grid number to its nearest grid
+    value, any other off-grid value to the hole's initial one."""
+    out = []
+    for h in program.holes:
+        v = holes[h.name]
+        if v in h.grid:
+            out.append(h.grid.index(v))
+        elif h.type == "number" and isinstance(v, int | float) and not isinstance(v, bool):
+            out.append(int(np.argmin([abs(float(g) - float(v)) for g in h.grid])))  # type: ignore[arg-type]
+        else:
+            out.append(h.grid.index(h.init) if h.init in h.grid else 0)
+    return tuple(out)
+
+
+def _repair_searched(
+    program: Program,
+    examples: Sequence[Example],
+    *,
+    method: Method,
+    current: Mapping[str, Value] | None,
+    prior: AnyPosterior | np.ndarray | None,
+    history: Mapping[str, Any] | None,
+    seed: int,
+    restarts: int,
+) -> Outcome:
+    """:func:`repair` past the exhaustive budget (see :mod:`sortsketch.repair.scalable`)."""
+    old = program.bind_recorded(current) if current is not None else program.initial_holes()
+    started = time.perf_counter()
+    shape = tuple(len(h.grid) for h in program.holes)
+    prior_factors: list[np.ndarray]
+    particles: list[tuple[int, ...]] = []
+    prior_history: list[dict[str, Any]] = []
+    if isinstance(prior, FactorPosterior):
+        prior_factors = [np.asarray(f, dtype=np.float64) for f in prior.factors]
+        particles = [tuple(int(v) for v in row) for row in prior.particles]
+        prior_history = list(prior.history)
+    elif isinstance(prior, Posterior):
+        prior_factors = [prior.marginal(n) for n in prior.grid.names]
+        prior_history = list(prior.history)
+    elif prior is not None:
+        raise RepairError(
+            f"{program.name}: a dense prior array cannot be given for a grid of "
+            f"{program.grid_size:.3g} points; give a posterior"
+        )
+    else:
+        prior_factors = [np.asarray(h.prior, dtype=np.float64) for h in program.holes]
+    if [len(f) for f in prior_factors] != list(shape):
+        raise RepairError("the prior's hole grid differs from the sketch's")
+    with np.errstate(divide="ignore"):
+        log_prior = [np.log(f) for f in prior_factors]
+    scorer = scalable.Scorer(program, examples, method, log_prior)
+    current_x = _coords(program, old)
+    prior_post: FactorPosterior | None = None
+    if method == "bayes":
+        prior_post = (
+            prior if isinstance(prior, FactorPosterior)
+            else FactorPosterior(
+                program.name, program.content_hash, HoleGrid.of(program), prior_factors,
+                np.array([_snapped(program, old)], dtype=np.int64), np.ones(1), prior_history,
+            )
+        )
+    if current_x is not None:
+        before = scorer.per_example(current_x)
+    else:
+        before = _trace_overlaps(program, examples, old)
+    if all(b == 1.0 for b in before):
+        return Outcome(
+            method, "nothing to repair", old, dict(old),
+            scalable.flat_index(shape, current_x) if current_x is not None else None,
+            before, before, None, prior_post, program.grid_size, time.perf_counter() - started,
+            algorithm=scalable.NAME, guarantee=scalable.GUARANTEE, evaluations=scorer.calls,
+        )
+    mode = tuple(int(np.argmax(f)) for f in prior_factors)
+    starts = [_snapped(program, old), _snapped(program, program.initial_holes()), *particles, mode]
+    rng = np.random.default_rng(seed)
+    best, optima = scalable.search(scorer, starts, rng, restarts=restarts, prior=prior_factors)
+    if method == "bayes" and not np.isfinite(best.score):
+        raise RepairError(
+            "no hole setting the search reached reproduces any tick of the desired trace "
+            "where the prior allows it; the prior is kept unchanged"
+        )
+    kept = False
+    if current_x is not None:
+        here = scorer.score(current_x)
+        if method == "search":
+            kept = here >= best.score * (1 - TIE_RTOL)
+        else:
+            kept = here >= best.score - max(1.0, abs(best.score)) * TIE_RTOL
+    x = current_x if kept and current_x is not None else best.x
+    verdict: Verdict = "kept" if kept else "repaired"
+    holes = dict(old) if kept else {
+        h.name: h.grid[i] for h, i in zip(program.holes, x, strict=True)
+    }
+    after = before if kept else scorer.per_example(x)
+    factors = scalable.conditionals(scorer, x)
+    posterior: FactorPosterior | None = None
+    if method == "bayes":
+        points = [x, *(a.x for a in optima if a.x != x)][:KEPT_PARTICLES]
+        scores = np.array([scorer.score(p) for p in points])
+        w = np.exp(scores - scores.max())
+        entry = {**dict(history or {}), "algorithm": scalable.NAME,
+                 "holes": {k: json_value(v) for k, v in holes.items()}}
+        posterior = FactorPosterior(
+            program.name, program.content_hash, HoleGrid.of(program), factors,
+            np.array(points, dtype=np.int64).reshape(len(points), len(shape)), w / w.sum(),
+            [*prior_history, entry],
+        )
+    changed = [n for n in holes if holes[n] != old[n]]
+    return Outcome(
+        method, verdict, old, holes, scalable.flat_index(shape, x), before, after, None,
+        posterior, program.grid_size, time.perf_counter() - started, changed,
+        algorithm=scalable.NAME, guarantee=scalable.GUARANTEE, factors=factors,
+        evaluations=scorer.calls,
+    )
+
+
+def holes_from_posterior(program: Program, posterior: AnyPosterior) -> dict[str, Value]:
     """The holes a saved posterior says to run: those its last repair chose (kept on a
-    tie, see :func:`repair`) while they are still a most probable point, else the MAP."""
-    grid = posterior.grid
+    tie, see :func:`repair`) while they are still a most probable point, else the MAP.
+    A factored posterior's chosen holes are those its last repair recorded (they may
+    lie off the grid when they were kept), else its first particle."""
     chosen = (posterior.history[-1] if posterior.history else {}).get("holes")
+    if isinstance(posterior, FactorPosterior):
+        if isinstance(chosen, dict):
+            try:
+                return program.bind_recorded(chosen)
+            except SortsketchError:
+                pass
+        return posterior.map_holes()
+    grid = posterior.grid
     if isinstance(chosen, dict):
         try:
             holes = program.bind(chosen)
@@ -404,9 +661,28 @@ def holes_from_posterior(program: Program, posterior: Posterior) -> dict[str, Va
     return posterior.map_holes()
 
 
-def load_prior(program: Program, path: str | os.PathLike[str]) -> Posterior:
+def load_any_posterior(path: str | os.PathLike[str]) -> AnyPosterior:
+    """A saved posterior file, dense (:mod:`~sortsketch.repair.posterior`) or factored
+    (:mod:`~sortsketch.repair.particles`), told apart by the archive's members."""
+    name = os.fspath(path)
+    if os.path.lexists(name):
+        data = read_input_bytes(name, "posterior file", MAX_FILE_BYTES)
+        if is_factored(data):
+            return load_factored(name, data)
+    return load_posterior(name)
+
+
+def save_any_posterior(path: str | os.PathLike[str], posterior: AnyPosterior) -> None:
+    """Write a dense or factored posterior atomically."""
+    if isinstance(posterior, FactorPosterior):
+        save_factored(path, posterior)
+    else:
+        save_posterior(path, posterior)
+
+
+def load_prior(program: Program, path: str | os.PathLike[str]) -> AnyPosterior:
     """A saved posterior, checked to belong to this sketch and grid."""
-    posterior = load_posterior(path)
+    posterior = load_any_posterior(path)
     posterior.check_for(program, os.fspath(path))
     return posterior
 
@@ -420,6 +696,8 @@ def repair_files(
     prior_path: str | os.PathLike[str] | None = None,
     save_path: str | os.PathLike[str] | None = None,
     engine: VectorizedEngine | None = None,
+    algorithm: Algorithm = "auto",
+    max_grid: int | None = None,
 ) -> Outcome:
     """:func:`repair` with the prior read from and the posterior saved to files.
 
@@ -430,15 +708,16 @@ def repair_files(
     """
     if save_path is not None and method != "bayes":
         raise UsageError("saving a posterior needs --method bayes")
+    choose_algorithm(program, algorithm, max_grid)  # refuse before reading or locking
     if current is None:
         current = next((e.holes for e in reversed(evidence) if e.holes is not None), None)
     history = {"inputs": [e.label for e in evidence], "method": method,
                "taps": sum(e.taps for e in evidence)}
     examples = [e.example for e in evidence]
 
-    def run(prior: Posterior | None) -> Outcome:
+    def run(prior: AnyPosterior | None) -> Outcome:
         return repair(program, examples, method=method, current=current, prior=prior,
-                      engine=engine, history=history)
+                      engine=engine, history=history, algorithm=algorithm, max_grid=max_grid)
 
     if save_path is None:
         return run(load_prior(program, prior_path) if prior_path is not None else None)
@@ -447,5 +726,5 @@ def repair_files(
         prior = load_prior(program, prior_path) if prior_path is not None else None
         outcome = run(prior)
         if outcome.verdict != "nothing to repair" and outcome.posterior is not None:
-            save_posterior(save_path, outcome.posterior)
+            save_any_posterior(save_path, outcome.posterior)
     return outcome
