@@ -1,0 +1,236 @@
+"""Running a sketch on a ROS 2 robot: a live run, and the session loop's interaction.
+
+- :func:`with_ros_sink` gives ``main`` the sink the ROS driver listens to: every tick
+  result (``init`` included), from which it publishes the mapped outputs and the state.
+- :func:`run_on_ros` runs a sketch on the running asyncio loop with the ROS driver of a
+  mapping (and any other drivers: the touchscreen for taps, the robot's devices), the
+  loop's :class:`~reactivex.scheduler.eventloop.AsyncIOScheduler` as the clock, the
+  record driver writing the run, until a duration or a stop event; every driver is
+  disposed however it ends (the node destroyed, rclpy shut down, the recording closed).
+- :class:`RosInteraction` is one interaction of
+  :func:`~sortsketch.runtime.session.repair_loop` on the robot: a real person, reached
+  through the robot's topics, instead of the simulated user; the taps come from a mapped
+  topic or the face page.
+
+Both read no clock: rclpy callbacks hand messages to the loop, the tick sampler samples
+them on the loop's scheduler, exactly as it samples every other source.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from reactivex.scheduler.eventloop import AsyncIOScheduler
+
+from sortsketch.drivers.record import make_record_driver, recording_header
+from sortsketch.drivers.ros2 import RosMapping, make_ros_driver
+from sortsketch.engine.interpreter import Value
+from sortsketch.language import Program
+from sortsketch.runtime.main import Main, TickOutput, make_main
+from sortsketch.runtime.run import Driver, make_time_driver, run
+from sortsketch.runtime.session import Interaction, max_ticks_of
+
+ROS_DRIVER = "ros"
+"""The name of the ROS driver (and of the sink :func:`with_ros_sink` adds)."""
+
+
+def with_ros_sink(main: Main) -> Main:
+    """``main`` with a ``ros`` sink: every :class:`TickOutput`, ``init``'s included
+    (the ROS driver publishes the outputs of each and the state when it changes)."""
+
+    def main_with_ros(sources: Mapping[str, Any]) -> dict[str, Any]:
+        sinks = main(sources)
+        sinks[ROS_DRIVER] = sinks["user"]
+        return sinks
+
+    return main_with_ros
+
+
+@dataclass
+class RosRun:
+    """What a run on ROS did, tick by tick.
+
+    Attributes:
+        states: the state after each tick.
+        inputs: the sampled inputs of each tick.
+        outputs: ``(tick, name, value)`` of every output (``-1``: ``init``).
+        taps: ticks on which a feedback input fired.
+        path: the recording, if one was made.
+    """
+
+    states: list[str] = field(default_factory=list)
+    inputs: list[Mapping[str, Any]] = field(default_factory=list)
+    outputs: list[tuple[int, str, Value]] = field(default_factory=list)
+    taps: int = 0
+    path: Path | None = None
+
+    @property
+    def n_ticks(self) -> int:
+        return len(self.states)
+
+
+async def run_on_ros(
+    program: Program,
+    holes: Mapping[str, Value],
+    mapping: RosMapping,
+    *,
+    max_ms: float | None = None,
+    record_path: Path | None = None,
+    header: Mapping[str, Any] | None = None,
+    extra_drivers: Mapping[str, Driver] | None = None,
+    stop: asyncio.Event | None = None,
+    on_tick: Callable[[TickOutput], None] | None = None,
+    on_start: Callable[[Mapping[str, Any]], None] | None = None,
+) -> RosRun:
+    """Run ``program`` with ``holes`` on ROS until ``max_ms`` of ticks or ``stop`` is set.
+
+    Drivers are opened in order, ``extra_drivers`` first (devices), then the ROS node,
+    the recording and the clock; a source with ``start``/``stop`` coroutines (the
+    touchscreen) is started after they are open and stopped at the end. ``run`` closes
+    the ones already open if one fails to open.
+
+    Args:
+        program, holes: the sketch and its holes (checked before anything opens).
+        mapping: from :func:`~sortsketch.drivers.ros2.load_mapping`.
+        max_ms: how long to run (``None``: until ``stop``).
+        record_path: where to record (``None``: no recording).
+        header: extra header fields of the recording.
+        extra_drivers: other drivers to run beside the ROS one.
+        stop: set it to end the run early (a signal handler, a test).
+        on_tick: called with each tick's result on the loop.
+        on_start: called with the sources once every driver is open and served.
+
+    Returns:
+        The :class:`RosRun`, also when ``stop`` ended it.
+
+    Raises:
+        SortsketchError: the node (or another driver) cannot be opened.
+    """
+    if max_ms is None and stop is None:
+        raise ValueError("run_on_ros needs max_ms or a stop event")
+    loop = asyncio.get_running_loop()
+    scheduler = AsyncIOScheduler(loop)
+    bound = program.bind(holes)
+    main = with_ros_sink(make_main(program, bound))
+    max_ticks = max_ticks_of(max_ms, program.tick_ms) if max_ms is not None else math.inf
+    feedback = {name for name, _kind in program.feedback}
+    result = RosRun(path=record_path)
+    over = stop or asyncio.Event()
+
+    def probe(r: TickOutput) -> None:
+        result.outputs.extend((r.t, name, value) for name, value in r.outputs)
+        if r.t < 0:
+            return
+        result.states.append(r.state)
+        result.inputs.append(r.inputs)
+        result.taps += any(r.inputs.get(name) is True for name in feedback)
+        if on_tick is not None:
+            on_tick(r)
+        if len(result.states) >= max_ticks:
+            over.set()
+
+    def probed(sources: Mapping[str, Any]) -> dict[str, Any]:
+        sinks = main(sources)
+        sinks["user"].subscribe(probe)
+        return sinks
+
+    drivers: dict[str, Driver] = dict(extra_drivers or {})
+    drivers[ROS_DRIVER] = make_ros_driver(mapping, scheduler, loop.call_soon_threadsafe)
+    if record_path is not None:
+        fields = {"user": "ros", "clock": "real", "ros_node": mapping.node, **(header or {})}
+        drivers["record"] = make_record_driver(record_path, recording_header(program, bound, **fields))
+    drivers["time"] = make_time_driver(scheduler)  # last: tick 0 starts once all are open
+    running = run(probed, drivers)
+    served = [s for s in running.sources.values() if callable(getattr(s, "start", None))
+              and asyncio.iscoroutinefunction(s.start)]
+    started: list[Any] = []
+    try:
+        for source in served:
+            await source.start()
+            started.append(source)
+        if on_start is not None:
+            on_start(running.sources)
+        await over.wait()
+    finally:
+        try:
+            running.dispose()
+        finally:
+            for source in reversed(started):
+                with contextlib.suppress(Exception):
+                    await source.stop()
+    return result
+
+
+@dataclass
+class RosInteraction:
+    """One interaction of the repair loop on a ROS 2 robot, as an
+    :class:`~sortsketch.runtime.session.Interact`.
+
+    The person in front of the robot is the user: their face, voice and taps arrive on
+    the mapping's topics (taps not mapped can come from the face page, served when
+    ``screen`` is given). There is no simulated user, so no known wish: the
+    interaction's ``truth`` is empty, and it lasts ``max_ms``.
+
+    Attributes:
+        mapping: the checked mapping.
+        max_ms: the length of each interaction, in ms.
+        screen: ``(host, port, allow_remote)`` to serve the face page at, or None.
+        on_start: called with the face page's URL once it is served.
+    """
+
+    mapping: RosMapping
+    max_ms: float
+    screen: tuple[str, int, bool] | None = None
+    on_start: Callable[[str], None] | None = None
+
+    def __call__(
+        self,
+        program: Program,
+        holes: Mapping[str, Value],
+        seed: int,
+        record_path: Path | None,
+        *,
+        header_extra: Mapping[str, Any] | None = None,
+    ) -> Interaction:
+        """Run one interaction to its end, in real time."""
+        return asyncio.run(self.interact(program, holes, seed, record_path,
+                                         header_extra=header_extra))
+
+    async def interact(
+        self,
+        program: Program,
+        holes: Mapping[str, Value],
+        seed: int,
+        record_path: Path | None,
+        *,
+        header_extra: Mapping[str, Any] | None = None,
+    ) -> Interaction:
+        """The interaction on the running loop."""
+        extra: dict[str, Driver] = {}
+        if self.screen is not None:
+            from sortsketch.drivers.touchscreen import make_touchscreen_driver
+
+            mapped = {spec.name for spec in self.mapping.inputs}
+            taps = [n for n, k in program.inputs.items()
+                    if k == "event" and n.endswith("Tapped") and n not in mapped]
+            host, port, allow_remote = self.screen
+            extra["screen"] = make_touchscreen_driver(taps, host, port, allow_remote=allow_remote)
+        header = {"seed": seed, **(header_extra or {})}
+        result = await run_on_ros(program, holes, self.mapping, max_ms=self.max_ms,
+                                  record_path=record_path, header=header, extra_drivers=extra,
+                                  on_start=self._announce)
+        return Interaction(record_path, result.states, [], result.taps, result.n_ticks)
+
+    def _announce(self, sources: Mapping[str, Any]) -> None:
+        screen = sources.get("screen")
+        if screen is not None and self.on_start is not None:
+            self.on_start(screen.url)
+
+
+__all__ = ["ROS_DRIVER", "RosInteraction", "RosRun", "run_on_ros", "with_ros_sink"]
