@@ -247,6 +247,11 @@ def cmd_correct(args: argparse.Namespace) -> int:
     return 0
 
 
+def _count(n: int) -> str:
+    """A grid size: in full up to a billion, else as ``4.12e+21``."""
+    return str(n) if n < 10**9 else f"{n:.3g}"
+
+
 def cmd_repair(args: argparse.Namespace) -> int:
     from sortsketch.repair.pipeline import repair_files
 
@@ -258,11 +263,15 @@ def cmd_repair(args: argparse.Namespace) -> int:
         method=args.method,
         prior_path=args.prior,
         save_path=args.save_posterior,
+        algorithm=args.algorithm,
+        max_grid=args.max_grid,
     )
     if args.json:
         print_json(
             {
                 "method": outcome.method,
+                "algorithm": outcome.algorithm,
+                "guarantee": outcome.guarantee,
                 "verdict": outcome.verdict,
                 "holes": {k: json_value(v) for k, v in outcome.holes.items()},
                 "old_holes": {k: json_value(v) for k, v in outcome.old.items()},
@@ -280,10 +289,13 @@ def cmd_repair(args: argparse.Namespace) -> int:
               + (" and posterior" if args.save_posterior else "") + " unchanged")
     elif outcome.verdict == "kept":
         print(f"kept the holes of {program.name}: they are among the best of "
-              f"{outcome.grid_size} grid points by {args.method} ({outcome.seconds:.3f} s)")
+              f"{_count(outcome.grid_size)} grid points by {args.method} ({outcome.algorithm}, "
+              f"{outcome.seconds:.3f} s)")
     else:
-        print(f"repaired {program.name} by {args.method} over {outcome.grid_size} grid points "
-              f"in {outcome.seconds:.3f} s")
+        print(f"repaired {program.name} by {args.method} over {_count(outcome.grid_size)} grid "
+              f"points ({outcome.algorithm}) in {outcome.seconds:.3f} s")
+    if outcome.verdict != "nothing to repair":
+        print(f"  algorithm: {outcome.algorithm}: {outcome.guarantee}")
     width = max([len(h.name) for h in program.holes] + [4])
     for name, value in outcome.holes.items():
         mark = "   (changed)" if name in outcome.changed_names else ""
@@ -443,6 +455,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="programmer corrections (JSON) per INPUT, on top of the implicit ones")
     p.add_argument("--prior", metavar="FILE", help="a saved posterior to start from")
     p.add_argument("--save-posterior", metavar="FILE")
+    p.add_argument("--algorithm", choices=("auto", "exhaustive", "coordinate"), default="auto",
+                   help="exhaustive (exact) up to --max-grid points, coordinate ascent beyond "
+                   "(auto, the default), or either one forced")
+    from sortsketch.language.limits import MAX_GRID_POINTS
+
+    p.add_argument("--max-grid", type=bounded(int, 1, MAX_GRID_POINTS), default=None,
+                   metavar="N", help="largest grid enumerated exactly (default 300000)")
     p.add_argument(
         "--keep-feedback",
         action="store_true",
