@@ -523,6 +523,12 @@ def build_message(cls: Any, spec: TopicMap, value: Any) -> Any:
         target = getattr(target, step)
     if spec.field_type in _INTS:
         value = int(round(float(value)))
+        bits = int(spec.field_type.lstrip("uint"))
+        low, high = (0, 2**bits - 1) if spec.field_type[0] == "u" else (-(2 ** (bits - 1)),
+                                                                         2 ** (bits - 1) - 1)
+        if not low <= value <= high:
+            raise ValueError(f"{value} is outside the range of {spec.field_type} "
+                             f"[{low}, {high}]")
     elif spec.field_type in _FLOATS:
         value = float(value)
     elif spec.field_type == "boolean":
