@@ -202,6 +202,34 @@ def _check_recorded_states(program: Program, recording: Any) -> None:
             )
 
 
+def _tick_of(t_ms: float, stream: str, program: Program) -> int:
+    """The tick a recorded output or state belongs to (``-1``: ``init``, at time 0)."""
+    return -1 if t_ms == 0 and stream in program.outputs else int(t_ms // program.tick_ms)
+
+
+def _last_tick_records(
+    program: Program, recording: Any, last: int, streams: set[str]
+) -> list[tuple[str, Any]]:
+    """The recorded outputs and state changes of tick ``last`` (with ``init``'s when it
+    is tick 0), in file order."""
+    ticks = {last, -1} if last == 0 else {last}
+    return [
+        (r.stream, r.value) for r in recording.records
+        if r.stream in streams and _tick_of(r.t, r.stream, program) in ticks
+    ]
+
+
+def _replayed_last_tick(result: Any, last: int, outputs: bool) -> list[tuple[str, Any]]:
+    """What the record driver writes for tick ``last`` of the replay (with ``init``'s when
+    it is tick 0): its outputs (if ``outputs``), then the state if it changed."""
+    ticks = {last, -1} if last == 0 else {last}
+    found = [(name, value) for t, name, value in result.outputs if t in ticks] if outputs else []
+    previous = result.states[last - 1] if last > 0 else None
+    if result.states[last] != previous:
+        found.append(("state", result.states[last]))
+    return found
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     """Replay a recording with its own holes (``--set`` overrides only what it names);
     exit 0 if it reproduces exactly, 1 if not.
@@ -209,12 +237,17 @@ def cmd_replay(args: argparse.Namespace) -> int:
     States are compared tick by tick, and outputs too when the recording holds
     any of the sketch's outputs (an imported JS recording holds the authors'
     own output streams instead: its states alone are compared, and it says so).
+    The last tick is compared as far as the recording goes: a run killed while
+    writing the records of its last tick (its inputs, outputs, then the state)
+    leaves some of them out, so the recorded ones must be the first of the
+    replayed ones (a file that ends cleanly has them all, and then they are
+    compared in full).
     """
     from sortsketch.cli import parse_sets
     from sortsketch.repair.corrections import overlap
     from sortsketch.runtime.session import recorded_outputs, replay
     from sortsketch.traces import read_recording
-    from sortsketch.traces.sampling import sample_states
+    from sortsketch.traces.sampling import STATE_STREAM, sample_states
 
     recording = read_recording(args.recording)
     program = _replay_program(args, recording)
@@ -222,40 +255,73 @@ def cmd_replay(args: argparse.Namespace) -> int:
              **parse_sets(program, args.sets)}
     _check_recorded_states(program, recording)
     result = replay(program, recording, holes, args.without)
-    states = sample_states(recording, result.n_ticks, program.tick_ms)
-    if states is None:
+    n = result.n_ticks
+    states = sample_states(recording, n, program.tick_ms)
+    if n == 0:
+        raise SortsketchError(f"{args.recording}: a header and no records: nothing to replay")
+    if states is None and n > 1:
         raise SortsketchError(f"{args.recording}: no state stream to compare with")
+    if states is None:  # cut before its first tick's state: that tick is the last
+        states = result.states[:1]
     has_outputs = any(name in recording.stream_names for name in program.outputs)
-    outputs = recorded_outputs(program, recording, result.n_ticks)
-    diff = [t for t, (a, b) in enumerate(zip(states, result.states, strict=True)) if a != b]
-    outputs_agree = not has_outputs or outputs == result.outputs
+    streams = {STATE_STREAM, *(program.outputs if has_outputs else ())}
+    # every tick but the last in full; the last as far as the file goes
+    last = n - 1
+    diff = [t for t in range(last) if states[t] != result.states[t]]
+    outputs = [o for o in recorded_outputs(program, recording, n) if o[0] < last and last > 0]
+    replayed_outputs = [o for o in result.outputs if o[0] < last and last > 0]
+    outputs_agree = not has_outputs or outputs == replayed_outputs
+    recorded_tail = _last_tick_records(program, recording, last, streams)
+    replayed_tail = _replayed_last_tick(result, last, has_outputs)
+    tail_agrees = recorded_tail == replayed_tail[: len(recorded_tail)]
+    cut = tail_agrees and len(recorded_tail) < len(replayed_tail)
     if recording.header.get("sketch_hash") not in (None, program.content_hash):
         print("note: the sketch changed since this recording was made")
     if program.holes and not recording.header.get("holes"):
         print("note: the header records no holes; replayed with the sketch's initial ones")
-    print(f"{result.n_ticks} ticks; overlap with the recorded states "
-          f"{overlap(states, result.states):.3f}")
-    if not diff and outputs_agree:
+    compared = result.states if not cut else result.states[:last]
+    print(f"{n} ticks; overlap with the recorded states "
+          f"{overlap(states[: len(compared)], compared):.3f}")
+    if not diff and outputs_agree and tail_agrees:
+        what = "the recording" if has_outputs else "the recorded states"
+        notes = []
         if not has_outputs:
-            print("reproduces the recorded states exactly (the recording holds none of the "
-                  f"sketch's outputs, {', '.join(program.outputs) or 'none'}, to compare)")
-        else:
-            print("reproduces the recording exactly")
+            notes.append("the recording holds none of the sketch's outputs "
+                         f"({', '.join(program.outputs) or 'none'}) to compare")
+        if cut:
+            notes.append(f"its last tick, {last}, is cut short: compared as far as it goes")
+        print(f"reproduces {what} exactly" + (f" ({'; '.join(notes)})" if notes else ""))
         return 0
     if diff:
         t = diff[0]
         print(f"first differing tick: {t} ({t * program.tick_ms / 1000:g} s): "
               f"recorded {states[t]}, replayed {result.states[t]}")
-    else:
+    elif not outputs_agree:
         first = next(
-            (i for i, (a, b) in enumerate(zip(outputs, result.outputs, strict=False)) if a != b),
-            min(len(outputs), len(result.outputs)),
+            (i for i, (a, b) in enumerate(zip(outputs, replayed_outputs, strict=False))
+             if a != b),
+            min(len(outputs), len(replayed_outputs)),
         )
         recorded = outputs[first] if first < len(outputs) else None
-        replayed = result.outputs[first] if first < len(result.outputs) else None
+        replayed = replayed_outputs[first] if first < len(replayed_outputs) else None
         print(f"states agree; outputs differ from output {first + 1}: "
               f"recorded {_output_text(recorded)}, replayed {_output_text(replayed)}")
+    else:
+        shown = ", ".join(_record_text(r) for r in recorded_tail) or "nothing"
+        again = ", ".join(_record_text(r) for r in replayed_tail) or "nothing"
+        print(f"the last tick, {last} ({last * program.tick_ms / 1000:g} s), differs: "
+              f"recorded {shown}; replayed {again}")
     return 1
+
+
+def _record_text(record: tuple[str, Any]) -> str:
+    """``say("Hi")`` or ``state "wait"`` for a record of a tick's end."""
+    from sortsketch.cli import fmt_value
+
+    stream, value = record
+    text = fmt_value(value)
+    text = text if len(text) <= 40 else text[:37] + "..."
+    return f"state {text}" if stream == "state" else f"{stream}({text})"
 
 
 def _output_text(output: tuple[int, str, Any] | None) -> str:
