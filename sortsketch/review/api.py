@@ -11,6 +11,7 @@ request raises :class:`ReviewRequestError` (HTTP 400) or :class:`NotFoundError`
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -240,6 +241,7 @@ class ReviewSession:
         self.last_repair: RepairResult | None = None
         self._programs: dict[tuple[str, object], Program] = {}
         self._explained: dict[str, tuple[tuple[int, int], _Explained]] = {}
+        self._explained_lock = threading.Lock()
 
     # setup -------------------------------------------------------------------
 
@@ -507,7 +509,8 @@ class ReviewSession:
 
         stat = entry.path.stat()
         version = (stat.st_mtime_ns, stat.st_size)
-        cached = self._explained.get(entry.name)
+        with self._explained_lock:
+            cached = self._explained.get(entry.name)
         if cached is not None and cached[0] == version:
             return cached[1]
         trace = self._trace(entry, program)
@@ -521,10 +524,11 @@ class ReviewSession:
             result = interp.step(row)
             ticks.append((before, vars_before, row, result))
             vars_before = dict(result.vars)
-        if len(self._explained) >= EXPLAINED_CACHE:
-            self._explained.pop(next(iter(self._explained)))
         run = _Explained(holes, ticks)
-        self._explained[entry.name] = (version, run)
+        with self._explained_lock:  # reads run side by side in the server's workers
+            if entry.name not in self._explained and len(self._explained) >= EXPLAINED_CACHE:
+                self._explained.pop(next(iter(self._explained)), None)
+            self._explained[entry.name] = (version, run)
         return run
 
     def get_corrections(self, name: str) -> list[dict[str, Any]]:
