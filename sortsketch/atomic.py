@@ -63,6 +63,16 @@ def check_replaceable(path: str | os.PathLike[str]) -> os.stat_result | None:
     return info
 
 
+def _check_folder(target: Path) -> None:
+    """Raise the one-line error for a target whose folder is missing or not a folder."""
+    folder = target.parent
+    if not folder.is_dir():
+        missing = not folder.exists()
+        raise SortsketchError(
+            f"{target}: cannot write: {'no such folder' if missing else 'not a folder'} '{folder}'"
+        )
+
+
 def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
     """Replace the regular file ``path`` (or create it) by ``data`` atomically.
 
@@ -74,11 +84,7 @@ def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
     target = Path(os.fspath(path))
     folder = target.parent
     existing = check_replaceable(target)
-    if not folder.is_dir():
-        missing = not folder.exists()
-        raise SortsketchError(
-            f"{target}: cannot write: {'no such folder' if missing else 'not a folder'} '{folder}'"
-        )
+    _check_folder(target)
     with _sigterm_cleans_up():
         try:
             fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{target.name}.", suffix=".tmp")
@@ -157,12 +163,16 @@ def locked(path: str | os.PathLike[str]) -> Iterator[None]:
     reentrant: nesting ``locked(p)`` inside ``locked(p)`` deadlocks. POSIX
     only; advisory (it orders our own writers, not other programs).
 
+    Call :func:`check_replaceable` on ``path`` first if it is to be
+    replaced, so that nothing is created beside a device or a FIFO.
+
     Raises:
-        SortsketchError: the lock file cannot be created (no such folder, no
-            permission) or is not a regular file.
+        SortsketchError: the folder is missing, or the lock file cannot be
+            created (no permission) or is not a regular file.
     """
     import fcntl  # POSIX only; imported here so the module loads everywhere
 
+    _check_folder(Path(os.fspath(path)))
     lock_path = f"{os.fspath(path)}.lock"
     flags = os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NOFOLLOW", 0)
     try:

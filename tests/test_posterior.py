@@ -211,3 +211,20 @@ def test_save_posterior_refuses_to_replace_a_device(tmp_path: Path) -> None:
         save_posterior("/dev/null", tiny_posterior())
     assert str(info.value) == "/dev/null: not a regular file (a device); refusing to replace it"
     assert not Path("/dev/null").is_file()
+
+
+def test_update_posterior_refuses_a_device_before_making_a_lock_file_beside_it(
+    tmp_path: Path,
+) -> None:
+    os.mkfifo(tmp_path / "p.npz")
+    with pytest.raises(SortsketchError) as info:
+        update_posterior(tmp_path / "p.npz", lambda current: tiny_posterior())
+    assert str(info.value) == (
+        f"{tmp_path / 'p.npz'}: not a regular file (a FIFO); refusing to replace it"
+    )
+    assert os.listdir(tmp_path) == ["p.npz"]
+    with pytest.raises(SortsketchError) as info:
+        update_posterior(tmp_path / "none" / "p.npz", lambda current: tiny_posterior())
+    assert str(info.value) == (
+        f"{tmp_path / 'none' / 'p.npz'}: cannot write: no such folder '{tmp_path / 'none'}'"
+    )

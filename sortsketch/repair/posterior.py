@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from sortsketch.atomic import locked, write_bytes_atomic
+from sortsketch.atomic import check_replaceable, locked, write_bytes_atomic
 from sortsketch.engine.vectorized import HoleGrid
 from sortsketch.errors import SortsketchError
 from sortsketch.language import Program
@@ -126,6 +126,7 @@ def update_posterior(
             cannot be written; nothing is saved then.
     """
     name = os.fspath(path)
+    check_replaceable(name)  # before the lock's sidecar file is made beside it
     with locked(name):
         current = load_posterior(name) if os.path.lexists(name) else None
         new = update(current)
