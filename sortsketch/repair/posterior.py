@@ -138,7 +138,7 @@ def _bad(name: str, reason: str) -> SortsketchError:
     return SortsketchError(f"{name}: not a readable posterior file ({reason})")
 
 
-def load_posterior(path: str | os.PathLike[str]) -> Posterior:
+def load_posterior(path: str | os.PathLike[str], data: bytes | None = None) -> Posterior:
     """Read a posterior file, validating everything before trusting it.
 
     The file must be an ``.npz`` archive (a renamed ``.npy`` is named as
@@ -148,14 +148,19 @@ def load_posterior(path: str | os.PathLike[str]) -> Posterior:
     before any allocation; the zip's CRCs are checked; the probabilities must
     be finite, non-negative and sum to 1, one per grid point.
 
+    ``data``, when given, is the file's content already read (within the
+    limits, by :func:`~sortsketch.limits.read_input_bytes`); ``path`` then only
+    names it in messages.
+
     Raises:
         SortsketchError: missing, not a regular file, corrupt, truncated or
             invalid, with the reason.
     """
     name = os.fspath(path)
-    if not os.path.lexists(name):
-        raise SortsketchError(f"{name}: no such posterior file")
-    data = read_input_bytes(name, "posterior file", MAX_FILE_BYTES)
+    if data is None:
+        if not os.path.lexists(name):
+            raise SortsketchError(f"{name}: no such posterior file")
+        data = read_input_bytes(name, "posterior file", MAX_FILE_BYTES)
     if data.startswith(b"\x93NUMPY"):
         raise _bad(name, "a single .npy array, not an .npz archive: was a .npy file renamed?")
     try:
