@@ -367,7 +367,9 @@ def test_window_ticks_rounds_half_up(duration: float, tick: float, k: int) -> No
 
 
 def test_a_non_finite_duration_is_a_usage_error() -> None:
-    with pytest.raises(UsageError, match="NaN"):
+    with pytest.raises(UsageError, match="is nan ms, not a finite number"):
         window_ticks(math.nan, 100)
-    with pytest.raises(UsageError, match="infinite"):
+    with pytest.raises(UsageError, match="is inf ms, not a finite number"):
         window_ticks(math.inf, 100)
+    with pytest.raises(UsageError, match="too long"):
+        window_ticks(1e300, 100)

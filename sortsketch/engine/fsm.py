@@ -120,7 +120,11 @@ class MaskedFsm:
             if e.id in p.consts:
                 return self.codes.array(p.consts[e.id])
             if e.id in p.lets:
-                return self.eval(p.lets[e.id].expr, mask)
+                # a let too large to be a guard: evaluated once a tick for every
+                # lane, as the interpreter evaluates every let on every tick
+                if e.id not in self.lets:
+                    self.lets[e.id] = self.eval(p.lets[e.id].expr, np.ones(self.n, dtype=bool))
+                return self.lets[e.id]
             raise AssertionError(f"{e.id} should be a guard")
         if isinstance(e, ast.Unary):
             x = self.eval(e.operand, mask)

@@ -27,6 +27,7 @@ import numpy as np
 
 from sortsketch.errors import SketchRuntimeError, UsageError
 from sortsketch.language import ast
+from sortsketch.language.checker import duration_problem
 from sortsketch.language.program import Program, TemporalOp
 
 NAN = float("nan")
@@ -102,13 +103,28 @@ _BINARY: dict[str, Callable[[Value, Value], Value]] = {
 }
 
 
-def window_ticks(duration_ms: float, tick_ms: float) -> int:
-    """A temporal operator's window in ticks: floor(d / tick + 0.5), at least 0."""
-    if math.isnan(duration_ms):
-        raise UsageError("a temporal operator's duration is NaN")
-    if math.isinf(duration_ms):
-        raise UsageError("a temporal operator's duration is infinite")
+def window_ticks(duration_ms: float, tick_ms: float, what: str = "a temporal operator") -> int:
+    """A temporal operator's window in ticks: floor(d / tick + 0.5), at least 0.
+
+    A duration that is not finite, or longer than
+    :data:`~sortsketch.language.limits.MAX_WINDOW_TICKS` ticks, is a
+    :class:`UsageError` (the checker reports the ones it can evaluate).
+    """
+    problem = duration_problem(what, duration_ms, tick_ms)
+    if problem is not None:
+        raise UsageError(problem)
     return max(0, math.floor(duration_ms / tick_ms + 0.5))
+
+
+def window_at(program: Program, call: ast.Call, duration_ms: float) -> int:
+    """:func:`window_ticks` for one call site, its error located at the duration."""
+    try:
+        return window_ticks(duration_ms, program.tick_ms, f"'{call.func}'")
+    except UsageError as e:
+        span = call.args[1].span
+        raise SketchRuntimeError(
+            f"{program.filename}:{span.line}:{span.column}: error: {e}"
+        ) from None
 
 
 def static_value(expr: ast.Expr, program: Program, holes: Mapping[str, Value]) -> float:
@@ -174,6 +190,9 @@ class _Compiler:
     def __init__(self, program: Program, holes: Mapping[str, Value]):
         self.program = program
         self.holes = holes
+        # one closure per let, however often it is named: lets that name a let
+        # twice over would otherwise compile in time exponential in their chain
+        self.let_fns: dict[str, Fn] = {}
 
     def expr(self, e: ast.Expr) -> Fn:
         if isinstance(e, ast.Number | ast.String | ast.Bool):
@@ -227,6 +246,8 @@ class _Compiler:
         if n in p.inputs:
             return lambda env: env.inputs[n]
         if n in p.lets:
+            if n in self.let_fns:
+                return self.let_fns[n]
             expr = self.expr(p.lets[n].expr)
 
             def let(env: _Env) -> Value:
@@ -235,6 +256,7 @@ class _Compiler:
                     lets[n] = expr(env)
                 return lets[n]
 
+            self.let_fns[n] = let
             return let
         raise AssertionError(f"unresolved name {n!r}")
 
@@ -326,7 +348,7 @@ class Interpreter:
 
     def _window(self, op: TemporalOp) -> int:
         duration = static_value(op.duration, self.program, self.holes)
-        return window_ticks(duration, self.program.tick_ms)
+        return window_at(self.program, op.call, duration)
 
     @property
     def state(self) -> str:

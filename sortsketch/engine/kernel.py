@@ -104,6 +104,7 @@ class _Writer:
         self.lists: dict[str, int] = {}
         self.lines: list[str] = []
         self.discarded = 0
+        self.needed: set[str] = set()  # lets the generated code reads as locals
 
     def expr(self, e: ast.Expr) -> str:
         key = ast.node_key(e)
@@ -118,10 +119,12 @@ class _Writer:
                 return "state"
             if e.id in p.vars:
                 return f"v_{e.id}"
-            if e.id in p.lets and p.lets[e.id].dynamic:
-                return f"l_{e.id}"
             if e.id in p.lets:
-                return self.expr(p.lets[e.id].expr)
+                # a local computed at the start of every tick (as the interpreter
+                # evaluates every let on every tick), never inlined: lets naming
+                # lets twice over would make source exponential in their chain
+                self.needed.add(e.id)
+                return f"l_{e.id}"
             if e.id in p.consts:
                 value = p.consts[e.id]
                 assert not isinstance(value, tuple)
@@ -189,14 +192,19 @@ class _Writer:
         self.block(p.init, 2)
         init = self.lines
         self.lines = []
-        for name in p.let_order:
-            if p.lets[name].dynamic:
-                self.lines.append(f"            l_{name} = {self.expr(p.lets[name].expr)}")
-        lets = self.lines
-        self.lines = []
         self.block(p.transition, 4)
         transition = self.lines
         self.lines = body_lines
+        for name in p.let_order:
+            if p.lets[name].dynamic:
+                self.needed.add(name)
+        # a let's expression may name earlier lets (let_order has them first),
+        # so writing them last to first finds every let needed
+        written: dict[str, str] = {}
+        for name in reversed(p.let_order):
+            if name in self.needed:
+                written[name] = self.expr(p.lets[name].expr)
+        lets = [f"            l_{name} = {written[name]}" for name in p.let_order if name in written]
         params = [f"G{i}, I{i}" for i in range(len(self.leaf_index))]
         params += [f"C{i}" for i in range(len(self.lists))]
         params += ["out", "err"]

@@ -33,6 +33,7 @@ class _Rewriter:
         self.p = program
         # synthetic nodes get lines below zero, so their keys never meet a real node's
         self._lines: Iterator[int] = itertools.count(-1, -1)
+        self._invariant_lets: dict[str, bool] = {}
 
     def span(self) -> Span:
         return Span(next(self._lines), 1)
@@ -44,7 +45,9 @@ class _Rewriter:
         if isinstance(e, ast.Name):
             p = self.p
             if e.id in p.lets:
-                return self.time_invariant(p.lets[e.id].expr)
+                if e.id not in self._invariant_lets:  # once per let, not once per use
+                    self._invariant_lets[e.id] = self.time_invariant(p.lets[e.id].expr)
+                return self._invariant_lets[e.id]
             return e.id in p.consts or any(h.name == e.id for h in p.holes)
         if isinstance(e, ast.Unary):
             return self.time_invariant(e.operand)

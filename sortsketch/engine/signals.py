@@ -16,7 +16,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from sortsketch.engine.grid import HoleGrid
-from sortsketch.engine.interpreter import window_ticks
+from sortsketch.engine.interpreter import window_at
 from sortsketch.errors import SketchRuntimeError, UsageError
 from sortsketch.language import ast
 from sortsketch.language.program import Program
@@ -64,18 +64,8 @@ class Codes:
         return np.array(v, dtype=np.float64)
 
 
-def children(e: ast.Expr) -> tuple[ast.Expr, ...]:
-    if isinstance(e, ast.Unary):
-        return (e.operand,)
-    if isinstance(e, ast.Binary):
-        return (e.left, e.right)
-    if isinstance(e, ast.Ternary):
-        return (e.cond, e.then, e.orelse)
-    if isinstance(e, ast.Index):
-        return (e.target, e.index)
-    if isinstance(e, ast.Call):
-        return e.args
-    return ()
+children = ast.children
+"""An expression's sub-expressions (:func:`sortsketch.language.ast.children`)."""
 
 
 def stmt_exprs(stmts: Sequence[ast.Stmt]) -> list[ast.Expr]:
@@ -238,8 +228,9 @@ class StaticSignals:
         # a constant argument still has a history: give it the time axis
         x = np.broadcast_to(x, x.shape[:-1] + (self.n_ticks,))
         duration = self.eval(e.args[1])
-        tick = self.program.tick_ms
-        ks = np.vectorize(lambda d: window_ticks(float(d), tick), otypes=[np.int64])(duration)
+        ks = np.vectorize(lambda d: window_at(self.program, e, float(d)), otypes=[np.int64])(
+            duration
+        )
         windows = np.unique(ks)
         # one result per distinct window, then each element picks its own window's
         stack = np.stack([temporal_op(e.func, x, int(k)) for k in windows])
@@ -259,13 +250,23 @@ def union_mask(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
     return a | b
 
 
-def reads_list(program: Program, e: ast.Expr, seen: frozenset[str] = frozenset()) -> bool:
-    """Whether ``e`` (through its lets) indexes a list anywhere."""
-    if isinstance(e, ast.Index):
-        return True
-    if isinstance(e, ast.Name) and e.id in program.lets and e.id not in seen:
-        return reads_list(program, program.lets[e.id].expr, seen | {e.id})
-    return any(reads_list(program, c, seen) for c in children(e))
+def reads_list(program: Program, e: ast.Expr) -> bool:
+    """Whether ``e`` (through its lets) indexes a list anywhere.
+
+    Each let is looked into once (lets naming lets twice over would otherwise
+    cost time exponential in their chain).
+    """
+    seen: set[str] = set()
+    stack = [e]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, ast.Index):
+            return True
+        if isinstance(node, ast.Name) and node.id in program.lets and node.id not in seen:
+            seen.add(node.id)
+            stack.append(program.lets[node.id].expr)
+        stack.extend(children(node))
+    return False
 
 
 def valid_index(idx: np.ndarray, n: int) -> np.ndarray:

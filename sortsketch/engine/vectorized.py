@@ -187,6 +187,7 @@ class VectorizedEngine:
     def _find_guards(self) -> list[ast.Expr]:
         """Maximal state-independent sub-expressions read by the FSM, bounded in size."""
         guards: dict[ast.NodeKey, ast.Expr] = {}
+        visited_lets: set[str] = set()
         shape = self.grid.shape
         axis = self.analysis.axis
 
@@ -208,7 +209,9 @@ class VectorizedEngine:
                     guards[ast.node_key(e)] = e
                     return
             if isinstance(e, ast.Name) and e.id in self.program.lets:
-                visit(self.program.lets[e.id].expr)
+                if e.id not in visited_lets:  # its guards are found on the first visit
+                    visited_lets.add(e.id)
+                    visit(self.program.lets[e.id].expr)
                 return
             if isinstance(e, ast.Index):
                 visit(e.index)

@@ -95,6 +95,21 @@ class Index(Expr):
     index: Expr
 
 
+def children(e: Expr) -> tuple[Expr, ...]:
+    """An expression's sub-expressions, in source order (the one traversal every stage uses)."""
+    if isinstance(e, Unary):
+        return (e.operand,)
+    if isinstance(e, Binary):
+        return (e.left, e.right)
+    if isinstance(e, Ternary):
+        return (e.cond, e.then, e.orelse)
+    if isinstance(e, Index):
+        return (e.target, e.index)
+    if isinstance(e, Call):
+        return e.args
+    return ()
+
+
 # Literals in declarations ----------------------------------------------------
 
 

@@ -10,12 +10,17 @@ consts and holes only). All errors found are reported together, in source order.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Iterator
+import itertools
+import math
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from sortsketch.errors import SketchError, SketchErrors, Span
 from sortsketch.language import ast
 from sortsketch.language.distributions import DistError, default_init, make_grid
+from sortsketch.language.limits import MAX_TOTAL_GRID_VALUES, MAX_WINDOW_TICKS
 from sortsketch.language.program import (
     AnyType,
     HoleSpec,
@@ -32,6 +37,11 @@ FUNCTIONS = ("abs", "min", "max", *TEMPORAL)
 _INPUT_KINDS = ("number", "bool", "event")
 _OUTPUT_TYPES = ("number", "bool", "string")
 _FEEDBACK_KINDS = ("back", "next")
+
+MAX_DURATION_CHECKS = 10_000
+"""Durations that depend on holes are evaluated at check time for every
+combination of those holes' grid values, when there are at most this many (the
+engines check the rest, at run time, with the same message)."""
 
 
 def _type_name(t: AnyType | None) -> str:
@@ -92,6 +102,8 @@ class _Checker:
         self.let_stack: list[str] = []
         self.let_deps: dict[str, _Deps] = {}
         self.in_init = False
+        self.grid_values = 0
+        self.tick_ms = 100.0
 
     def error(self, message: str, span: Span) -> None:
         self.errors.append(SketchError(message, span, self.sketch.filename, self.sketch.source))
@@ -140,8 +152,10 @@ class _Checker:
             if isinstance(d, ast.ProgramDecl):
                 name = d.name
             elif isinstance(d, ast.TickDecl):
-                if not d.ms > 0:
-                    self.error(f"the tick must be a positive number of ms, not {d.ms:g}", d.span)
+                if not (d.ms > 0 and math.isfinite(d.ms)):
+                    self.error(
+                        f"the tick must be a finite positive number of ms, not {d.ms:g}", d.span
+                    )
                 else:
                     tick = d.ms
             elif isinstance(d, ast.StatesDecl):
@@ -152,6 +166,7 @@ class _Checker:
                         self.states.append(state)
             elif isinstance(d, ast.BlockDecl):
                 blocks[d.keyword] = d.body
+        self.tick_ms = tick
         if "states" not in seen:
             self.error("the program has no 'states' declaration", Span(1, 1))
         if "transition" not in seen:
@@ -278,6 +293,13 @@ class _Checker:
         except DistError as e:
             span = spans[e.index] if e.index is not None and e.index < len(spans) else d.dist.span
             self.error(str(e), span)
+            return
+        self.grid_values += len(grid.values)
+        if self.grid_values > MAX_TOTAL_GRID_VALUES:
+            self.error(
+                f"the holes have more than {MAX_TOTAL_GRID_VALUES} grid values in all",
+                d.dist.span,
+            )
             return
         hole_type: Type = _literal_type(grid.values[0])  # type: ignore[assignment]
         init = default_init(grid)
@@ -582,6 +604,8 @@ class _Checker:
         if at not in ("number", "bool"):
             self.error(f"'{f}' takes a number or a bool, not a {_type_name(at)}", arg.span)
             return None, _Deps(static=False)
+        if dd.static:
+            self.check_duration(e, dd.holes)
         deps = _Deps(set(ad.holes) | dd.holes, ad.dynamic, False)
         key = ast.node_key(e)
         if key not in self.temporal_keys and not ad.dynamic and dd.static:
@@ -590,6 +614,110 @@ class _Checker:
                 TemporalOp(len(self.temporal), f, e, arg, duration, at, frozenset(deps.holes))  # type: ignore[arg-type]
             )
         return at, deps
+
+
+    def check_duration(self, e: ast.Call, holes: set[str]) -> None:
+        """Report a static duration that is not finite or too long, for some hole values.
+
+        Evaluated for every combination of the grid values of the holes it
+        uses when there are at most :data:`MAX_DURATION_CHECKS`, with the
+        engines' IEEE arithmetic, before any engine sees the program.
+        """
+        specs = [h for h in self.holes if h.name in holes]
+        if math.prod(len(h.grid) for h in specs) > MAX_DURATION_CHECKS:
+            return
+        duration = e.args[1]
+        tick = self.tick_ms
+        for combo in itertools.product(*(h.grid for h in specs)):
+            binding = {h.name: v for h, v in zip(specs, combo, strict=True)}
+            value = _static_number(duration, self.consts, binding)
+            if value is None:
+                return  # a form this evaluator does not know (the engines check it)
+            problem = duration_problem(f"'{e.func}'", value, tick)
+            if problem is not None:
+                where = "".join(
+                    f" when {n} = {_show(v)}" if i == 0 else f", {n} = {_show(v)}"
+                    for i, (n, v) in enumerate(binding.items())
+                )
+                self.error(problem + where, duration.span)
+                return
+
+
+def duration_problem(what: str, duration_ms: float, tick_ms: float) -> str | None:
+    """Why ``duration_ms`` cannot be the window of ``what`` (``'debounce'``), or None.
+
+    Shared by the checker and the engines so that both say the same thing.
+    """
+    if not math.isfinite(duration_ms):
+        return f"the duration of {what} is {duration_ms:g} ms, not a finite number"
+    ticks = duration_ms / tick_ms + 0.5
+    if not ticks <= MAX_WINDOW_TICKS:
+        return (
+            f"the duration of {what} is too long ({duration_ms:g} ms is more than "
+            f"{MAX_WINDOW_TICKS} ticks)"
+        )
+    return None
+
+
+def _show(v: ast.Value) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return f"{v:g}"
+    return f'"{v}"'
+
+
+def _static_number(
+    e: ast.Expr, consts: Mapping[str, ast.LiteralValue], holes: Mapping[str, ast.Value]
+) -> float | None:
+    """A static number expression's value under ``holes`` (float64 IEEE), or None.
+
+    None means a form not evaluated here (a list index, say). The nesting of
+    ``e`` is bounded by the limits checked after parsing.
+    """
+    value = _static(e, consts, holes)
+    return float(value) if isinstance(value, float) else None
+
+
+def _static(
+    e: ast.Expr, consts: Mapping[str, ast.LiteralValue], holes: Mapping[str, ast.Value]
+) -> ast.Value | None:
+    if isinstance(e, ast.Number | ast.Bool | ast.String):
+        return e.value
+    if isinstance(e, ast.Name):
+        if e.id in holes:
+            return holes[e.id]
+        value = consts.get(e.id)
+        return None if isinstance(value, tuple) else value
+    args = [_static(c, consts, holes) for c in ast.children(e)]
+    if any(a is None for a in args):
+        return None
+    with np.errstate(all="ignore"):
+        if isinstance(e, ast.Unary):
+            (x,) = args
+            return (not x) if e.op == "!" else float(-np.float64(x))  # type: ignore[arg-type]
+        if isinstance(e, ast.Ternary):
+            cond, then, orelse = args
+            return then if cond else orelse
+        if isinstance(e, ast.Binary):
+            a, b = args
+            if e.op in ("&&", "||", "==", "!="):
+                return {"&&": bool(a and b), "||": bool(a or b), "==": a == b, "!=": a != b}[e.op]
+            x, y = np.float64(a), np.float64(b)  # type: ignore[arg-type]
+            ops = {
+                "+": np.add, "-": np.subtract, "*": np.multiply, "/": np.divide, "%": np.fmod,
+                "<": np.less, "<=": np.less_equal, ">": np.greater, ">=": np.greater_equal,
+            }  # fmt: skip
+            r = ops[e.op](x, y)
+            return bool(r) if isinstance(r, np.bool_) else float(r)
+        if isinstance(e, ast.Call) and e.func == "abs":
+            return float(abs(args[0]))  # type: ignore[arg-type]
+        if isinstance(e, ast.Call) and e.func in ("min", "max"):
+            a, b = (float(x) for x in args)  # type: ignore[arg-type]
+            if math.isnan(a) or math.isnan(b):
+                return math.nan
+            return (b if b < a else a) if e.func == "min" else (b if b > a else a)
+    return None
 
 
 def _keyword(d: ast.Decl) -> str:

@@ -55,7 +55,12 @@ def _range_grid(
     if step is not None:
         if step <= 0:
             raise DistError(f"{kind}: step must be positive, not {step:g}")
-        n = math.floor((hi - lo) / step * (1 + 1e-9) + 1e-9) + 1
+        count = (hi - lo) / step * (1 + 1e-9) + 1e-9  # inf when HI - LO overflows
+        if not math.isfinite(count):
+            raise DistError(f"{kind}: the range is too wide for a grid of step {step:g}")
+        if count >= 1e15:
+            raise DistError(f"{kind}: {count:.3g} grid values is more than {MAX_GRID_VALUES}")
+        n = math.floor(count) + 1
         if n > MAX_GRID_VALUES:
             raise DistError(f"{kind}: {n} grid values is more than {MAX_GRID_VALUES}")
         # LO + k*S can overshoot HI by a rounding error (0.1 * 3 > 0.3): keep HI the bound
@@ -122,12 +127,16 @@ def make_grid(
             raise DistError("categorical needs at least one value")
         if any(isinstance(v, tuple) for v in positional):
             raise DistError("categorical values must be numbers, bools or strings")
+        if len(positional) > MAX_GRID_VALUES:
+            raise DistError(f"categorical: {len(positional)} values is more than {MAX_GRID_VALUES}")
         first = type(positional[0])
+        seen: set[object] = set()  # one type, so == is the language's equality (0 == -0)
         for i, v in enumerate(positional):
             if type(v) is not first:
                 raise DistError("categorical values must all have one type", i)
-            if v in positional[:i]:
+            if v in seen:
                 raise DistError(f"categorical: value {_show(v)} is listed twice", i)
+            seen.add(v)
         weighted = [w is not None for w in weights]
         if any(weighted) and not all(weighted):
             raise DistError("categorical: give a weight for every value or for none")

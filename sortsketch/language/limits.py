@@ -40,6 +40,11 @@ MAX_LINE_CHARS = 10_000
 MAX_DEPTH = 200
 """The deepest nesting of ifs, expressions and lets through the names that use them."""
 
+MAX_EXPANDED_NODES = 2_000_000
+"""The most expression nodes of the whole program with every let written out
+in full where it is named (the kernel's generated source, for one, inlines
+lets): bounds lets that name lets twice over, whose size doubles per step."""
+
 MAX_LIST_DEPTH = 32
 """The deepest nesting of list literals (``[[...]]``)."""
 
@@ -85,20 +90,6 @@ class _Frame:
     depth: int
 
 
-def _expr_children(e: ast.Expr) -> tuple[ast.Expr, ...]:
-    if isinstance(e, ast.Unary):
-        return (e.operand,)
-    if isinstance(e, ast.Binary):
-        return (e.left, e.right)
-    if isinstance(e, ast.Ternary):
-        return (e.cond, e.then, e.orelse)
-    if isinstance(e, ast.Index):
-        return (e.target, e.index)
-    if isinstance(e, ast.Call):
-        return e.args
-    return ()
-
-
 def _too_deep(span: Span) -> SketchError:
     return SketchError(f"expression nested too deeply (more than {MAX_DEPTH} levels)", span)
 
@@ -113,6 +104,9 @@ class _DepthWalk:
     def __init__(self, lets: dict[str, ast.LetDecl]):
         self.lets = lets
         self.heights: dict[str, int] = {}  # let name -> levels below (and including) its root
+        self.sizes: dict[str, int] = {}  # let name -> nodes, the lets it names written out
+        self.last_size = 0
+        self.total = 0
         self.errors: list[SketchError] = []
 
     def let_height(self, name: str) -> int:
@@ -136,6 +130,7 @@ class _DepthWalk:
             if done:
                 open_.discard(name)
                 self.heights[name] = self._measure(self.lets[name].expr, base=0)
+                self.sizes[name] = self.last_size
                 continue
             if name in open_:
                 continue
@@ -153,7 +148,7 @@ class _DepthWalk:
             node = stack.pop()
             if isinstance(node, ast.Name):
                 yield node.id
-            stack.extend(_expr_children(node))
+            stack.extend(ast.children(node))
 
     def _measure(self, root: ast.Expr, base: int) -> int:
         """The height of ``root`` under ``base`` levels; report the first node past the limit.
@@ -162,14 +157,17 @@ class _DepthWalk:
         counts as one level here, so one mistake gives one error.
         """
         best = 0
+        size = 0
         stack = [(root, base + 1)]
         while stack:
             node, depth = stack.pop()
+            size += 1
             if isinstance(node, ast.Name) and node.id in self.lets:
                 below = self.heights.get(node.id, 1)
                 if below > MAX_DEPTH:
                     below = 1
                 reach = depth + below
+                size += self.sizes.get(node.id, 0)
             else:
                 reach = depth
             if reach > MAX_DEPTH and best <= MAX_DEPTH:
@@ -179,8 +177,23 @@ class _DepthWalk:
             best = max(best, reach)
             if best > MAX_DEPTH:
                 continue
-            stack.extend((c, depth + 1) for c in _expr_children(node))  # type: ignore[arg-type]
+            stack.extend((c, depth + 1) for c in ast.children(node))  # type: ignore[arg-type]
+        self.last_size = min(size, MAX_EXPANDED_NODES + 1)
+        self.add_size(root.span)
         return best - base
+
+    def add_size(self, span: Span) -> None:
+        """Count the last measured expression towards :data:`MAX_EXPANDED_NODES`."""
+        before = self.total
+        self.total = min(self.total + self.last_size, MAX_EXPANDED_NODES + 1)
+        if before <= MAX_EXPANDED_NODES < self.total:
+            self.errors.append(
+                SketchError(
+                    "the program is too large with its lets written out where they are used "
+                    f"(more than {MAX_EXPANDED_NODES} expression nodes)",
+                    span,
+                )
+            )
 
     def block(self, body: tuple[ast.Stmt, ...]) -> None:
         """Measure every statement's nesting and expressions, in source order."""
