@@ -199,3 +199,39 @@ def test_hostile_file(case: dict[str, Any], tmp_path: Path) -> None:
         assert path.read_bytes() == before
     expected = [] if "device" in case else [case["file"]]
     assert sorted(os.listdir(folder)) == expected  # no temporary, no partial output
+
+
+def cli_cases() -> list[Any]:
+    """The corpus cases the CLI reads the same way: recordings given to ``trace``, JS imports."""
+    return [
+        param
+        for param in corpus_cases()
+        if "device" not in param.values[0]
+        and (
+            param.values[0]["reader"] == "import-js"
+            or (param.values[0]["reader"] in ("recording", "trace")
+                and param.values[0]["file"].endswith(".jsonl"))
+        )
+    ]
+
+
+@pytest.mark.parametrize("case", cli_cases())
+def test_the_cli_prints_the_one_line_and_exits_2(
+    case: dict[str, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from sortsketch.cli import main
+
+    folder = tmp_path / "work"
+    folder.mkdir()
+    path = make_file(case, folder)
+    if case["reader"] == "import-js":
+        argv = ["import-js", str(path), "--out", str(folder / "out.jsonl")]
+    else:
+        argv = ["trace", "neck", str(path)]
+    capsys.readouterr()
+    assert main(argv) == 2
+    message = case["error"].replace("{path}", str(path))
+    if "error:" not in message:
+        message = f"sortsketch: error: {message}"
+    assert capsys.readouterr().err == message + "\n"
+    assert sorted(os.listdir(folder)) == [case["file"]]
