@@ -1,5 +1,8 @@
 """Simulated-user driver: a :class:`~sortsketch.simulation.user.SimulatedUser` as every sensor.
 
+The user is a scenario's person (``--user sim --scenario FILE``) or, for a
+bundled sketch, its bundled scenario.
+
 The sink is ``main``'s ``user`` stream (a
 :class:`~sortsketch.runtime.main.TickOutput` per tick, ``t = -1`` for
 ``init``). On each one the user observes what the robot did and at once senses
@@ -20,7 +23,9 @@ from reactivex import Observable, Subject
 from reactivex.abc import DisposableBase
 
 from sortsketch.errors import UsageError
-from sortsketch.simulation.user import SimulatedUser
+from sortsketch.language import Program
+from sortsketch.simulation.scenario import Scenario
+from sortsketch.simulation.user import SimulatedUser, user_for_task
 
 
 class SimulatedUserSource:
@@ -62,17 +67,29 @@ class SimulatedUserSource:
 
 
 def make_simulated_user_driver(
-    task: str, seed: int | np.random.Generator, tick_ms: float = 100
+    task: str,
+    seed: int | np.random.Generator,
+    tick_ms: float = 100,
+    *,
+    program: Program | None = None,
+    scenario: Scenario | None = None,
 ) -> Callable[[Observable[Any]], SimulatedUserSource]:
-    """A driver for a simulated user of ``task`` (a bundled sketch's name).
+    """A driver for a simulated user: ``scenario``'s person for ``program`` if given,
+    else the bundled scenario of ``task`` (a bundled sketch's name).
 
     Raises:
-        UsageError: an unknown task or a bad tick (checked now).
+        UsageError: an unknown task, a scenario for another sketch, a bad seed or
+            tick (checked now).
     """
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-    user = SimulatedUser(task, rng, tick_ms)
     if isinstance(seed, bool):
         raise UsageError(f"seed must be an integer, got {seed!r}")
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    if scenario is not None:
+        if program is None:
+            raise UsageError("a scenario needs the program it simulates a person for")
+        user = SimulatedUser(scenario, rng, tick_ms, program=program)
+    else:
+        user = user_for_task(task, rng, tick_ms)
 
     def simulated_user_driver(sink: Observable[Any]) -> SimulatedUserSource:
         source = SimulatedUserSource(user)

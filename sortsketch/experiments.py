@@ -301,7 +301,7 @@ def adaptation(
     from sortsketch.engine.interpreter import run_trace
     from sortsketch.repair.corrections import overlap
     from sortsketch.repair.pipeline import evidence_of
-    from sortsketch.simulation.user import SimulatedUser, run_closed_loop
+    from sortsketch.simulation.user import run_closed_loop, user_for_task
 
     program = load("qa")
     engine = VectorizedEngine(program)
@@ -311,7 +311,9 @@ def adaptation(
     rows = []
     for i in range(iterations):
         room = NOISY_ROOM_DB if i >= noisy_from else QUIET_ROOM_DB
-        user = SimulatedUser("qa", rng, program.tick_ms, background_db=room)
+        user = user_for_task(
+            "qa", rng, program.tick_ms, background_db=None if room is None else {"voiceLevel": room}
+        )
         run = run_closed_loop(program, user, holes)
         evidence = evidence_of(
             program, run.inputs, run.n_ticks, label=f"adaptation {i + 1}", states=run.states,

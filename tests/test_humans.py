@@ -1,4 +1,5 @@
-"""Tests of the open-loop human simulators (sortsketch.simulation.humans)."""
+"""Tests of the open-loop simulation (sortsketch.simulation.humans): a bundled scenario's
+person with the reference robot, taps off."""
 
 from __future__ import annotations
 
@@ -14,11 +15,7 @@ from sortsketch.errors import SortsketchError, UsageError
 from sortsketch.language import load
 from sortsketch.repair.corrections import overlap
 from sortsketch.simulation import Simulation, noisy_truth, simulate, write_simulation
-from sortsketch.simulation.humans import (
-    INTENTIONS,
-    sketch_for,
-    truth_changes,
-)
+from sortsketch.simulation.humans import sketch_for, truth_changes
 from sortsketch.traces import load_trace, read_recording
 from sortsketch.traces.sampling import sample_states
 
@@ -26,8 +23,23 @@ TASKS = ("storytelling", "neck", "qa")
 SEEDS = range(50)
 
 
-# task: (truth changes per run, the paper's typical duration in s)
-EXPECTED = {"storytelling": (5, 27.0), "neck": (6, 53.0), "qa": (6, 62.0)}
+# What the bundled scenarios' intentions look like: (looking, speaking, tilt).
+POSTURE = {
+    "engaged": (True, False, "centre"),
+    "looking_away": (False, False, "centre"),
+    "speaking": (True, True, "centre"),
+    "ready": (True, False, "centre"),
+    "rest": (True, False, "centre"),
+    "left": (True, False, "left"),
+    "right": (True, False, "right"),
+    "greeting": (True, False, "centre"),
+    "finished": (True, False, "centre"),
+    "answering": (True, True, "centre"),
+    "answering_averted": (False, True, "centre"),
+    "holding": (False, False, "centre"),
+    "more": (True, True, "centre"),
+    "more_averted": (False, True, "centre"),
+}
 
 
 def sims(task: str, seeds: range = SEEDS) -> list[Simulation]:
@@ -82,19 +94,36 @@ def test_inputs_are_the_sketches_inputs_with_their_dtypes_and_no_taps(task: str)
     assert not sim.inputs["goBackTapped"].any() and not sim.inputs["nextTapped"].any()
     assert len(sim.truth) == sim.n_ticks and set(sim.truth) <= set(program.states)
     assert sim.truth[0] == program.states[0]
-    assert sim.intentions[0][0] == 0 and all(name in INTENTIONS for _, name in sim.intentions)
+    assert sim.intentions[0][0] == 0 and all(name in POSTURE for _, name in sim.intentions)
     times = [t for t, _ in sim.intentions]
     assert times == sorted(times) and all(t % sim.tick_ms == 0 for t in times)
 
 
-@pytest.mark.parametrize("task", TASKS)
-def test_runs_have_the_exact_number_of_truth_changes_and_paper_like_durations(task: str) -> None:
-    changes, paper_s = EXPECTED[task]
+@pytest.mark.parametrize(("task", "changes"), [("neck", 6), ("qa", 6)])
+def test_neck_and_qa_runs_have_one_truth_change_per_step(task: str, changes: int) -> None:
     runs = sims(task)
     assert {len(truth_changes(s.truth)) for s in runs} == {changes}
     assert {s.truth[-1] for s in runs} == {load(task).states[-1]}
-    mean_s = np.mean([s.n_ticks * s.tick_ms / 1000 for s in runs])
-    assert 0.7 * paper_s <= mean_s <= 1.3 * paper_s, mean_s
+
+
+def test_storytelling_truth_alternates_read_and_wait_until_the_story_ends() -> None:
+    for sim in sims("storytelling", range(20)):
+        sequence = [sim.truth[0]] + [sim.truth[c] for c in truth_changes(sim.truth)]
+        assert sequence[-1] == "stop"
+        assert sequence[:-1] == (["read", "wait"] * len(sequence))[: len(sequence) - 1]
+
+
+@pytest.mark.parametrize(
+    ("task", "low_s", "high_s"),
+    # the paper's typical durations are 27, 53 and 62 s; storytelling runs longer here
+    # because the listener's pauses are not limited to two and each one restarts the
+    # sentence (spoken at 60 ms a character), neck shorter because the user follows the
+    # robot's instruction instead of resting 3.5-6.5 s between tilts
+    [("storytelling", 25.0, 60.0), ("neck", 30.0, 55.0), ("qa", 55.0, 85.0)],
+)
+def test_mean_durations_are_in_the_documented_range(task: str, low_s: float, high_s: float) -> None:
+    mean_s = np.mean([s.n_ticks * s.tick_ms / 1000 for s in sims(task)])
+    assert low_s <= mean_s <= high_s, mean_s
 
 
 def test_sensor_values_follow_the_documented_per_intention_distributions() -> None:
@@ -106,14 +135,14 @@ def test_sensor_values_follow_the_documented_per_intention_distributions() -> No
             yaw = np.abs(sim.inputs["faceYawAngle"])
             voice = sim.inputs["voiceLevel"]
             for t, name in enumerate(per_tick):
-                posture = INTENTIONS[name]
-                low, high = expected_yaw[posture.looking]
+                looking, speaking_now, _ = POSTURE[name]
+                low, high = expected_yaw[looking]
                 assert low <= yaw[t] <= high, (task, t, name)
-                if not posture.speaking:
+                if not speaking_now:
                     assert -90 <= voice[t] <= -75, (task, t, name)
                 else:
                     assert -90 <= voice[t] <= -75 or -65 <= voice[t] <= -45
-            speaking = np.array([INTENTIONS[n].speaking for n in per_tick])
+            speaking = np.array([POSTURE[n][1] for n in per_tick])
             voiced = voice > -70
             assert not voiced[~speaking].any()
             if speaking.any():  # pauses: mostly voiced, at most 4 quiet ticks in a row
@@ -127,31 +156,37 @@ def test_neck_tilts_match_the_intention_and_the_truth_advances_after_a_one_secon
         tilt = sim.inputs["headTiltAngle"]
         per_tick = intention_per_tick(sim)
         for t, name in enumerate(per_tick):
-            low, high = ranges[name]
+            low, high = ranges[POSTURE[name][2]]
             assert low <= tilt[t] <= high
         for k, change in enumerate(truth_changes(sim.truth)):
             direction = "left" if k % 2 == 0 else "right"
             assert per_tick[change - 10 : change + 1] == [direction] * 11
-            assert per_tick[change - 11] == "centre"
+            assert per_tick[change - 11] == "ready"
 
 
-def test_storytelling_sentences_end_only_while_reading_and_the_sixth_ends_the_story() -> None:
+def test_storytelling_ends_the_story_on_the_sixth_sentence_the_speaker_finishes() -> None:
     for sim in sims("storytelling", range(10)):
         ends = np.flatnonzero(sim.inputs["sayFinished"]).tolist()
-        assert len(ends) == 6
-        assert all(sim.truth[t] == "read" for t in ends[:-1])
-        assert sim.truth[ends[-1]] == "stop" and sim.truth[ends[-1] - 1] == "read"
+        assert len(ends) >= 6  # a paused sentence is said again
+        stop = sim.truth.index("stop")
+        assert stop in ends and sim.truth[stop - 1] in ("read", "wait")
         gaps = np.diff([0, *ends])
-        assert gaps.min() >= 25  # a sentence lasts 2.5-3.5 s
+        assert gaps.min() >= 1
 
 
-def test_qa_prompts_end_after_each_truth_transition() -> None:
+def test_qa_answers_start_a_reaction_delay_after_the_question_was_spoken() -> None:
     for sim in sims("qa", range(10)):
         ends = np.flatnonzero(sim.inputs["sayFinished"]).tolist()
         changes = truth_changes(sim.truth)
-        assert ends[0] == changes[0]  # the greeting's end moves the truth to q1
-        for change, end in zip(changes[:-1], ends[1:], strict=False):
-            assert 15 <= end - change <= 25
+        assert changes[0] == ends[0] + 1  # the greeting's end moves the truth to q1
+        previous = "greeting"
+        for at, name in sim.intentions:
+            start = round(at / sim.tick_ms)
+            if previous == "finished":
+                assert name in ("answering", "answering_averted")
+                heard = [e for e in ends if e <= start]
+                assert heard and 7 <= start - heard[-1] <= 16  # reaction 0.7-1.5 s
+            previous = name
 
 
 @pytest.mark.parametrize("task", TASKS)

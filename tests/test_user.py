@@ -1,4 +1,5 @@
-"""Tests of the closed-loop simulated user (sortsketch.simulation.user)."""
+"""Tests of the closed-loop simulated user (sortsketch.simulation.user) with the bundled
+scenarios of the three tasks."""
 
 from __future__ import annotations
 
@@ -9,8 +10,9 @@ from sim_holes import GOOD_HOLES
 from sortsketch.errors import UsageError
 from sortsketch.language import Program, load
 from sortsketch.repair.corrections import implicit_correction, overlap, window_ticks
-from sortsketch.simulation import ClosedLoopRun, SimulatedUser, run_closed_loop
+from sortsketch.simulation import ClosedLoopRun, SimulatedUser, run_closed_loop, user_for_task
 from sortsketch.simulation.humans import sketch_for
+from sortsketch.simulation.scenario import bundled_scenario
 
 TASKS = ("storytelling", "neck", "qa")
 SEEDS = range(12)
@@ -23,7 +25,7 @@ WINDOW_MS = {"storytelling": 1000.0, "neck": 2000.0, "qa": 2000.0}
 
 def run(task: str, seed: int, holes: dict[str, float | bool] | None = None) -> ClosedLoopRun:
     return run_closed_loop(
-        sketch_for(task), SimulatedUser(task, np.random.default_rng(seed)), holes
+        sketch_for(task), user_for_task(task, np.random.default_rng(seed)), holes
     )
 
 
@@ -39,17 +41,17 @@ def fired(r: ClosedLoopRun, name: str) -> list[int]:
 def test_construction_checks_its_configuration() -> None:
     rng = np.random.default_rng(0)
     with pytest.raises(UsageError, match="unknown task 'dance'"):
-        SimulatedUser("dance", rng)
-    with pytest.raises(UsageError, match="reaction_ms must be"):
-        SimulatedUser("neck", rng, reaction_ms=(1500, 700))
+        user_for_task("dance", rng)
     with pytest.raises(UsageError, match="tick must be"):
-        SimulatedUser("neck", rng, tick_ms=-5)
+        user_for_task("neck", rng, tick_ms=-5)
+    with pytest.raises(UsageError, match="written for sketch neck, not qa"):
+        SimulatedUser(bundled_scenario("neck", load("neck")), rng, program=load("qa"))
 
 
 @pytest.mark.parametrize("task", TASKS)
 def test_sense_gives_every_input_of_the_sketch_with_its_type(task: str) -> None:
     program = load(task)
-    user = SimulatedUser(task, np.random.default_rng(0))
+    user = user_for_task(task, np.random.default_rng(0))
     inputs = user.sense(0)
     assert list(inputs) == list(program.inputs)
     for name, kind in program.inputs.items():
@@ -58,7 +60,7 @@ def test_sense_gives_every_input_of_the_sketch_with_its_type(task: str) -> None:
 
 
 def test_ticks_must_be_sensed_and_observed_in_order() -> None:
-    user = SimulatedUser("neck", np.random.default_rng(0))
+    user = user_for_task("neck", np.random.default_rng(0))
     with pytest.raises(ValueError, match="expected tick 0"):
         user.sense(1)
     with pytest.raises(ValueError, match="expected sense\\(0\\) first"):
@@ -72,7 +74,7 @@ def test_ticks_must_be_sensed_and_observed_in_order() -> None:
 
 
 def test_the_speaker_stand_in_queues_utterances_of_60_ms_per_character_at_least_800_ms() -> None:
-    user = SimulatedUser("qa", np.random.default_rng(0))
+    user = user_for_task("qa", np.random.default_rng(0))
     # init says 50 characters (3000 ms, ends in tick 30) then 5 (800 ms, queued: ends at 3800 ms)
     user.observe(-1, "greet", [("say", "x" * 50), ("say", "hello")])
     finished = []
@@ -94,7 +96,7 @@ def test_a_seed_fixes_a_closed_loop_run() -> None:
 def test_storytelling_user_taps_next_a_reaction_delay_after_a_pause_the_robot_missed() -> None:
     # A robot that reads on whatever happens: each disengagement the user
     # notices after 0.7-1.5 s and taps Next (it failed to follow them).
-    user = SimulatedUser("storytelling", np.random.default_rng(4))
+    user = user_for_task("storytelling", np.random.default_rng(4))
     user.observe(-1, "read", [("buttons", "Go back,Next")])
     taps = []
     for t in range(150):
@@ -112,7 +114,7 @@ def test_storytelling_user_taps_next_a_reaction_delay_after_a_pause_the_robot_mi
 
 def test_storytelling_user_taps_go_back_after_a_wrong_pause() -> None:
     # The robot pauses on tick 5 while the user listens (engaged for >= 3 s).
-    user = SimulatedUser("storytelling", np.random.default_rng(0))
+    user = user_for_task("storytelling", np.random.default_rng(0))
     user.observe(-1, "read", [("buttons", "Go back,Next")])
     state, taps = "read", []
     for t in range(25):
@@ -128,7 +130,7 @@ def test_storytelling_user_taps_go_back_after_a_wrong_pause() -> None:
 
 
 def test_no_taps_without_buttons() -> None:
-    user = SimulatedUser("storytelling", np.random.default_rng(4))
+    user = user_for_task("storytelling", np.random.default_rng(4))
     user.observe(-1, "read", [])  # no buttons(...) output
     for t in range(150):
         inputs = user.sense(t)
@@ -137,7 +139,7 @@ def test_no_taps_without_buttons() -> None:
 
 
 def test_neck_user_tilts_as_instructed_then_taps_next_when_the_robot_does_not_advance() -> None:
-    user = SimulatedUser("neck", np.random.default_rng(1))
+    user = user_for_task("neck", np.random.default_rng(1))
     init = [("buttons", "Go back,Next"), ("show", "Tilt your head LEFT"), ("say", "x" * 20)]
     user.observe(-1, "left1", init)  # speech ends at 1200 ms; reaction 0.7-1.5 s
     tilt, next_at = [], None
@@ -201,7 +203,7 @@ def test_good_holes_follow_the_user_and_the_run_ends_in_the_final_state(task: st
 
 
 def test_done_at_the_duration_cap() -> None:
-    user = SimulatedUser("neck", np.random.default_rng(0), max_ms=1000)
+    user = user_for_task("neck", np.random.default_rng(0), max_ms=1000)
     for t in range(10):
         user.sense(t)
         user.observe(t, "left1", [])

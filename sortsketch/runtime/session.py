@@ -54,6 +54,7 @@ from sortsketch.repair.pipeline import (
 from sortsketch.repair.posterior import Posterior, save_posterior
 from sortsketch.runtime.main import TickOutput, make_main
 from sortsketch.runtime.run import Driver, make_time_driver, run
+from sortsketch.simulation.scenario import Scenario
 from sortsketch.traces.recording import Recording
 
 VIRTUAL_EPOCH = datetime(2020, 7, 12)
@@ -100,14 +101,21 @@ def _interaction_drivers(
     record_path: Path | None,
     header_extra: Mapping[str, Any],
     scheduler: Any,
+    scenario: Scenario | None = None,
 ) -> dict[str, Driver]:
-    """The clock, the simulated user and (with a path) the record driver of one interaction."""
+    """The clock, the simulated user (``scenario``'s person, else the bundled sketch's)
+    and (with a path) the record driver of one interaction."""
     drivers: dict[str, Driver] = {
         "time": make_time_driver(scheduler),
-        "user": make_simulated_user_driver(program.name, seed, program.tick_ms),
+        "user": make_simulated_user_driver(
+            program.name, seed, program.tick_ms, program=program, scenario=scenario
+        ),
     }
     if record_path is not None:
-        header = recording_header(program, holes, user="sim", seed=seed, **header_extra)
+        extra = dict(header_extra)
+        if scenario is not None:
+            extra.setdefault("scenario", Path(scenario.path).name)
+        header = recording_header(program, holes, user="sim", seed=seed, **extra)
         drivers["record"] = make_record_driver(record_path, header)
     return drivers
 
@@ -134,14 +142,15 @@ def interact(
     extra_drivers: Mapping[str, Driver] | None = None,
     header_extra: Mapping[str, Any] | None = None,
     max_ms: float | None = None,
+    scenario: Scenario | None = None,
 ) -> Interaction:
-    """Run ``program`` with the simulated user until they are done (or ``max_ms``),
-    on virtual time."""
+    """Run ``program`` with the simulated user (``scenario``'s person; by default the
+    bundled sketch's bundled one) until they are done (or ``max_ms``), on virtual time."""
     scheduler = HistoricalScheduler(VIRTUAL_EPOCH)
     bound = program.bind(holes)
     max_ticks = max_ticks_of(max_ms, program.tick_ms)
     drivers = _interaction_drivers(
-        program, bound, seed, record_path, header_extra or {}, scheduler
+        program, bound, seed, record_path, header_extra or {}, scheduler, scenario
     )
     drivers.update(extra_drivers or {})
     states: list[str] = []
@@ -182,6 +191,7 @@ class RealtimeInteraction:
     token: str | None = None
     max_ms: float | None = None
     on_start: Callable[[str], None] | None = None
+    scenario: Scenario | None = None
 
     def __call__(
         self,
@@ -213,7 +223,7 @@ class RealtimeInteraction:
         taps = [n for n, k in program.inputs.items() if k == "event" and n.endswith("Tapped")]
         drivers = _interaction_drivers(
             program, bound, seed, record_path, {"clock": "real", **(header_extra or {})},
-            scheduler,
+            scheduler, self.scenario,
         )
         drivers["screen"] = make_touchscreen_driver(
             taps, self.host, self.port, allow_remote=self.allow_remote, token=self.token

@@ -1,11 +1,11 @@
-"""A closed-loop simulated user: a person who reacts to what the robot does, tick by tick.
+"""The generic simulated person: any sketch, any scenario, tick by tick, in closed loop.
 
-The robot runtime uses :class:`SimulatedUser` as its default "human" when no
-camera, microphone or touchscreen is attached. Each tick the runtime asks the
-user for the tick's inputs (:meth:`SimulatedUser.sense`), runs the program, and
-tells the user what the robot did (:meth:`SimulatedUser.observe`)::
+The robot runtime uses :class:`SimulatedUser` as its "human" when no camera,
+microphone or touchscreen is attached. Each tick the runtime asks the user for
+the tick's inputs (:meth:`SimulatedUser.sense`), runs the program, and tells
+the user what the robot did (:meth:`SimulatedUser.observe`)::
 
-    user = SimulatedUser("neck", np.random.default_rng(seed))
+    user = SimulatedUser(scenario, np.random.default_rng(seed), program=program)
     interp = Interpreter(program, holes)
     user.observe(-1, program.states[0], interp.reset())   # init's outputs
     t = 0
@@ -14,49 +14,40 @@ tells the user what the robot did (:meth:`SimulatedUser.observe`)::
         user.observe(t, result.state, result.outputs)
         t += 1
 
-(:func:`run_closed_loop` is that loop.) The user has their own intention
-process, as in :mod:`sortsketch.simulation.humans`, whose sensor model
-(:class:`~sortsketch.simulation.humans.Body`) draws ``faceYawAngle``,
-``voiceLevel`` and ``headTiltAngle``; but unlike the open-loop simulator they
-watch the robot and tap its feedback buttons when it gets things wrong:
+(:func:`run_closed_loop` is that loop.) Everything the person does comes from
+their :class:`~sortsketch.simulation.scenario.Scenario`:
 
-``storytelling``
-    Engaged or not by their own process (engaged ``U(3, 7)`` s, looking away
-    or speaking ``U(2, 4)`` s). They want ``read`` while engaged, ``wait``
-    otherwise, and ``stop`` once the robot has ended the story. When the robot
-    disagrees for longer than a reaction delay they tap **Next** if the robot
-    failed to follow them (it missed a pause or a resume), **Go back** if the
-    robot's own transition put it in the wrong state.
-``neck``
-    They follow the instruction the robot shows (``show``/``gesture``
-    outputs naming LEFT or RIGHT): once its speech has finished and a reaction
-    delay has passed, they tilt that way for ``U(3, 5)`` s; having held the
-    tilt :data:`~sortsketch.simulation.humans.NECK_HOLD_MS` they consider the
-    instruction done (their truth advances). If the robot has not advanced
-    within a patience interval they tap **Next**; if the robot advanced before
-    they tilted, **Go back** after a reaction delay.
-``qa``
-    Once the robot's question has been spoken and a reaction delay has
-    passed, they answer it (speaking ``U(4, 8)`` s, looking at the robot with
-    probability 0.6, and with probability 0.5 holding the floor ``U(1.5, 3)``
-    s with gaze averted and answering ``U(2, 4)`` s more), then are done
-    (silent, looking): their truth moves to the next question. **Next** if the
-    robot does not move on within a patience interval, **Go back** (after a
-    reaction delay) if it moved on while they were still answering.
-
-Taps are only possible while the robot shows buttons (its last ``buttons``
-output is not empty; the sketches clear them in their final state). A tap
-decided after tick ``t`` fires on tick ``t + 1``, where the sketch reacts to
-it, so the tap and the robot's transition share a tick as
-:func:`~sortsketch.repair.corrections.implicit_correction` expects.
-
-The robot's speaker
--------------------
-With no speech driver attached the user also stands in for the speaker: each
-``say`` output is spoken for ``max(800, 60 * len(text))`` ms and then fires
-``sayFinished``. Like the speech driver (``drivers/speech.py``) utterances
-are queued: one arriving while the robot speaks waits for the current one, and
-each yields exactly one ``sayFinished``, in order.
+- **Intentions.** The person is in one intention at a time. A timed one lasts
+  a duration drawn on entry, then the next is drawn from its ``next``
+  probabilities. One with ``until = "asked"`` lasts until the robot is in the
+  state the person wants and its speech has ended, then, a delay later (the
+  reaction delay unless it says), ends; ``next_by_state`` picks what follows
+  from the robot's state (the neck exercise: tilt the way the instruction
+  says). ``times`` caps an intention's visits; its last visit lasts to the end.
+- **Sensors.** On every tick each sensor input is drawn from the current
+  intention's distribution (:class:`_Sensor`): uniform, normal, a choice or a
+  constant (NaN: no face), with a side drawn once per episode (``mirror``),
+  missing readings and pauses (speech).
+- **What they want.** Entering an intention (or ``want_after_ms`` later) sets
+  the state the person wants: a named state, or ``"next"``, the state after the
+  one they wanted (progress through the sketch's states in declaration order).
+  With ``accept_final``, once the robot reaches a final state they want it.
+- **Feedback.** When the robot disagrees with them longer than a delay they
+  tap: **Go back** (the feedback input of kind ``back``) if the robot's own
+  transition made the disagreement, **Next** (kind ``next``) if the robot
+  failed to follow them; Next waits the patience delay, Go back the reaction
+  delay. A tap needs its button shown: the robot's last ``buttons`` output
+  lists a label that the touchscreen turns into that input ("Go back" →
+  ``goBackTapped``). With probability ``miss`` a due tap is not made (the
+  person tries again later), with ``wrong`` the other button is tapped. A tap
+  decided after tick ``t`` fires on tick ``t + 1``, where the sketch reacts to
+  it, so the tap and the robot's transition share a tick as
+  :func:`~sortsketch.repair.corrections.implicit_correction` expects.
+- **The speaker.** The user stands in for the robot's speaker: each ``say`` is
+  spoken for ``max(min_ms, ms_per_char * len(text))`` and then fires
+  ``sayFinished``; utterances queue, one ``sayFinished`` each, in order.
+- **The end.** The interaction is over ``final_s`` after the robot entered a
+  final state (and stayed), or at ``max_s``.
 
 Everything random is drawn from the ``np.random.Generator`` given, in tick
 order, so a seed and the robot's behaviour fix the whole run.
@@ -75,35 +66,22 @@ from sortsketch.engine.interpreter import Interpreter
 from sortsketch.errors import UsageError
 from sortsketch.language import Program
 from sortsketch.language.ast import Value
-from sortsketch.simulation.humans import (
-    NECK_EXTRA_HOLD_MS,
-    NECK_HOLD_MS,
-    QA_ANSWER_MS,
-    QA_HOLD_MS,
-    QA_HOLD_PROBABILITY,
-    QA_LOOKING_PROBABILITY,
-    QA_MORE_ANSWER_MS,
-    STORY_DISENGAGED_MS,
-    STORY_ENGAGED_MS,
-    TASKS,
-    Body,
-    sketch_for,
+from sortsketch.simulation.scenario import (
+    SPEAKER_INPUT,
+    Distribution,
+    Duration,
+    Intention,
+    Scenario,
+    bundled_scenario,
+    sensor_inputs,
 )
 
 __all__ = [
-    "MAX_MS",
-    "MIN_SPEECH_MS",
-    "SPEECH_MS_PER_CHAR",
     "ClosedLoopRun",
     "SimulatedUser",
     "run_closed_loop",
+    "user_for_task",
 ]
-
-SPEECH_MS_PER_CHAR = 60.0
-MIN_SPEECH_MS = 800.0
-FINAL_STATE_MS = 2000.0
-MAX_MS: dict[str, float] = {"storytelling": 120_000.0, "neck": 180_000.0, "qa": 240_000.0}
-NECK_REST_MS = (1000.0, 2000.0)
 
 Outputs = Sequence[tuple[str, Value]]
 
@@ -111,15 +89,17 @@ Outputs = Sequence[tuple[str, Value]]
 class _Speaker:
     """The robot's speaker: queued utterances, each firing ``sayFinished`` when it ends."""
 
-    def __init__(self, tick_ms: float):
+    def __init__(self, tick_ms: float, ms_per_char: float, min_ms: float):
         self.tick_ms = tick_ms
+        self.ms_per_char = ms_per_char
+        self.min_ms = min_ms
         self._free_ms = 0.0
         self._pending: deque[int] = deque()
 
     def say(self, t: int, text: str) -> int:
         """Queue ``text`` said on tick ``t`` (-1 for init); the tick its ``sayFinished`` fires."""
         start = max((t + 1) * self.tick_ms, self._free_ms)
-        self._free_ms = start + max(MIN_SPEECH_MS, SPEECH_MS_PER_CHAR * len(text))
+        self._free_ms = start + max(self.min_ms, self.ms_per_char * len(text))
         tick = math.floor(self._free_ms / self.tick_ms)
         self._pending.append(tick)
         return tick
@@ -131,258 +111,130 @@ class _Speaker:
             fired = self._pending.popleft() == t or fired
         return fired
 
-
-class _Behaviour:
-    """One task's person: their intention per tick, and what they want of the robot.
-
-    ``start(said)`` hears ``init``'s speech (ending on tick ``said``, None
-    without one); ``begin(t)`` gives the intention the sensors show on tick
-    ``t``; ``react(t, robot, changed, said)`` takes the robot's state index
-    after tick ``t``, whether it changed on this tick and the tick its new
-    speech ends (None if it said nothing), updates :attr:`wanted` (the index
-    of the state the user wants) and returns a complaint: ``"back"``,
-    ``"next"`` or None.
-    """
-
-    patient_next = True
-
-    def __init__(self, user: SimulatedUser):
-        self.user = user
-        self.wanted = 0
-
-    def start(self, said: int | None) -> None:
-        """Hear the outputs of ``init``."""
-
-    def begin(self, t: int) -> str:
-        raise NotImplementedError
-
-    def react(self, t: int, robot: int, changed: bool, said: int | None) -> str | None:
-        raise NotImplementedError
-
-    @property
-    def final(self) -> int:
-        return len(self.user.states) - 1
+    def idle(self, t: int) -> bool:
+        """Whether everything said has ended by tick ``t`` (its ``sayFinished`` fired)."""
+        return math.floor(self._free_ms / self.tick_ms) <= t
 
 
-class _Storytelling(_Behaviour):
-    """Listens, looks away or speaks by their own process; wants the robot to follow."""
+def _ticks(ms: float, tick_ms: float) -> int:
+    """A duration in whole ticks, at least one."""
+    return max(1, round(ms / tick_ms))
 
-    patient_next = False
 
-    def __init__(self, user: SimulatedUser):
-        super().__init__(user)
-        self.intention = "engaged"
-        self.change_at = user.draw_ticks(STORY_ENGAGED_MS)
-        self.robot_went_wrong = False
+class _Sensor:
+    """One input's draws, keeping what makes consecutive ticks coherent: the side of a
+    mirrored value (drawn once per episode) and the remaining ticks of a pause."""
 
-    def begin(self, t: int) -> str:
-        if t >= self.change_at:
-            if self.intention == "engaged":
-                away = self.user.rng.random() < 0.5
-                self.intention = "looking_away" if away else "speaking"
-                self.change_at = t + self.user.draw_ticks(STORY_DISENGAGED_MS)
-            else:
-                self.intention = "engaged"
-                self.change_at = t + self.user.draw_ticks(STORY_ENGAGED_MS)
-        return self.intention
+    def __init__(self, tick_ms: float):
+        self.tick_ms = tick_ms
+        self.side = 1.0
+        self.pause_ticks = 0
+        self.resumed = False
 
-    def react(self, t: int, robot: int, changed: bool, said: int | None) -> str | None:
-        if robot == self.final or self.wanted == self.final:
-            self.wanted = self.final  # the robot ended the story: nothing left to want
+    def new_episode(self, rng: np.random.Generator, dist: Distribution) -> None:
+        if dist.mirror:
+            self.side = 1.0 if rng.random() < 0.5 else -1.0
+
+    def draw(self, dist: Distribution, rng: np.random.Generator) -> float | bool:
+        if dist.pauses is None:
+            self.pause_ticks, self.resumed = 0, False
+            return self._plain(dist, rng)
+        pauses = dist.pauses
+        if self.pause_ticks == 0 and not self.resumed and rng.random() < pauses.probability:
+            self.pause_ticks = _ticks(pauses.ms.draw_ms(rng), self.tick_ms)
+        if self.pause_ticks > 0:
+            self.pause_ticks -= 1
+            self.resumed = self.pause_ticks == 0  # a pause is followed by a plain tick
+            return self._plain(pauses.value, rng)
+        self.resumed = False
+        return self._plain(dist, rng)
+
+    def _plain(self, dist: Distribution, rng: np.random.Generator) -> float | bool:
+        kind = dist.kind
+        if kind == "probability":
+            return bool(rng.random() < dist.a)
+        if kind == "constant":
+            return dist.value
+        if kind == "uniform":
+            value = float(rng.uniform(dist.a, dist.b))
+        elif kind == "normal":
+            value = float(rng.normal(dist.a, dist.b))
         else:
-            self.wanted = 0 if self.intention == "engaged" else 1
-        if robot == self.wanted:
-            self.robot_went_wrong = False
-            return None
-        # A disagreement the robot's own transition started is undone with Go
-        # back; one where the robot failed to follow the user, with Next.
-        self.robot_went_wrong = self.robot_went_wrong or changed
-        return "back" if self.robot_went_wrong else "next"
-
-
-class _Neck(_Behaviour):
-    """Tilts as instructed, holds, and wants the robot to advance once the tilt was held."""
-
-    def __init__(self, user: SimulatedUser):
-        super().__init__(user)
-        self.tilt_start: int | None = None
-        self.tilt_end = 0
-        self.advanced = False
-        self.ready_at = 0
-        self.rest_until = 0
-        self.direction = "centre"
-
-    def start(self, said: int | None) -> None:
-        self.ready_at = (said if said is not None else 0) + self.user.draw_ticks(
-            self.user.reaction_ms
-        )
-
-    def begin(self, t: int) -> str:
-        if self.tilt_start is not None and self.tilt_start <= t < self.tilt_end:
-            return self.direction
-        return "centre"
-
-    def react(self, t: int, robot: int, changed: bool, said: int | None) -> str | None:
-        user = self.user
-        if changed:  # a new instruction: act on it once heard, after a reaction delay
-            self.ready_at = (said if said is not None else t) + user.draw_ticks(user.reaction_ms)
-        if self.tilt_start is not None:
-            if not self.advanced and t >= self.tilt_start + user.ticks(NECK_HOLD_MS):
-                self.wanted += 1  # held long enough: this instruction is done
-                self.advanced = True
-            if t + 1 >= self.tilt_end:
-                self.tilt_start = None
-        tilting = self.tilt_start is not None
-        if (
-            not tilting
-            and robot == self.wanted < self.final
-            and t >= max(self.ready_at, self.rest_until)
-        ):
-            state = user.states[robot]
-            self.direction = user.instruction or _direction(state) or "centre"
-            self.tilt_start = t + 1
-            self.tilt_end = self.tilt_start + user.ticks(NECK_HOLD_MS)
-            self.tilt_end += user.draw_ticks(NECK_EXTRA_HOLD_MS)
-            self.rest_until = self.tilt_end + user.draw_ticks(NECK_REST_MS)
-            self.advanced = False
-        if robot < self.wanted:
-            return "next"
-        if robot > self.wanted and not tilting:
-            return "back"
-        return None
-
-
-class _Qa(_Behaviour):
-    """Answers each question once asked, and wants the robot to move on when done."""
-
-    def __init__(self, user: SimulatedUser):
-        super().__init__(user)
-        self.segments: list[tuple[int, str]] = []
-        self.planned_for = 0
-        self.greeting_end: int | None = None
-        self.ready_at: int | None = None
-
-    def start(self, said: int | None) -> None:
-        self.greeting_end = said
-
-    def begin(self, t: int) -> str:
-        intention = "done"
-        for start, name in self.segments:
-            if start <= t:
-                intention = name
-        return intention
-
-    def _plan(self, start: int) -> None:
-        """Plan the answer to the current question: answering, maybe holding and more, done."""
-        user, rng = self.user, self.user.rng
-
-        def answer() -> str:
-            return "answering" if rng.random() < QA_LOOKING_PROBABILITY else "answering_averted"
-
-        t = start
-        segments = [(t, answer())]
-        t += user.draw_ticks(QA_ANSWER_MS)
-        if rng.random() < QA_HOLD_PROBABILITY:
-            segments.append((t, "holding"))
-            t += user.draw_ticks(QA_HOLD_MS)
-            segments.append((t, answer()))
-            t += user.draw_ticks(QA_MORE_ANSWER_MS)
-        segments.append((t, "done"))
-        self.segments = segments
-        self.planned_for = self.wanted
-
-    def react(self, t: int, robot: int, changed: bool, said: int | None) -> str | None:
-        user = self.user
-        if changed and said is not None:  # a question: answer it once heard
-            self.ready_at = said + user.draw_ticks(user.reaction_ms)
-        if self.wanted == 0 and (
-            robot > 0 if self.greeting_end is None else t >= self.greeting_end
-        ):
-            self.wanted = 1  # the greeting is over
-        if self.planned_for == self.wanted > 0 and t >= self.segments[-1][0]:
-            self.wanted += 1  # done answering: on to the next question
-        if (
-            self.planned_for < self.wanted < self.final
-            and robot == self.wanted
-            and self.ready_at is not None
-            and t >= self.ready_at
-        ):
-            self._plan(t + 1)
-        if robot < self.wanted:
-            return "next"
-        if robot > self.wanted:
-            return "back"
-        return None
-
-
-_BEHAVIOURS: dict[str, type[_Behaviour]] = {
-    "storytelling": _Storytelling,
-    "neck": _Neck,
-    "qa": _Qa,
-}
+            value = float(dist.values[int(rng.integers(len(dist.values)))])
+        if dist.mirror:
+            value *= self.side
+        if dist.missing and rng.random() < dist.missing:
+            return math.nan
+        return value
 
 
 class SimulatedUser:
-    """A simulated person interacting with the robot running one of the bundled sketches.
+    """A simulated person interacting with a robot running ``program``, as ``scenario`` says.
 
     Call :meth:`observe` with ``t = -1`` and the outputs of ``init`` before
     the first tick, then per tick :meth:`sense` and :meth:`observe`, in tick
-    order. The constructor only stores and checks its configuration; the
-    sketch is loaded (once per process) on first use.
+    order. The constructor only stores and checks its configuration.
 
     Args:
-        task: ``"storytelling"``, ``"neck"`` or ``"qa"``.
+        scenario: the person (a checked :class:`Scenario`).
         rng: the only source of randomness.
         tick_ms: the robot's tick.
-        reaction_ms: bounds of the uniform reaction delay (noticing that the
-            robot is wrong, starting to act on an instruction).
-        patience_ms: bounds of the uniform delay before tapping Next when the
-            robot does not move on (neck and Q&A; storytelling uses the
-            reaction delay, as its Next also pauses the story).
-        max_ms: the cap on the duration; defaults to :data:`MAX_MS`.
-        background_db: bounds of a uniform background sound level (dB) heard
-            with the user's voice, e.g. a noisy room; None for a quiet one.
+        program: the sketch the robot runs (its inputs, states, feedback).
+        max_ms: a cap on the duration instead of the scenario's.
+        background_db: input name → bounds of a uniform room level (dB) heard
+            with that input's own (powers add), e.g. a noisy room on
+            ``voiceLevel``.
+        taps: whether the person taps at all (False: an open-loop run).
 
     Raises:
-        UsageError: unknown task, or non-positive / reversed intervals.
+        UsageError: a bad tick, or a scenario written for another sketch.
     """
 
     def __init__(
         self,
-        task: str,
+        scenario: Scenario,
         rng: np.random.Generator,
         tick_ms: float = 100,
-        reaction_ms: tuple[float, float] = (700, 1500),
         *,
-        patience_ms: tuple[float, float] = (1500, 3000),
+        program: Program,
         max_ms: float | None = None,
-        background_db: tuple[float, float] | None = None,
+        background_db: Mapping[str, tuple[float, float]] | None = None,
+        taps: bool = True,
     ):
-        if task not in TASKS:
-            raise UsageError(f"unknown task '{task}' (tasks: {', '.join(TASKS)})")
         if not (math.isfinite(tick_ms) and tick_ms > 0):
             raise UsageError(f"the tick must be a positive number of ms, got {tick_ms}")
-        for what, (low, high) in (("reaction_ms", reaction_ms), ("patience_ms", patience_ms)):
-            if not 0 <= low <= high < math.inf:
-                raise UsageError(
-                    f"{what} must be (low, high) with 0 <= low <= high, got ({low}, {high})"
-                )
-        self.task = task
+        if scenario.program != program.name:
+            raise UsageError(f"{scenario.path}: written for sketch {scenario.program}, "
+                             f"not {program.name}")
+        self.scenario = scenario
+        self.program = program
         self.rng = rng
         self.tick_ms = float(tick_ms)
-        self.reaction_ms = (float(reaction_ms[0]), float(reaction_ms[1]))
-        self.patience_ms = (float(patience_ms[0]), float(patience_ms[1]))
-        self.max_ms = MAX_MS[task] if max_ms is None else float(max_ms)
-        self.instruction: str | None = None
-        self._program: Program | None = None
-        self._behaviour: _Behaviour | None = None
-        self._body = Body(self.tick_ms, background_db)
-        self._speaker = _Speaker(self.tick_ms)
+        self.max_ms = scenario.max_ms if max_ms is None else float(max_ms)
+        self.background_db = dict(background_db or {})
+        self.tapping = taps
+        self.states = program.states
+        self._sensor_names = sensor_inputs(program)
+        self._sensors = {name: _Sensor(self.tick_ms) for name in self._sensor_names}
+        self._tap_inputs = {kind: name for name, kind in program.feedback}
+        self._final = {program.states.index(s) for s in scenario.final}
+        self._speaker = _Speaker(self.tick_ms, scenario.ms_per_char, scenario.min_speech_ms)
+        self._intention: Intention = scenario.intentions[scenario.start]
+        self._entered = 0
+        self._end_at: int | None = None
+        self._follow: str | None = None
+        self._want_due: int | None = None
+        self._spoken = False
+        self._ready_at: int | None = None
+        self._visits: dict[str, int] = {}
+        self._started = False
+        self._goal = 0
+        self._robot = 0
         self._sensed = -1
         self._observed = -2
-        self._robot = 0
         self._in_final_since: int | None = None
-        self._buttons = False
+        self._shown: set[str] = set()
+        self._went_wrong = False
         self._truth: list[str] = []
         self._intentions: list[tuple[float, str]] = []
         self._complaint: str | None = None
@@ -390,33 +242,40 @@ class SimulatedUser:
         self._tap: str | None = None
         self._taps = 0
 
-    # configuration derived from the sketch -------------------------------------
+    # intentions -------------------------------------------------------------------
 
-    @property
-    def program(self) -> Program:
-        """The bundled sketch of the task."""
-        if self._program is None:
-            self._program = sketch_for(self.task)
-        return self._program
+    def draw_ticks(self, duration: Duration) -> int:
+        """A duration drawn from ``duration``, in whole ticks (at least one)."""
+        return _ticks(duration.draw_ms(self.rng), self.tick_ms)
 
-    @property
-    def states(self) -> tuple[str, ...]:
-        return self.program.states
+    def _enter(self, name: str, t: int) -> None:
+        intention = self.scenario.intentions[name]
+        self._intention = intention
+        self._entered = t
+        self._visits[name] = self._visits.get(name, 0) + 1
+        last_visit = intention.times is not None and self._visits[name] >= intention.times
+        self._end_at = None
+        if intention.duration is not None and not last_visit:
+            self._end_at = t + self.draw_ticks(intention.duration)
+            self._follow = self._draw_next(intention)
+        self._ready_at = None
+        self._spoken = self._speaker.idle(t - 1)
+        self._want_due = None
+        if intention.want is not None:
+            after = intention.want_after_ms
+            self._want_due = t + (0 if after == 0 else _ticks(after, self.tick_ms))
+        for name_, sensor in self._sensors.items():
+            sensor.new_episode(self.rng, intention.inputs[name_])
+        self._intentions.append((t * self.tick_ms, name))
 
-    def _task(self) -> _Behaviour:
-        if self._behaviour is None:
-            self._behaviour = _BEHAVIOURS[self.task](self)
-        return self._behaviour
+    def _draw_next(self, intention: Intention) -> str:
+        names = list(intention.next)
+        if len(names) == 1:
+            return names[0]
+        p = np.array([intention.next[n] for n in names], dtype=np.float64)
+        return names[int(self.rng.choice(len(names), p=p / p.sum()))]
 
-    def ticks(self, ms: float) -> int:
-        """A duration in whole ticks, at least one."""
-        return max(1, round(ms / self.tick_ms))
-
-    def draw_ticks(self, bounds: tuple[float, float]) -> int:
-        """A duration drawn from ``U(bounds)``, in whole ticks."""
-        return self.ticks(float(self.rng.uniform(bounds[0], bounds[1])))
-
-    # the per-tick interface -----------------------------------------------------
+    # the per-tick interface ---------------------------------------------------------
 
     def sense(self, t: int) -> dict[str, float | bool]:
         """The inputs of tick ``t``: every input of the sketch, taps included.
@@ -428,25 +287,29 @@ class SimulatedUser:
         if t != expected or t == self._sensed:
             raise ValueError(f"sense({t}): expected tick {expected}, in order")
         self._sensed = t
-        intention = self._task().begin(t)
-        if not self._intentions or self._intentions[-1][1] != intention:
-            self._intentions.append((t * self.tick_ms, intention))
-        body = self._body.sample(intention, self.rng)
+        if not self._started:
+            self._started = True
+            self._enter(self.scenario.start, t)
+        elif self._end_at is not None and t >= self._end_at and self._follow is not None:
+            self._enter(self._follow, t)
+        intention = self._intention
         said = self._speaker.finished(t)
+        self._spoken = self._spoken or said
         tap, self._tap = self._tap, None
         inputs: dict[str, float | bool] = {}
-        kinds = dict(self.program.feedback)
-        for name, kind in self.program.inputs.items():
-            if name in kinds:
-                inputs[name] = tap == kinds[name]
-            elif name == "sayFinished":
-                inputs[name] = said
-            elif kind == "number":
-                inputs[name] = body[name]
-            else:
-                inputs[name] = False
+        for name in self._sensor_names:
+            value = self._sensors[name].draw(intention.inputs[name], self.rng)
+            room = self.background_db.get(name)
+            if room is not None and isinstance(value, float) and not math.isnan(value):
+                level = float(self.rng.uniform(room[0], room[1]))
+                value = 10.0 * math.log10(10.0 ** (value / 10.0) + 10.0 ** (level / 10.0))
+            inputs[name] = value
+        for name, _ in self.program.feedback:
+            inputs[name] = tap == name
+        if SPEAKER_INPUT in self.program.inputs:
+            inputs[SPEAKER_INPUT] = said
         self._taps += tap is not None
-        return inputs
+        return {name: inputs[name] for name in self.program.inputs}
 
     def observe(self, t: int, state: str, outputs: Outputs) -> None:
         """What the robot did on tick ``t``: its state after the tick and the outputs emitted.
@@ -464,42 +327,108 @@ class SimulatedUser:
         if state not in self.states:
             raise ValueError(f"observe({t}): unknown state '{state}' (states: {self.states})")
         self._observed = t
-        said: int | None = None
+        from sortsketch.drivers.touchscreen import tap_input
+        from sortsketch.runtime.main import buttons_of
+
         for name, value in outputs:
             if name == "say" and isinstance(value, str):
-                said = self._speaker.say(t, value)
-            elif name == "buttons" and isinstance(value, str):
-                self._buttons = bool(value.strip())
-            elif name in ("show", "gesture") and isinstance(value, str):
-                self.instruction = _direction(value) or self.instruction
+                self._speaker.say(t, value)
+            elif name == "buttons":
+                self._shown = {tap_input(label) for label in buttons_of(value)}
         robot = self.states.index(state)
         changed = robot != self._robot
         self._robot = robot
-        behaviour = self._task()
         if t < 0:
-            behaviour.start(said)
             return
-        complaint = behaviour.react(t, robot, changed, said)
-        self._truth.append(self.states[behaviour.wanted])
-        if robot != behaviour.final:
+        self._update_goal(t, robot)
+        self._schedule_until(t, robot, changed)
+        complaint = self._judge(robot, changed)
+        self._truth.append(self.states[self._goal])
+        if robot not in self._final:
             self._in_final_since = None
         elif self._in_final_since is None:
             self._in_final_since = t
-        self._complain(t, complaint, behaviour.patient_next)
+        if self.tapping:
+            self._complain(t, complaint)
 
-    def _complain(self, t: int, complaint: str | None, patient_next: bool) -> None:
+    def _update_goal(self, t: int, robot: int) -> None:
+        """Apply the intention's wish when due, and accept a final state if the scenario says."""
+        sticky = self.scenario.accept_final and self._goal in self._final
+        if self.scenario.accept_final and robot in self._final:
+            self._goal, sticky = robot, True
+        if self._want_due is not None and t >= self._want_due:
+            want = self._intention.want
+            self._want_due = None
+            if not sticky and want is not None:
+                if want == "next":
+                    self._goal = min(self._goal + 1, len(self.states) - 1)
+                else:
+                    self._goal = self.states.index(want)
+
+    def _schedule_until(self, t: int, robot: int, changed: bool) -> None:
+        """``until``: once the robot has stopped speaking (``"spoken"``) and, for
+        ``"asked"``, is in the state the person wants, end the intention a delay later
+        (if that still holds then)."""
+        intention = self._intention
+        if intention.until is None or self._end_at is not None:
+            return
+        if changed:
+            self._ready_at = None
+        state = self.states[robot]
+        if intention.next_by_state:
+            possible = state in intention.next_by_state
+        else:
+            possible = bool(intention.next)
+        if intention.until == "spoken":
+            asked = possible and self._spoken
+        else:
+            asked = (possible and self._speaker.idle(t) and robot == self._goal
+                     and self._goal not in self._final)
+        last = intention.times is not None and self._visits.get(intention.name, 0) >= intention.times
+        if not asked or last:
+            return
+        if self._ready_at is None:
+            delay = intention.delay or self.scenario.reaction
+            self._ready_at = t + (0 if delay.high == 0 else self.draw_ticks(delay))
+        if t >= self._ready_at:
+            follows = intention.next_by_state.get(state) or self._draw_next(intention)
+            self._end_at, self._follow = t + 1, follows
+
+    def _judge(self, robot: int, changed: bool) -> str | None:
+        """The complaint after this tick: ``"back"``, ``"next"`` or None.
+
+        A disagreement the robot's own transition started (or joined) is undone
+        with Go back; one where the robot failed to follow the person, with Next.
+        """
+        if robot == self._goal:
+            self._went_wrong = False
+            return None
+        self._went_wrong = self._went_wrong or changed
+        if self._went_wrong:
+            return "back" if self._intention.back_taps else None
+        return "next"
+
+    def _complain(self, t: int, complaint: str | None) -> None:
         """Turn a lasting disagreement into a tap on the next tick, after a human delay."""
         if complaint != self._complaint:
             self._complaint = complaint
             if complaint is not None:
-                patient = complaint == "next" and patient_next
-                delay = self.patience_ms if patient else self.reaction_ms
+                delay = self.scenario.patience if complaint == "next" else self.scenario.reaction
                 self._complaint_due = t + self.draw_ticks(delay)
-        if complaint is not None and t + 1 >= self._complaint_due and self._buttons:
-            self._tap = complaint
-            self._complaint = None
+        if complaint is None or t + 1 < self._complaint_due:
+            return
+        kind = complaint
+        if self.scenario.wrong and self.rng.random() < self.scenario.wrong:
+            kind = "next" if complaint == "back" else "back"
+        tap = self._tap_inputs.get(kind)
+        if tap is None or tap not in self._shown:
+            return  # no such button on the screen: nothing to tap
+        self._complaint = None  # a lasting disagreement is complained about again, later
+        if self.scenario.miss and self.rng.random() < self.scenario.miss:
+            return
+        self._tap = tap
 
-    # what the run looked like ---------------------------------------------------
+    # what the run looked like -----------------------------------------------------
 
     def truth(self) -> list[str]:
         """The state the user wanted after each tick observed so far."""
@@ -513,27 +442,31 @@ class SimulatedUser:
     @property
     def intentions(self) -> list[tuple[float, str]]:
         """``(time_ms, intention)`` at each change of the user's intention so far."""
-        return list(self._intentions)
+        return [(at, name) for k, (at, name) in enumerate(self._intentions)
+                if k == 0 or self._intentions[k - 1][1] != name]
 
     def done(self, t: int) -> bool:
-        """Whether the interaction is over after tick ``t``.
-
-        Over when the robot has been in its final state for 2 s, or at the
-        duration cap.
-        """
+        """Whether the interaction is over after tick ``t``: the robot has been in a final
+        state for the scenario's ``final_s``, or the cap is reached."""
         if (t + 1) * self.tick_ms >= self.max_ms:
             return True
         since = self._in_final_since
-        return since is not None and t >= since and (t - since + 1) * self.tick_ms >= FINAL_STATE_MS
+        return (since is not None and t >= since
+                and (t - since + 1) * self.tick_ms >= self.scenario.final_ms)
 
 
-def _direction(text: str) -> str | None:
-    """``"left"``/``"right"`` if an instruction names one (``"Tilt your head LEFT"``)."""
-    lowered = text.lower()
-    for direction in ("left", "right"):
-        if direction in lowered:
-            return direction
-    return None
+def user_for_task(task: str, rng: np.random.Generator, tick_ms: float = 100,
+                  **options: object) -> SimulatedUser:
+    """The simulated user of a bundled task: its bundled sketch and bundled scenario.
+
+    Raises:
+        UsageError: not a bundled task.
+    """
+    from sortsketch.simulation.humans import sketch_for
+
+    program = sketch_for(task)
+    return SimulatedUser(bundled_scenario(task, program), rng, tick_ms, program=program,
+                         **options)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True, eq=False)
