@@ -152,6 +152,7 @@ def test_corpus_has_every_topic() -> None:
         "arithmetic",
         "declarations",
         "distributions",
+        "hostile",
         "names_types",
         "statements",
         "syntax",

@@ -58,11 +58,11 @@ def _range_grid(
         count = (hi - lo) / step * (1 + 1e-9) + 1e-9  # inf when HI - LO overflows
         if not math.isfinite(count):
             raise DistError(f"{kind}: the range is too wide for a grid of step {step:g}")
-        if count >= 1e15:
-            raise DistError(f"{kind}: {count:.3g} grid values is more than {MAX_GRID_VALUES}")
         n = math.floor(count) + 1
         if n > MAX_GRID_VALUES:
-            raise DistError(f"{kind}: {n} grid values is more than {MAX_GRID_VALUES}")
+            exact = (hi - lo) / step + 1  # the count without the rounding tolerance
+            shown = f"{math.floor(exact)}" if exact < 1e15 else f"{exact:.3g}"
+            raise DistError(f"{kind}: {shown} grid values is more than {MAX_GRID_VALUES}")
         # LO + k*S can overshoot HI by a rounding error (0.1 * 3 > 0.3): keep HI the bound
         return np.minimum(lo + step * np.arange(n, dtype=np.float64), hi)
     assert bins is not None

@@ -107,6 +107,8 @@ class _DepthWalk:
         self.sizes: dict[str, int] = {}  # let name -> nodes, the lets it names written out
         self.last_size = 0
         self.total = 0
+        self.reported: set[str] = set()  # too deep, or naming a let that is
+        self.tainted = False  # the last measured expression names a reported let
         self.errors: list[SketchError] = []
 
     def let_height(self, name: str) -> int:
@@ -129,8 +131,11 @@ class _DepthWalk:
                 continue
             if done:
                 open_.discard(name)
-                self.heights[name] = self._measure(self.lets[name].expr, base=0)
+                height = self._measure(self.lets[name].expr, base=0)
+                self.heights[name] = height
                 self.sizes[name] = self.last_size
+                if height > MAX_DEPTH or self.tainted:
+                    self.reported.add(name)
                 continue
             if name in open_:
                 continue
@@ -153,9 +158,11 @@ class _DepthWalk:
     def _measure(self, root: ast.Expr, base: int) -> int:
         """The height of ``root`` under ``base`` levels; report the first node past the limit.
 
-        A let that is itself too deep was reported at its own declaration and
-        counts as one level here, so one mistake gives one error.
+        A let that is too deep was reported at its own declaration; it counts
+        as one level where it is named, and so does every let that names it,
+        so one mistake gives one error.
         """
+        self.tainted = False
         best = 0
         size = 0
         stack = [(root, base + 1)]
@@ -164,8 +171,9 @@ class _DepthWalk:
             size += 1
             if isinstance(node, ast.Name) and node.id in self.lets:
                 below = self.heights.get(node.id, 1)
-                if below > MAX_DEPTH:
+                if node.id in self.reported:
                     below = 1
+                    self.tainted = True
                 reach = depth + below
                 size += self.sizes.get(node.id, 0)
             else:
