@@ -344,6 +344,7 @@ for _ in range(count):
     print(path.name, flush=True)
 if keep:  # record into the last one; the others stay unused
     make_record_driver(path, {"program": "qa"})(reactivex.empty()).dispose()
+sys.stdin.readline()  # hold the reservations until the test has seen both processes' names
 """
 
 
@@ -353,14 +354,19 @@ def test_concurrent_same_seed_runs_get_distinct_recordings_and_unused_ones_vanis
     procs = [
         subprocess.Popen(
             [sys.executable, "-c", RESERVER, str(tmp_path), "30", keep],
-            stdout=subprocess.PIPE, text=True,
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
         )
         for keep in ("keep", "drop")
     ]
-    outputs = [proc.communicate(timeout=300)[0].split() for proc in procs]
-    assert [proc.returncode for proc in procs] == [0, 0]
+    outputs: list[list[str]] = []
+    for proc in procs:
+        assert proc.stdout is not None
+        outputs.append([proc.stdout.readline().strip() for _ in range(30)])
     names = outputs[0] + outputs[1]
-    assert len(names) == 60 and len(set(names)) == 60  # no name handed out twice
+    assert len(set(names)) == 60  # while both hold their names, no name is handed out twice
+    for proc in procs:
+        proc.communicate("\n", timeout=300)
+    assert [proc.returncode for proc in procs] == [0, 0]
     kept = outputs[0][-1]
     assert os.listdir(tmp_path) == [kept]  # the empty reservations are removed at exit
     assert read_recording(tmp_path / kept).header["program"] == "qa"

@@ -511,7 +511,9 @@ def _array_items(
 
 def _skip_space(text: str, pos: int) -> int:
     """The first position at or after ``pos`` that is not JSON whitespace."""
-    return _SPACE.match(text, pos).end()  # type: ignore[union-attr] (``*`` always matches)
+    match = _SPACE.match(text, pos)
+    assert match is not None  # ``*`` matches the empty string anywhere
+    return match.end()
 
 
 def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> None:
