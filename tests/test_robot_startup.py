@@ -8,6 +8,7 @@ the Dynamixel emulator on a pseudo-terminal for the arm.
 
 from __future__ import annotations
 
+import os
 import signal
 import socket
 import subprocess
@@ -70,7 +71,9 @@ def emulator(tmp_path: Path) -> Iterator[DynamixelEmulator]:
         yield emu
 
 
-def run_robot(media: Path, *flags: str) -> subprocess.CompletedProcess[str]:
+def run_robot(
+    media: Path, *flags: str, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
     """``sortsketch run neck --user robot`` with the media's camera and microphone by default."""
     args = dict(zip(flags[::2], flags[1::2], strict=True))
     args.setdefault("--camera", "face.avi")
@@ -82,7 +85,8 @@ def run_robot(media: Path, *flags: str) -> subprocess.CompletedProcess[str]:
     for flag, value in args.items():
         command += [flag, value]
     return subprocess.run(
-        command, cwd=media, capture_output=True, text=True, timeout=GENEROUS_S, check=False
+        command, cwd=media, env=env, capture_output=True, text=True, timeout=GENEROUS_S,
+        check=False,
     )
 
 
@@ -158,6 +162,20 @@ def test_a_microphone_that_cannot_be_opened_after_the_camera_fails_in_one_line(
     assert (done.returncode, done.stderr) == (
         2,
         "sortsketch: error: --mic wav:notes.txt: not a WAV file (no RIFF/WAVE header)\n",
+    )
+    assert recordings(media) == []
+
+
+def test_speech_without_espeak_after_the_camera_and_the_mic_fails_in_one_line(
+    media: Path,
+) -> None:
+    empty = media / "bin"
+    empty.mkdir()
+    done = run_robot(media, env={**os.environ, "PATH": str(empty)})
+    assert (done.returncode, done.stderr) == (
+        2,
+        "sortsketch: error: speech: espeak-ng not found on PATH; "
+        "install the Debian package espeak-ng (apt-get install espeak-ng)\n",
     )
     assert recordings(media) == []
 

@@ -53,9 +53,14 @@ def test_a_driver_that_fails_to_open_disposes_the_ones_opened_before_it_last_fir
         return driver
 
     mains: list[Any] = []
+
+    def main(sources: dict[str, Any]) -> dict[str, Observable[Any]]:
+        mains.append(sources)
+        return {}
+
     with pytest.raises(OSError, match="no such device"):
-        run(mains.append, {"camera": opener("camera"), "mic": opener("mic"), "arm": Failing,
-                           "screen": opener("screen")})
+        run(main, {"camera": opener("camera"), "mic": opener("mic"), "arm": Failing,
+                   "screen": opener("screen")})
     assert disposed == ["mic", "camera"]
     assert mains == [], "main is not called when a driver fails"
 
