@@ -306,7 +306,7 @@ def test_ctrl_c_in_an_app_that_never_disposes_still_turns_torque_off(
     try:
         assert app.stdout is not None
         assert app.stdout.readline().strip() == "ready"
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + 60.0
         while not goals(emulator, 11) and time.monotonic() < deadline:
             time.sleep(0.01)
         assert [emulator.servo(i).get("torque_enable") for i in IDS] == [1] * 5

@@ -268,7 +268,7 @@ def test_a_replay_without_a_scheduler_runs_in_real_time(tmp_path: Path) -> None:
     levels: list[float] = []
     done = threading.Event()
     source.streams()["voiceLevel"].subscribe(levels.append, on_completed=done.set)
-    assert done.wait(5.0)
+    assert done.wait(60.0)  # 0.3 s of audio; the bound only stops a hang
     assert levels == pytest.approx([SINE_HALF_DB] * 3, abs=1e-3)
     source.dispose()
 

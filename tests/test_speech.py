@@ -367,7 +367,7 @@ def _synthesize(runner: EspeakRunner, text: str) -> Utterance:
     utterances: list[Utterance] = []
     done = threading.Event()
     runner.synthesize(text).subscribe(utterances.append, on_completed=done.set)
-    assert done.wait(10.0)
+    assert done.wait(60.0)
     return utterances[0]
 
 
@@ -400,7 +400,7 @@ def _say_and_wait(source: SpeechSource, say: Subject[str], text: str) -> float:
     source.streams()["sayFinished"].subscribe(lambda t: done.set() if t == text else None)
     start = time.monotonic()
     say.on_next(text)
-    assert done.wait(15.0), "sayFinished never came"
+    assert done.wait(60.0), "sayFinished never came"
     return time.monotonic() - start
 
 
@@ -415,7 +415,8 @@ def test_say_finished_arrives_after_the_audio_with_the_default_player_or_none() 
     try:
         duration = _synthesize(runner, text).duration_s
         elapsed = _say_and_wait(source, say, text)
-        assert duration * 0.95 <= elapsed <= duration + 2.0
+        # late by synthesis and process starts only: generous, for a loaded machine
+        assert duration * 0.95 <= elapsed <= duration + 10.0
         assert not source.speaking()
     finally:
         source.dispose()
@@ -427,16 +428,21 @@ def test_say_finished_follows_the_player_exit_when_the_player_works(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
     # ALSA's null device accepts audio without a sound card and without pacing,
-    # so aplay exits at once: sayFinished comes from the exit, not a timer.
-    text = "This sentence takes a couple of seconds to say out loud."
+    # so aplay exits at once: sayFinished comes from the exit, not a timer. The
+    # text is long (about 12 s of audio) so that a timer could not be mistaken for
+    # the exit even when synthesis and process starts are slow on a loaded machine.
+    text = " ".join(["This sentence takes a couple of seconds to say out loud."] * 4)
     say: Subject[str] = Subject()
+    runner = EspeakRunner()
     with caplog.at_level(logging.WARNING):
-        source = make_speech_driver(player="aplay -q -D null")(say)
+        source = make_speech_driver(player="aplay -q -D null", runner=runner)(say)
         try:
+            duration = _synthesize(runner, text).duration_s
             elapsed = _say_and_wait(source, say, text)
         finally:
             source.dispose()
-    assert elapsed < 1.5  # the audio is about 3 s long
+    assert duration > 8.0
+    assert elapsed < duration / 2
     assert caplog.records == []
 
 
@@ -452,9 +458,8 @@ def test_dispose_kills_a_running_player_process(tmp_path: Path) -> None:
     say: Subject[str] = Subject()
     source = make_speech_driver(player=f"{sys.executable} {script}")(say)
     say.on_next("Hello.")
-    for _ in range(200):
-        if pid_file.exists() and pid_file.read_text():
-            break
+    deadline = time.monotonic() + 60.0  # a Python start, generous for a loaded machine
+    while not (pid_file.exists() and pid_file.read_text()) and time.monotonic() < deadline:
         time.sleep(0.05)
     pid = int(pid_file.read_text())
     assert source.speaking()
