@@ -176,13 +176,25 @@ def check_depth(text: str, limit: int = MAX_JSON_DEPTH) -> None:
     brackets = _NOT_BRACKET.sub("", _STRING.sub("", _unescaped(text)))
     if len(brackets) <= limit:
         return
-    codes = np.frombuffer(brackets.encode("ascii"), dtype=np.uint8)
-    steps = np.where((codes == ord("[")) | (codes == ord("{")), 1, -1)
-    depth = np.cumsum(steps)
-    if int(depth.max()) <= limit:
+    if _max_depth(brackets.encode("ascii")) <= limit:
         return
     line = _line_of_depth(text, limit)
     raise JsonLimitError(f"nested deeper than {limit} levels of arrays and objects", line)
+
+
+def _max_depth(brackets: bytes, chunk: int = 1 << 20) -> int:
+    """The deepest nesting of a string of brackets, vectorized a chunk at a time
+    (so memory stays small however long the string)."""
+    deepest = 0
+    base = 0
+    for start in range(0, len(brackets), chunk):
+        codes = np.frombuffer(brackets, dtype=np.uint8, count=min(chunk, len(brackets) - start),
+                              offset=start)
+        opens = (codes == ord("[")) | (codes == ord("{"))
+        depth = base + np.cumsum(np.where(opens, 1, -1).astype(np.int64))
+        deepest = max(deepest, int(depth.max()))
+        base = int(depth[-1])
+    return deepest
 
 
 def _unescaped(text: str) -> str:

@@ -235,3 +235,46 @@ def test_the_cli_prints_the_one_line_and_exits_2(
         message = f"sortsketch: error: {message}"
     assert capsys.readouterr().err == message + "\n"
     assert sorted(os.listdir(folder)) == [case["file"]]
+
+
+def test_nesting_at_the_limit_is_read_and_one_level_more_is_located() -> None:
+    from sortsketch.limits import MAX_JSON_DEPTH, JsonLimitError, parse_json
+
+    at_limit = "[" * MAX_JSON_DEPTH + "]" * MAX_JSON_DEPTH
+    assert parse_json(at_limit) is not None
+    with pytest.raises(JsonLimitError) as info:
+        parse_json("[\n" * MAX_JSON_DEPTH + "[" + "]" * (MAX_JSON_DEPTH + 1))
+    assert (info.value.msg, info.value.line) == (
+        "nested deeper than 64 levels of arrays and objects", MAX_JSON_DEPTH + 1
+    )
+
+
+def test_brackets_inside_strings_and_escapes_do_not_count_as_nesting() -> None:
+    from sortsketch.limits import parse_json
+
+    text = json.dumps(["[" * 500, '\\"[[[', "\\\\", {"k[[[": "{{{" * 100}])
+    assert parse_json(text)[0] == "[" * 500
+    # the first string is one backslash: were its closing quote taken as escaped, the
+    # brackets of the second string would look like 70 levels of nesting
+    tricky = '["\\\\", "' + "[" * 70 + '"]'
+    assert parse_json(tricky) == ["\\", "[" * 70]
+
+
+def test_numbers_at_the_limits_are_read_and_beyond_them_refused() -> None:
+    from sortsketch.limits import JsonLimitError, parse_json
+
+    assert parse_json("[1.7976931348623157e308, -1.7976931348623157e308]") == [
+        1.7976931348623157e308, -1.7976931348623157e308,  # the JS authors' +-MAX sentinels
+    ]
+    assert parse_json("-" + "9" * 100) == -int("9" * 100)
+    for text, message in (
+        ("9" * 101, "a 101-digit integer (numbers have at most 100 digits)"),
+        ("1.8e308", "the number 1.8e308 is out of range"),
+        ('{"s": "NaN",\n "x": NaN}', "NaN is not valid JSON"),
+    ):
+        with pytest.raises(JsonLimitError) as info:
+            parse_json(text)
+        assert info.value.msg == message
+    with pytest.raises(JsonLimitError) as info:
+        parse_json('{"s": "NaN",\n "x": NaN}')
+    assert info.value.line == 2  # the NaN inside the string is not the culprit
