@@ -49,11 +49,14 @@ until killed). Exit status: 0 at the end, 3 if no subscriber came within
 
 from __future__ import annotations
 
+import asyncio
 import json
 import math
+import os
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from sortsketch.drivers.ros2 import (
@@ -250,6 +253,91 @@ def _listened_value(message: Any, spec: TopicMap) -> Any:
             value = getattr(value, step)
         return str(value)
     return read_field(message, spec)
+
+
+class FakeRobotProcess:
+    """The fake robot as a child process on the running asyncio loop (tests, benchmark).
+
+    ``await start()`` launches ``python -m sortsketch.drivers.ros2_fake_robot SCENARIO``
+    with this process's environment (``ROS_DOMAIN_ID``, the discovery range) and reads
+    its events as they come; :meth:`until` waits, bounded, for one.
+
+    Attributes:
+        events: every event printed so far, in order.
+    """
+
+    def __init__(self, scenario: Mapping[str, Any] | Path, folder: Path | None = None) -> None:
+        self.scenario = scenario
+        self.folder = folder
+        self.events: list[dict[str, Any]] = []
+        self._process: asyncio.subprocess.Process | None = None
+        self._reader: asyncio.Task[None] | None = None
+        self._changed = asyncio.Event()
+
+    async def start(self) -> None:
+        """Write the scenario (when given as a mapping) and launch the process."""
+        path = self.scenario
+        if not isinstance(path, Path):
+            from sortsketch.atomic import write_text_atomic
+
+            if self.folder is None:
+                raise ValueError("a scenario given as a mapping needs a folder to write it in")
+            path = self.folder / f"fake-robot-{os.getpid()}-{id(self)}.json"
+            write_text_atomic(path, json.dumps(self.scenario))
+        self._process = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "sortsketch.drivers.ros2_fake_robot", str(path),
+            stdout=asyncio.subprocess.PIPE,
+        )
+        self._reader = asyncio.create_task(self._read())
+
+    async def _read(self) -> None:
+        assert self._process is not None and self._process.stdout is not None
+        async for line in self._process.stdout:
+            try:
+                self.events.append(json.loads(line))
+            except ValueError:
+                continue
+            self._changed.set()
+        self._changed.set()
+
+    def heard(self, name: str) -> list[Any]:
+        """The values heard on the listened topic ``name``, in order."""
+        return [e["value"] for e in self.events if e["event"] == "heard" and e["name"] == name]
+
+    def has(self, event: str) -> bool:
+        return any(e["event"] == event for e in self.events)
+
+    async def until(self, event: str, timeout_s: float) -> dict[str, Any]:
+        """The first event named ``event``, waiting for it at most ``timeout_s``.
+
+        Raises:
+            TimeoutError: it did not come in time (or the process ended without it).
+        """
+        async with asyncio.timeout(timeout_s):
+            while True:
+                found = next((e for e in self.events if e["event"] == event), None)
+                if found is not None:
+                    return found
+                if self._reader is not None and self._reader.done():
+                    raise TimeoutError(f"the fake robot ended without {event!r}")
+                self._changed.clear()
+                await self._changed.wait()
+
+    async def kill(self) -> None:
+        """Kill the process at once (a robot that dies), and reap it."""
+        if self._process is not None and self._process.returncode is None:
+            self._process.kill()
+        await self.wait(10.0)
+
+    async def wait(self, timeout_s: float) -> int | None:
+        """Wait for the process to end (at most ``timeout_s``); its exit status."""
+        if self._process is None:
+            return None
+        async with asyncio.timeout(timeout_s):
+            status = await self._process.wait()
+            if self._reader is not None:
+                await self._reader
+        return status
 
 
 def main(argv: list[str] | None = None) -> int:
