@@ -2,7 +2,7 @@
 # Set up sortsketch on a fresh Debian machine (run as root, or with the packages
 # below already installed): system packages, a virtualenv in .venv, the project.
 #   scripts/setup.sh          runtime only
-#   scripts/setup.sh --test   also what the test suite needs (chromium, sox, test extras)
+#   scripts/setup.sh --test   also what the test suite needs (chromium, sox, test and ROS extras)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -30,7 +30,7 @@ fi
 [ -x .venv/bin/python ] || python3 -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip 2>/dev/null || true
 if [ "$want_test" = 1 ]; then
-  .venv/bin/python -m pip install -q -e ".[test]"
+  .venv/bin/python -m pip install -q -e ".[test,ros]"
 else
   .venv/bin/python -m pip install -q -e .
 fi
