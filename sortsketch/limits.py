@@ -152,7 +152,7 @@ def file_kind(mode: int) -> str:
         return "a device"
     if stat.S_ISSOCK(mode):
         return "a socket"
-    return "not a plain file"
+    return "a special file"
 
 
 # With escaped backslashes and quotes removed, a JSON string is a quote, non-quotes and
