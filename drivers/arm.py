@@ -92,6 +92,8 @@ PROFILE_ACCELERATION = 20
 SUPPORTED_BAUDRATES = (57_600, 115_200, 1_000_000, 2_000_000, 3_000_000, 4_000_000)
 DEFAULT_IDS = (11, 12, 13, 14, 15)
 DEFAULT_LIMIT = 0.6
+#: The U2D2's default USB latency timer, which the SDK assumes too.
+DEFAULT_LATENCY_MS = 16.0
 
 
 def rad_to_ticks(angle: float) -> int:
@@ -229,7 +231,7 @@ class DynamixelBus:
         latency_ms: USB latency assumed in status timeouts (see :class:`ExclusivePortHandler`).
     """
 
-    def __init__(self, port: str, baudrate: int, *, latency_ms: float = 16.0):
+    def __init__(self, port: str, baudrate: int, *, latency_ms: float = DEFAULT_LATENCY_MS):
         self.port = port
         self.baudrate = baudrate
         self.latency_ms = latency_ms
@@ -812,6 +814,7 @@ def make_arm_driver(
     scheduler: abc.SchedulerBase | None = None,
     port_factory: Callable[[str, int], ServoBus] | None = None,
     backoff: tuple[float, float] = (0.5, 8.0),
+    latency_ms: float = DEFAULT_LATENCY_MS,
 ) -> Callable[[Observable[str]], ArmSource]:
     """A driver for the neck arm: gesture names in, an :class:`ArmSource` out.
 
@@ -832,10 +835,20 @@ def make_arm_driver(
         port_factory: ``(port, baudrate) -> ServoBus``; defaults to
             :class:`DynamixelBus`.
         backoff: (first, largest) reconnect delay in seconds, doubling per attempt.
+        latency_ms: the adapter's USB latency assumed by the default bus: a servo's
+            status timeout is twice this plus 2 ms and the packet's transfer time
+            (16 ms, the U2D2's default latency timer, gives 34 ms). Raise it for a
+            slow link or an emulator on a busy machine; a mute servo costs one
+            timeout per request.
     """
     lower, upper = _validate(
         port, ids, baudrate, joint_limits, max_velocity, control_hz, read_hz, backoff
     )
+    if isinstance(latency_ms, bool) or not (
+        isinstance(latency_ms, int | float) and math.isfinite(latency_ms) and 0 < latency_ms <= 1000
+    ):
+        raise UsageError(f"arm: latency_ms {latency_ms!r} must be in (0, 1000]")
+    latency = float(latency_ms)
     config = ArmConfig(
         port=port,
         ids=tuple(ids),
@@ -846,7 +859,8 @@ def make_arm_driver(
         control_hz=float(control_hz),
         read_hz=float(read_hz),
         scheduler=scheduler,
-        port_factory=port_factory or (lambda name, baud: DynamixelBus(name, baud)),
+        port_factory=port_factory
+        or (lambda name, baud: DynamixelBus(name, baud, latency_ms=latency)),
         backoff_initial=float(backoff[0]),
         backoff_max=float(backoff[1]),
     )

@@ -51,7 +51,7 @@ class Rig:
         self.scheduler = TestScheduler()
         self.gestures: Subject[str] = Subject()
         factory = make_arm_driver(
-            emulator.port, scheduler=self.scheduler, port_factory=fast_bus, **options
+            emulator.port, scheduler=self.scheduler, latency_ms=LATENCY_MS, **options
         )
         source = factory(self.gestures)
         assert isinstance(source, ArmDriver)
@@ -87,6 +87,8 @@ def goals(emulator: DynamixelEmulator, servo_id: int) -> list[int]:
         ({"max_velocity": -1.0}, "max_velocity -1.0 rad/s must be in"),
         ({"baudrate": 12345}, "baudrate 12345 is not one of"),
         ({"control_hz": 0}, "control_hz 0 must be in 1..200"),
+        ({"latency_ms": 0}, "latency_ms 0 must be in \\(0, 1000\\]"),
+        ({"latency_ms": math.inf}, "latency_ms inf must be in"),
     ],
 )
 def test_bad_configuration_raises_before_returning_the_driver(
@@ -283,11 +285,10 @@ def test_a_failing_gesture_stream_turns_torque_off(emulator: DynamixelEmulator) 
 CTRL_C_APP = """
 import signal, sys
 from reactivex.subject import Subject
-from sortsketch.drivers.arm import DynamixelBus, make_arm_driver
+from sortsketch.drivers.arm import make_arm_driver
 
 gestures = Subject()
-bus = lambda port, baud: DynamixelBus(port, baud, latency_ms=150.0)
-source = make_arm_driver(sys.argv[1], port_factory=bus)(gestures)
+source = make_arm_driver(sys.argv[1], latency_ms=150.0)(gestures)
 gestures.on_next("shake")
 print("ready", flush=True)
 signal.pause()
