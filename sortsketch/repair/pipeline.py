@@ -665,11 +665,12 @@ def load_any_posterior(path: str | os.PathLike[str]) -> AnyPosterior:
     """A saved posterior file, dense (:mod:`~sortsketch.repair.posterior`) or factored
     (:mod:`~sortsketch.repair.particles`), told apart by the archive's members."""
     name = os.fspath(path)
-    if os.path.lexists(name):
-        data = read_input_bytes(name, "posterior file", MAX_FILE_BYTES)
-        if is_factored(data):
-            return load_factored(name, data)
-    return load_posterior(name)
+    if not os.path.lexists(name):
+        raise SortsketchError(f"{name}: no such posterior file")
+    data = read_input_bytes(name, "posterior file", MAX_FILE_BYTES)
+    if is_factored(data):
+        return load_factored(name, data)
+    return load_posterior(name, data)
 
 
 def save_any_posterior(path: str | os.PathLike[str], posterior: AnyPosterior) -> None:
