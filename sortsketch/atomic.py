@@ -15,7 +15,8 @@ The temporary file is removed on any exception (Ctrl-C included) and, in the
 main thread of a process that has not set its own handler, on SIGTERM: the
 signal is turned into an exception for the length of the write, and
 re-delivered once the temporary is gone, so the process still dies of it.
-Only SIGKILL or a power cut can leave a ``.NAME.*.tmp`` file behind.
+Only SIGKILL or a power cut can leave a ``.NAME.PID.*.tmp`` file behind; the
+next write of the same file removes it (:func:`remove_stale_temporaries`).
 
 :func:`locked` serialises read-modify-write cycles of one file across
 processes (two ``repair --prior F --save-posterior F`` running at once).
@@ -85,9 +86,10 @@ def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
     folder = target.parent
     existing = check_replaceable(target)
     _check_folder(target)
+    remove_stale_temporaries(target)
     with _sigterm_cleans_up():
         try:
-            fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{target.name}.", suffix=".tmp")
+            fd, tmp = tempfile.mkstemp(dir=folder, prefix=_temp_prefix(target), suffix=".tmp")
         except OSError as e:
             raise SortsketchError(f"{target}: cannot write: {e.strerror}") from None
         try:
@@ -114,6 +116,55 @@ def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
         pass  # some file systems cannot sync a folder; the rename is done
     finally:
         os.close(dir_fd)
+
+
+def _temp_prefix(target: Path, pid: int | None = None) -> str:
+    """``.NAME.PID.``: the temporaries of ``target`` name the process that writes them."""
+    return f".{target.name}.{os.getpid() if pid is None else pid}."
+
+
+def remove_stale_temporaries(path: str | os.PathLike[str]) -> list[Path]:
+    """Remove the temporaries of ``path`` left by writers that died (``kill -9``); return them.
+
+    A temporary is ``.NAME.PID.XXXX.tmp``; it is stale when no process ``PID``
+    exists on this machine (a live process, even another user's, keeps its
+    own). Called before every write, so a killed save costs disk space only
+    until the next save of the same file.
+    """
+    target = Path(os.fspath(path))
+    prefix = f".{target.name}."
+    removed = []
+    try:
+        names = os.listdir(target.parent)
+    except OSError:
+        return removed
+    for name in names:
+        if not (name.startswith(prefix) and name.endswith(".tmp")):
+            continue
+        pid_text = name[len(prefix) :].split(".", 1)[0]
+        if not pid_text.isdigit() or _alive(int(pid_text)):
+            continue
+        stale = target.parent / name
+        try:
+            if stat.S_ISREG(os.lstat(stale).st_mode):
+                stale.unlink()
+                removed.append(stale)
+        except OSError:
+            pass  # gone already, or not ours to remove
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists here (signal 0 checks without sending)."""
+    if pid <= 0:
+        return True  # not a process id we wrote: leave the file alone
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, OSError):
+        return True
+    return True
 
 
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:

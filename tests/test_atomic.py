@@ -171,3 +171,40 @@ def test_a_second_process_waits_for_the_lock(tmp_path: Path) -> None:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # free once the holder is done
     finally:
         os.close(fd)
+
+
+def test_the_next_write_removes_temporaries_of_killed_writers_only(tmp_path: Path) -> None:
+    from sortsketch.atomic import remove_stale_temporaries
+
+    path = tmp_path / "p.npz"
+    path.write_bytes(b"old")
+    dead = tmp_path / ".p.npz.99999999.abcd.tmp"  # no such process (above any pid_max)
+    live = tmp_path / f".p.npz.{os.getppid()}.efgh.tmp"  # a writer still running
+    other = tmp_path / ".q.npz.99999999.abcd.tmp"  # another file's
+    for leftover in (dead, live, other):
+        leftover.write_bytes(b"x" * 1000)
+    write_bytes_atomic(path, b"new")
+    assert path.read_bytes() == b"new"
+    assert sorted(os.listdir(tmp_path)) == sorted(["p.npz", live.name, other.name])
+    assert remove_stale_temporaries(tmp_path / "q.npz") == [other]
+
+
+KILL_9_WRITER = """
+import os, signal, sys
+from sortsketch.atomic import write_bytes_atomic
+
+os.fsync = lambda fd: os.kill(os.getpid(), signal.SIGKILL)  # killed mid-write: no cleanup
+write_bytes_atomic(sys.argv[1], b"x" * 5_000_000)
+"""
+
+
+def test_a_temporary_left_by_kill_9_goes_at_the_next_save(tmp_path: Path) -> None:
+    path = tmp_path / "posterior.npz"
+    path.write_bytes(b"old")
+    proc = subprocess.run([sys.executable, "-c", KILL_9_WRITER, str(path)], timeout=120)
+    assert proc.returncode == -signal.SIGKILL
+    left = [name for name in os.listdir(tmp_path) if name.endswith(".tmp")]
+    assert len(left) == 1 and left[0].startswith(".posterior.npz.")
+    assert path.read_bytes() == b"old"
+    write_bytes_atomic(path, b"new")
+    assert os.listdir(tmp_path) == ["posterior.npz"]
