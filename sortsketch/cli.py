@@ -507,6 +507,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_review_command(sub)
     __import__("sortsketch.runtime.commands").runtime.commands.add_runtime_commands(sub)
+    __import__("sortsketch.behaviour.commands").behaviour.commands.add_behaviour_commands(sub)
     return parser
 
 
