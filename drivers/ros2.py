@@ -54,7 +54,9 @@ asyncio scheduler of a live run), and emitted there, so the tick sampler stamps 
 run's clock exactly as it stamps a camera frame or a tap, the record driver writes it,
 and a replay reproduces the run. Staleness is a timer on the same scheduler, restarted
 by every message: when it fires the input receives ``None`` (a number reads NaN, a bool
-false), which is recorded too. Nothing here reads a clock.
+false), which is recorded too, and one warning says so (one per silence; an input that
+never had a message reads NaN from the start, and is warned about once). Nothing here
+reads a clock.
 
 **Lifecycle.** :func:`make_ros_driver` checks that rclpy is importable and resolves the
 message classes; calling the driver opens a private rclpy context, the node, its
@@ -575,7 +577,6 @@ class RosSource:
         self._post = post
         self._subjects: dict[str, Subject[Any]] = {s.name: Subject() for s in mapping.inputs}
         self._timers: dict[str, SerialDisposable] = {}
-        self._warned: set[str] = set()
         self._publishers: dict[str, Any] = {}
         self._last_state: str | None = None
         self._subscription: DisposableBase | None = None
@@ -685,14 +686,18 @@ class RosSource:
         )
 
     def _go_stale(self, spec: TopicMap) -> None:
+        """The input's staleness timeout passed: warn (once per silence), and unless it
+        never had a message (then it reads NaN already), make it read NaN."""
         if self._disposed:
             return
-        self.stale.add(spec.name)
         reads = "NaN" if spec.kind == "number" else "false"
-        if spec.name not in self._warned:
-            self._warned.add(spec.name)
-            log.warning("ros2: input %s: no message on %s for %g ms; it reads %s until one "
-                        "arrives", spec.name, spec.topic, spec.stale_ms, reads)
+        if self.received[spec.name] == 0:
+            log.warning("ros2: input %s: no message on %s yet after %g ms; it reads %s until "
+                        "one arrives", spec.name, spec.topic, spec.stale_ms, reads)
+            return
+        self.stale.add(spec.name)
+        log.warning("ros2: input %s: no message on %s for %g ms; it reads %s until one "
+                    "arrives", spec.name, spec.topic, spec.stale_ms, reads)
         self._subjects[spec.name].on_next(None)
 
     # --- outputs: run's scheduler -> publishers ---------------------------------------

@@ -376,7 +376,7 @@ async def test_the_driver_delivers_messages_on_the_loop_publishes_outputs_and_go
         # silent from here: the input goes stale once
         await until(lambda: None in faces, "staleness")
         assert faces[-1] is None and source.stale == {"faceYawAngle"}
-        warned = [r for r in caplog.records if "reads NaN" in r.getMessage()]
+        warned = [r for r in caplog.records if "for 300 ms" in r.getMessage()]
         assert [r.getMessage() for r in warned] == [
             "ros2: input faceYawAngle: no message on /t/face for 300 ms; it reads NaN until "
             "one arrives"
@@ -427,3 +427,29 @@ def test_the_driver_refuses_a_mapping_whose_message_package_went_away() -> None:
     gone = replace(mapping, inputs=(replace(mapping.inputs[0], msg_type="gone_msgs/msg/X"),))
     with pytest.raises(RosMappingError, match=r"^robot.toml: unknown message type"):
         make_ros_driver(gone, AsyncIOScheduler(asyncio.new_event_loop()), lambda f: None)
+
+
+async def test_an_input_that_never_had_a_message_is_warned_about_once_and_reads_nan_already(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """A topic nobody publishes (a typo in the mapping, a node not started): one warning
+    after stale_ms, and no value is emitted (the sampler reads NaN before any value)."""
+    text = ('[inputs.faceYawAngle]\ntopic = "/t/nobody"\ntype = "std_msgs/msg/Float64"\n'
+            'field = "data"\nstale_ms = 100\n')
+    loop = asyncio.get_running_loop()
+    source = make_ros_driver(mapping_of(text), AsyncIOScheduler(loop),
+                             loop.call_soon_threadsafe)(Subject())
+    values: list[Any] = []
+    source.streams()["faceYawAngle"].subscribe(values.append)
+
+    def warnings() -> list[str]:
+        return [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+
+    try:
+        await until(lambda: warnings(), "the warning")
+        await asyncio.sleep(0.3)  # a few more timeouts' worth: still one warning
+    finally:
+        source.dispose()
+    assert warnings() == ["ros2: input faceYawAngle: no message on /t/nobody yet after 100 ms; "
+                          "it reads NaN until one arrives"]
+    assert values == [] and source.stale == set()

@@ -264,7 +264,7 @@ async def test_a_robot_killed_mid_run_leaves_the_app_on_nan_inputs_until_a_new_o
     assert nan_ticks and faces[-1] == 3.0
     # no tick was skipped while the robot was gone
     assert [r.t for r in ticks] == list(range(len(ticks)))
-    warnings = [r.getMessage() for r in caplog.records if "reads NaN" in r.getMessage()]
+    warnings = [r.getMessage() for r in caplog.records if "for 300 ms" in r.getMessage()]
     assert len(warnings) == 1
     assert any("messages on /people/face_yaw again" in r.getMessage() for r in caplog.records)
     recording = read_recording(str(record))
