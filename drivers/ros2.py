@@ -32,7 +32,8 @@ topic each output is published on::
     type = "std_msgs/msg/String"
     field = "data"
 
-A number input reads a numeric or boolean field (true is 1.0); a bool input a boolean
+A number input reads a numeric or boolean field (true is 1.0; NaN and the infinities
+read NaN, since a recording holds no infinity); a bool input a boolean
 or numeric field (non-zero is true); an event input fires once per message in the tick,
 whatever its fields (``field`` is then not given). A number output is written into a
 ``float``/``double`` field, or an integer field (rounded); a bool output into a boolean
@@ -259,7 +260,8 @@ def field_type(cls: Any, path: tuple[str, ...], type_name: str) -> str:
         ValueError: a step of the path is not a field, goes through an array or a
             basic type, or ends on a message rather than a value.
     """
-    current, walked = cls, []
+    current: Any = cls
+    walked: list[str] = []
     for step in path:
         fields = current.get_fields_and_field_types()
         if step not in fields:
@@ -504,7 +506,8 @@ def text_line(data: bytes, offset: int) -> int:
 
 
 def read_field(message: Any, spec: TopicMap) -> Any:
-    """The input's value in ``message``: the field's value as the input's kind."""
+    """The input's value in ``message``: the field's value as the input's kind (a
+    non-finite number is None, which reads NaN)."""
     if spec.kind == "event":
         return True
     value: Any = message
@@ -512,7 +515,10 @@ def read_field(message: Any, spec: TopicMap) -> Any:
         value = getattr(value, step)
     if spec.kind == "bool":
         return bool(value)
-    return float(value)
+    number = float(value)
+    # NaN and the infinities read NaN: a recording holds no infinity, and the replay
+    # must see what the run saw
+    return number if math.isfinite(number) else None
 
 
 def build_message(cls: Any, spec: TopicMap, value: Any) -> Any:
@@ -625,8 +631,10 @@ class RosSource:
                 )
             self._executor = SingleThreadedExecutor(context=self._context)
             self._executor.add_node(self._node)
-        except Exception as error:  # rclpy raises its own types (RCLError, ...)
+        except BaseException as error:  # rclpy raises its own types (RCLError, ...)
             self._close()
+            if not isinstance(error, Exception):
+                raise  # Ctrl-C while opening: closed, and on its way
             first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
             raise SortsketchError(f"ros2: cannot open node {self.node_name}: {first}") from None
         for spec in self.mapping.inputs:

@@ -248,6 +248,8 @@ def test_a_field_path_reads_and_writes_nested_values() -> None:
     message = build_message(pose, face, 12.5)
     assert message.pose.orientation.z == 12.5
     assert read_field(message, face) == 12.5
+    for unrecordable in (math.inf, -math.inf, math.nan):
+        assert read_field(build_message(pose, face, unrecordable), face) is None
     present = mapping.inputs[1]
     assert read_field(build_message(message_class("std_msgs/msg/Bool"), present, True), present)
     say = mapping.outputs[0]
