@@ -256,6 +256,145 @@ class RealtimeInteraction:
         return Interaction(record_path, states, user.user.truth(), user.user.taps, len(states))
 
 
+DONE_LABEL = "Done"
+"""The button ``session --user robot`` adds to the face page: the person ends the interaction."""
+
+
+@dataclass
+class RobotInteraction:
+    """Interactions on the robot, as an :class:`Interact`: the paper's loop on hardware.
+
+    Each call runs one interaction on a fresh asyncio loop with the real drivers
+    (camera, microphone, speech, the arm with ``arm``, and the touchscreen page
+    on ``host:port``), recording it. It ends when the robot has been in one of
+    ``final`` (default: the sketch's last state) for ``final_ms``, after
+    ``max_ms``, or when the person taps the **Done** button the page shows next
+    to the sketch's own buttons. The person's taps on the sketch's buttons are
+    in the recording, so the repair loop derives the corrected trace from them.
+    The port and token found by the first call are kept, so an open page
+    reconnects to the next interaction by itself.
+
+    There is no simulated person, so :attr:`Interaction.truth` is empty.
+    """
+
+    camera: str = "0"
+    mic: str | None = None
+    arm: str | None = None
+    host: str = "127.0.0.1"
+    port: int = 8080
+    allow_remote: bool = False
+    token: str | None = None
+    max_ms: float | None = None
+    final: tuple[str, ...] | None = None
+    final_ms: float = 2000.0
+    on_start: Callable[[str], None] | None = None
+
+    def check(self) -> None:
+        """Check the flags now (a bad value is a :class:`UsageError`), opening nothing."""
+        from sortsketch.runtime.robot import robot_drivers
+
+        robot_drivers(self.camera, self.mic, self.arm, HistoricalScheduler(VIRTUAL_EPOCH))
+        make_touchscreen_driver([], self.host, self.port, allow_remote=self.allow_remote,
+                                token=self.token)
+
+    def __call__(
+        self,
+        program: Program,
+        holes: Mapping[str, Value],
+        seed: int,
+        record_path: Path | None,
+        *,
+        header_extra: Mapping[str, Any] | None = None,
+    ) -> Interaction:
+        """Run one interaction to its end; blocks for as long as it takes in real time."""
+        return asyncio.run(
+            self.interact(program, holes, seed, record_path, header_extra=header_extra)
+        )
+
+    async def interact(
+        self,
+        program: Program,
+        holes: Mapping[str, Value],
+        seed: int,
+        record_path: Path | None,
+        *,
+        header_extra: Mapping[str, Any] | None = None,
+    ) -> Interaction:
+        """The interaction on the running loop: open the devices, serve, run, close."""
+        from reactivex import operators as ops
+
+        from sortsketch.drivers.touchscreen import tap_input
+        from sortsketch.runtime.robot import robot_drivers
+
+        scheduler = AsyncIOScheduler(asyncio.get_running_loop())
+        bound = program.bind(holes)
+        final = set(self.final or (program.states[-1],))
+        unknown = sorted(final - set(program.states))
+        if unknown:
+            from sortsketch.errors import UsageError
+
+            raise UsageError(f"final state '{unknown[0]}' is not a state of {program.name}")
+        max_ticks = max_ticks_of(self.max_ms, program.tick_ms)
+        final_ticks = max(1, math.ceil(self.final_ms / program.tick_ms - 1e-9))
+        taps = [n for n, k in program.inputs.items() if k == "event" and n.endswith("Tapped")]
+        done_input = tap_input(DONE_LABEL)
+        drivers: dict[str, Driver] = dict(robot_drivers(self.camera, self.mic, self.arm, scheduler))
+        drivers["screen"] = make_touchscreen_driver(
+            [*taps, done_input], self.host, self.port, allow_remote=self.allow_remote,
+            token=self.token,
+        )
+        if record_path is not None:
+            header = recording_header(program, bound, user="robot", seed=seed, clock="real",
+                                      **(header_extra or {}))
+            drivers["record"] = make_record_driver(record_path, header)
+        drivers["time"] = make_time_driver(scheduler)  # after the devices: tick 0 once open
+        states: list[str] = []
+        over = asyncio.Event()
+        tapped = [0]
+
+        def on_tick(r: TickOutput) -> None:
+            states.append(r.state)
+            in_final = 0
+            for state in reversed(states):
+                if state not in final or in_final >= final_ticks:
+                    break
+                in_final += 1
+            if len(states) >= max_ticks or in_final >= final_ticks:
+                over.set()
+
+        probed = _probed(program, bound, on_tick)
+
+        def with_done_button(sources: dict[str, Any]) -> dict[str, Any]:
+            sinks = probed(sources)
+            sinks["screen"] = sinks["screen"].pipe(ops.map(
+                lambda screen: {**screen, "buttons": [*screen["buttons"], DONE_LABEL]}
+            ))
+            return sinks
+
+        running = run(with_done_button, drivers)
+        screen: TouchscreenSource = running.sources["screen"]
+        streams = screen.streams()
+        subscriptions = [streams[done_input].subscribe(lambda _: over.set())]
+        subscriptions += [streams[name].subscribe(lambda _: tapped.__setitem__(0, tapped[0] + 1))
+                          for name in taps if name in streams]
+        served = False
+        try:
+            await screen.start()  # SortsketchError if the port is taken
+            served = True
+            self.port, self.token = screen.port, screen.token
+            if self.on_start is not None:
+                self.on_start(screen.url)
+            await over.wait()
+        finally:
+            for subscription in subscriptions:
+                subscription.dispose()
+            running.dispose()
+            await screen.stop()
+            if not served and record_path is not None:
+                record_path.unlink(missing_ok=True)  # no interaction: leave no stub file
+        return Interaction(record_path, states, [], tapped[0], len(states))
+
+
 @dataclass
 class Replayed:
     """A recording run back through ``main``: states and outputs per tick."""
@@ -364,6 +503,7 @@ def repair_loop(
     posterior_path: str | os.PathLike[str] | None = None,
     interaction: Interact = interact,
     window_ms: float = DEFAULT_WINDOW_MS,
+    holes_path: str | os.PathLike[str] | None = None,
 ) -> Iterator[Iteration]:
     """The paper's Fig. 1 loop, one :class:`Iteration` per interaction, lazily.
 
@@ -372,7 +512,10 @@ def repair_loop(
     correction's window (how late a "Next" tap comes after the missed change).
     Each repair goes through :func:`sortsketch.repair.pipeline.repair`: an
     interaction without complaints changes nothing, and the posterior (when
-    ``posterior_path`` is given) is saved after every repair that changed it.
+    ``posterior_path`` is given) is saved after every repair that changed it,
+    and the repaired holes to ``holes_path`` (``{"holes": ...}``, atomically)
+    if given, as a behaviour folder keeps them. Without a simulated person (the
+    robot) there is no user's wish: ``truth_overlap`` is NaN.
     """
     check_grid(program)
     directory = check_recording_dir(record_dir)
@@ -393,14 +536,20 @@ def repair_loop(
             engine=engine, history={"recording": path.name, "taps": done.taps},
         )
         assert outcome.posterior is not None
-        if posterior_path is not None and outcome.verdict != "nothing to repair":
-            save_posterior(posterior_path, outcome.posterior)
+        if outcome.verdict != "nothing to repair":
+            if posterior_path is not None:
+                save_posterior(posterior_path, outcome.posterior)
+            if holes_path is not None:
+                from sortsketch.behaviour.folder import write_holes
+
+                write_holes(holes_path, outcome.holes)
         posterior = outcome.posterior
         states = evidence.recorded
         truth = done.truth[: len(states)]
+        wish = overlap(states[: len(truth)], truth) if truth else math.nan
         yield Iteration(
             k + 1, path, dict(holes), done.taps, evidence.example.n_ticks,
             outcome.overlap_before[0], float(np.round(outcome.overlap_after[0], 6)),
-            overlap(states[: len(truth)], truth), dict(outcome.holes), outcome.verdict,
+            wish, dict(outcome.holes), outcome.verdict,
         )
         holes = outcome.holes

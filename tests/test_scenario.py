@@ -1,0 +1,276 @@
+"""Tests of scenario files (sortsketch.simulation.scenario) and of the generic simulated
+person they drive, on sketches other than the bundled three."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sortsketch.cli import main
+from sortsketch.errors import SortsketchError
+from sortsketch.language import Program, compile_source, load
+from sortsketch.simulation import SimulatedUser, run_closed_loop
+from sortsketch.simulation.scenario import (
+    bundled_scenario,
+    bundled_scenario_names,
+    bundled_scenario_text,
+    load_scenario,
+    parse_scenario,
+    scenario_template,
+    sensor_inputs,
+)
+
+LAMP = """
+program lamp;
+tick 100;
+states "off", "on", "done";
+input distance: number;
+input pressed: bool;
+input goBackTapped: event;
+input nextTapped: event;
+output buttons: string;
+feedback goBackTapped: back;
+feedback nextTapped: next;
+hole near ~ uniform(0, 3, step=0.5) = 0.5;
+let close = debounce(distance < near, 300);
+var rounds = 0;
+init { buttons("Go back,Next"); }
+transition {
+  if (curState == "off") { if (close || nextTapped) { return "on"; } }
+  else if (curState == "on") {
+    if (goBackTapped) { return "off"; }
+    if (!close || nextTapped) { rounds = rounds + 1; if (rounds >= 3) { buttons(""); return "done"; } return "off"; }
+  }
+}
+"""
+
+LAMP_SCENARIO = """
+format = "sortsketch-scenario"
+version = 1
+start = "far"
+max_s = 60
+final = ["done"]
+accept_final = true
+
+[inputs.distance]
+uniform = [2.5, 4]
+
+[inputs.pressed]
+probability = 0.0
+
+[intentions.far]
+want = "off"
+duration_ms = [2000, 3000]
+next = "near"
+
+[intentions.near]
+want = "on"
+duration_ms = [2000, 3000]
+next = "far"
+inputs.distance = { uniform = [0.2, 1] }
+"""
+
+
+def lamp() -> Program:
+    return compile_source(LAMP, "lamp.sks")
+
+
+def test_the_bundled_scenarios_are_one_per_bundled_task_and_check_against_their_sketch() -> None:
+    assert bundled_scenario_names() == ["neck", "qa", "storytelling"]
+    for name in bundled_scenario_names():
+        scenario = bundled_scenario(name, load(name))
+        assert scenario.program == name and scenario.start in scenario.intentions
+        for intention in scenario.intentions.values():
+            assert set(intention.inputs) == set(sensor_inputs(load(name)))
+
+
+# mutation of the lamp scenario -> the whole expected message
+BAD = [
+    (("format = \"sortsketch-scenario\"", "format = \"other\""),
+     "s.toml:1: error: not a scenario: format must be \"sortsketch-scenario\""),
+    (("version = 1", "version = 7"),
+     "s.toml:2: error: scenario version 7 is not supported (this sortsketch reads version 1)"),
+    (("[inputs.distance]", "[inputs.distanse]"),
+     "s.toml:8: error: unknown input 'distanse': sketch lamp has distance, pressed "
+     "(did you mean distance?)"),
+    (("uniform = [2.5, 4]", "uniform = [4, 2.5]"),
+     "s.toml:9: error: uniform needs LOW <= HIGH, not [4, 2.5]"),
+    (("uniform = [2.5, 4]", "normal = [1, -2]"),
+     "s.toml:9: error: normal needs a standard deviation >= 0, not -2"),
+    (("uniform = [2.5, 4]", "uniform = [2.5, inf]"),
+     "s.toml:9: error: uniform must be finite, not inf"),
+    (("probability = 0.0", "probability = 1.5"),
+     "s.toml:12: error: probability must be a probability in [0, 1], not 1.5"),
+    (("want = \"on\"", "want = \"bright\""),
+     "s.toml:20: error: want 'bright' is not a state of lamp (off, on, done)"),
+    (("final = [\"done\"]", "final = [\"finished\"]"),
+     "s.toml:5: error: final state 'finished' is not a state of lamp (off, on, done)"),
+    (("next = \"near\"", "next = \"nearby\""),
+     "s.toml:17: error: unknown intention 'nearby' (intentions: far, near)"),
+    (("next = \"near\"", "next = { near = 0.5, far = 0.4 }"),
+     "s.toml:17: error: next's probabilities must add up to 1, not 0.9"),
+    (("inputs.distance = { uniform = [0.2, 1] }", "inputs.distance = { uniform = [0.2] }"),
+     "s.toml:23: error: uniform must be a list of two numbers, not [0.2]"),
+    (("inputs.distance = { uniform = [0.2, 1] }", "inputs.nextTapped = true"),
+     "s.toml:23: error: input nextTapped is a feedback tap: the person's taps fill it"),
+    (("inputs.distance = { uniform = [0.2, 1] }", "inputs.distance = { gamma = [1, 2] }"),
+     "s.toml:23: error: unknown distribution key 'gamma' (keys: choice, mirror, missing, "
+     "normal, pauses, probability, uniform)"),
+    (("duration_ms = [2000, 3000]\nnext = \"far\"", "duration_ms = [3000, 2000]\nnext = \"far\""),
+     "s.toml:21: error: a duration must have 0 <= LOW <= HIGH <= 24 h, not [3000, 2000]"),
+    (("start = \"far\"", "start = far"), "s.toml:3: error: not valid TOML: Invalid value"),
+    (("[inputs.pressed]\nprobability = 0.0\n", ""),
+     "s.toml:12: error: intention 'far' gives no distribution for input pressed "
+     "(give one here or in [inputs])"),
+]
+
+
+@pytest.mark.parametrize(("change", "message"), BAD, ids=[m.split("error: ")[1][:40] for _, m in BAD])
+def test_a_bad_scenario_is_one_located_line(change: tuple[str, str], message: str) -> None:
+    old, new = change
+    assert LAMP_SCENARIO.count(old) >= 1
+    with pytest.raises(SortsketchError) as caught:
+        parse_scenario(LAMP_SCENARIO.replace(old, new, 1).lstrip("\n"), lamp(), "s.toml")
+    assert str(caught.value) == message
+
+
+def test_a_scenario_file_is_read_within_the_limits_and_errors_name_it(tmp_path: Path) -> None:
+    with pytest.raises(SortsketchError, match="no such file"):
+        load_scenario(tmp_path / "none.toml", lamp())
+    (tmp_path / "bin.toml").write_bytes(b"\xff\xfe")
+    with pytest.raises(SortsketchError, match="bin.toml: error: not UTF-8 text"):
+        load_scenario(tmp_path / "bin.toml", lamp())
+    with pytest.raises(SortsketchError, match="is a directory, not a scenario"):
+        load_scenario(tmp_path, lamp())
+
+
+@pytest.mark.parametrize("sketch", ["storytelling", "neck", "qa", "neck-reference"])
+def test_the_starting_scenario_reads_back_with_a_section_per_input(sketch: str) -> None:
+    program = load(sketch)
+    text = scenario_template(program)
+    scenario = parse_scenario(text, program, "new.toml")
+    data = tomllib.loads(text)
+    assert set(data["inputs"]) == set(sensor_inputs(program))
+    assert set(scenario.intentions) == {"first", "second"}
+    run = run_closed_loop(program, SimulatedUser(scenario, np.random.default_rng(0),
+                                                 program=program))
+    assert run.n_ticks > 0
+
+
+def test_the_person_follows_the_scenario_and_taps_until_the_holes_are_repaired() -> None:
+    program = lamp()
+    scenario = parse_scenario(LAMP_SCENARIO, program)
+    runs = [run_closed_loop(program, SimulatedUser(scenario, np.random.default_rng(s),
+                                                   program=program)) for s in range(4)]
+    assert all(r.taps >= 1 for r in runs) and sum(r.taps for r in runs) >= 6  # near=0.5 misses
+    good = [run_closed_loop(program, SimulatedUser(scenario, np.random.default_rng(s),
+                                                   program=program), {"near": 2.0})
+            for s in range(4)]
+    assert all(r.taps == 0 for r in good)
+    assert all(r.states[-1] == "done" and r.truth[-1] == "done" for r in good)
+    for r in good:  # the sensors read what each intention says
+        for at, name in r.intentions:
+            t = round(at / 100)
+            low, high = (0.2, 1) if name == "near" else (2.5, 4)
+            assert low <= r.inputs["distance"][t] <= high
+
+
+def one_intention(distance: str) -> str:
+    """A person who does one thing for 30 s, the distance drawn from ``distance``."""
+    return (
+        'format = "sortsketch-scenario"\nversion = 1\nmax_s = 30\n'
+        "[inputs.pressed]\nprobability = 0.0\n"
+        f"[intentions.only]\ninputs.distance = {{ {distance} }}\n"
+    )
+
+
+def draws(distance: str, seed: int = 1) -> np.ndarray:
+    program = lamp()
+    scenario = parse_scenario(one_intention(distance), program)
+    user = SimulatedUser(scenario, np.random.default_rng(seed), program=program, taps=False)
+    return run_closed_loop(program, user, {"near": 0.0}).inputs["distance"]
+
+
+def test_distributions_constant_nan_normal_choice_missing_and_mirror() -> None:
+    assert len(draws("uniform = [0, 0]")) == 300
+    assert np.isnan(draws("uniform = [0, 0], missing = 1.0")).all()
+    assert np.isnan(draws("choice = [nan]")).all()
+    assert set(draws("choice = [1, 2, 3]").tolist()) == {1.0, 2.0, 3.0}
+    normal = draws("normal = [10, 1]")
+    assert 9.7 < normal.mean() < 10.3 and 0.8 < normal.std() < 1.2
+    missing = draws("uniform = [3, 4], missing = 0.25")
+    assert 0.15 < np.isnan(missing).mean() < 0.35
+    sides = set()
+    for seed in range(8):  # one side per episode; both sides over episodes
+        mirrored = draws("uniform = [3, 4], mirror = true", seed)
+        assert np.all((np.abs(mirrored) >= 3) & (np.abs(mirrored) <= 4))
+        assert len(set(np.sign(mirrored).tolist())) == 1
+        sides.add(float(np.sign(mirrored[0])))
+    assert sides == {-1.0, 1.0}
+
+
+def test_pauses_interrupt_a_signal_and_are_followed_by_a_plain_tick() -> None:
+    far = draws("uniform = [3, 4], pauses = { probability = 0.2, ms = [100, 300], "
+                "value = { uniform = [9, 10] } }")
+    paused = far >= 9
+    assert 0.05 < paused.mean() < 0.6
+    runs, run = [], 0
+    for p in paused.tolist():
+        if p:
+            run += 1
+        elif run:
+            runs.append(run)
+            run = 0
+    assert runs and max(runs) <= 3
+
+
+def lamp_run(feedback: str, seed: int = 0) -> object:
+    program = lamp()
+    text = LAMP_SCENARIO.replace("[inputs.distance]", f"[feedback]\n{feedback}\n\n[inputs.distance]")
+    user = SimulatedUser(parse_scenario(text, program), np.random.default_rng(seed), program=program)
+    return run_closed_loop(program, user)
+
+
+def test_missed_and_wrong_taps() -> None:
+    plain = lamp_run("miss = 0.0")
+    assert plain.inputs["nextTapped"].sum() >= 2 and plain.inputs["goBackTapped"].sum() == 0
+    assert lamp_run("miss = 1.0").taps == 0
+    wrong = lamp_run("wrong = 1.0")  # every Next the person means becomes a Go back
+    assert wrong.inputs["goBackTapped"].sum() >= 2
+
+
+def test_no_buttons_no_taps() -> None:
+    program = compile_source(LAMP.replace('init { buttons("Go back,Next"); }', "init { }"), "lamp.sks")
+    scenario = parse_scenario(LAMP_SCENARIO, program)
+    r = run_closed_loop(program, SimulatedUser(scenario, np.random.default_rng(0), program=program))
+    assert r.taps == 0 and not math.isnan(r.inputs["distance"][0])
+
+
+def test_cli_scenario_new_writes_a_scenario_that_checks_and_refuses_to_overwrite(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    sketch = tmp_path / "lamp.sks"
+    sketch.write_text(LAMP)
+    out = tmp_path / "lamp.toml"
+    assert main(["scenario", "new", str(sketch), "--out", str(out)]) == 0
+    assert "2 inputs and two intentions" in capsys.readouterr().out
+    assert main(["scenario", "check", str(sketch), str(out)]) == 0
+    assert "ok: a person for lamp, 2 intentions" in capsys.readouterr().out
+    assert main(["scenario", "new", str(sketch), "--out", str(out)]) == 2
+    assert capsys.readouterr().err == f"sortsketch: error: {out}: exists; not overwritten " \
+                                      "(--force replaces it)\n"
+    out.write_text(LAMP_SCENARIO.replace('want = "on"', 'want = "bright"').lstrip("\n"))
+    assert main(["scenario", "check", str(sketch), str(out)]) == 2
+    assert capsys.readouterr().err == (f"{out}:20: error: want 'bright' is not a state of lamp "
+                                       "(off, on, done)\n")
+
+
+def test_a_bundled_scenario_is_text_a_user_can_copy() -> None:
+    text = bundled_scenario_text("storytelling")
+    assert text.startswith("# The storytelling listener")
+    with pytest.raises(SortsketchError, match="no bundled scenario 'dance'"):
+        bundled_scenario_text("dance")
