@@ -23,8 +23,8 @@ from hypothesis import strategies as st
 
 from sortsketch.engine.interpreter import run_trace
 from sortsketch.engine.vectorized import GridRun, HoleGrid, VectorizedEngine
-from sortsketch.errors import SketchRuntimeError
-from sortsketch.language import Program, compile_source, load
+from sortsketch.errors import SketchRuntimeError, SortsketchError
+from sortsketch.language import Program, ast, compile_source, load
 from sortsketch.repair.corrections import overlap
 
 # generated sketches compile kernels of their own: keep them out of the user's cache
@@ -521,3 +521,127 @@ def test_debounced_comparisons_rewritten_as_window_bounds_stay_exact(
     inputs = {"x": np.array(values, dtype=np.float64)}
     grid = HoleGrid.of(program)
     assert_exact(program, grid, inputs, len(values), np.arange(grid.size), fsm)  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------------------
+# Hostile programs: the deepest the language accepts, lets that name lets
+# twice over, durations that fail for some grid points (issue #11)
+# ---------------------------------------------------------------------------
+
+DEEP_HEAD = (
+    'states "a", "b";\ninput x: number;\nvar v = 0;\n'
+    "hole h ~ uniform(0, 2, step=1);\nhole g ~ bernoulli(0.5);\n"
+)
+
+
+def _deepest(kind: str, extra: int = 0) -> str:
+    """A program nesting MAX_DEPTH (+ ``extra``) levels somewhere, of one construct."""
+    from sortsketch.language.limits import MAX_DEPTH
+
+    d = MAX_DEPTH + extra
+    if_y = 'transition { if (y > h) { return "b"; } }\n'  # '>' and the name: 2 levels
+    if kind == "sum":
+        return DEEP_HEAD + "let y = " + " + ".join(["x"] * (d - 2)) + ";\n" + if_y
+    if kind == "negations":
+        return DEEP_HEAD + "let y = " + "-" * (d - 3) + "x;\n" + if_y
+    if kind == "ternaries":  # state-dependent: stepped by the FSM, not a guard
+        chain = "g ? (" * (d - 2) + "v + x" + ") : h" * (d - 2)
+        return DEEP_HEAD + f'transition {{ v = {chain}; if (v > 1) {{ return "b"; }} }}\n'
+    if kind == "ifs":
+        ifs = "if (x > h) { " * (d - 1) + 'return "b"; ' + "} " * (d - 1)
+        return DEEP_HEAD + "transition { " + ifs + "}\n"
+    if kind == "lets":  # each let adds its name and a '-': 2n + 1 levels for n lets
+        n = (d - 1) // 2
+        lets = "".join(f"let y{i} = {'x' if i == 0 else f'-y{i - 1}'};\n" for i in range(n))
+        return DEEP_HEAD + lets + f'transition {{ if (y{n - 1} > v) {{ return "b"; }} }}\n'
+    raise AssertionError(kind)
+
+
+DEEP_KINDS = ["sum", "negations", "ternaries", "ifs", "lets"]
+
+
+@pytest.mark.parametrize("fsm", ["numpy", "numba"])
+@pytest.mark.parametrize("kind", DEEP_KINDS)
+def test_the_deepest_accepted_programs_run_exactly_in_both_engines(kind: str, fsm: str) -> None:
+    from sortsketch.language.limits import MAX_DEPTH
+
+    program = compile_source(_deepest(kind), "deep.sks")
+    with pytest.raises(SortsketchError, match="nested too deeply"):
+        # one level more is refused: these are the deepest
+        compile_source(_deepest(kind, extra=1 if kind != "lets" else 2), "deeper.sks")
+    assert MAX_DEPTH == 200
+    rng = np.random.default_rng(11)
+    inputs = {"x": rng.normal(size=30)}
+    grid = HoleGrid.of(program)
+    assert assert_exact(program, grid, inputs, 30, np.arange(grid.size), fsm) is not None  # type: ignore[arg-type]
+
+
+def test_the_deepest_accepted_programs_run_in_a_thread_with_a_512_kib_stack() -> None:
+    # threads may get small stacks (musl, macOS: 128-512 KiB); here the default
+    # is 8 MiB. The numba compile needs the most C stack: 256 KiB is not enough
+    import threading
+
+    failures: list[BaseException] = []
+
+    def work() -> None:
+        try:
+            for kind in DEEP_KINDS:
+                program = compile_source(_deepest(kind), "deep.sks")
+                inputs = {"x": np.random.default_rng(5).normal(size=20)}
+                grid = HoleGrid.of(program)
+                for fsm in ("numpy", "numba"):
+                    assert_exact(program, grid, inputs, 20, np.arange(grid.size), fsm)  # type: ignore[arg-type]
+        except BaseException as e:  # handed to the test thread
+            failures.append(e)
+
+    previous = threading.stack_size(512 * 1024)
+    try:
+        t = threading.Thread(target=work)
+        t.start()
+    finally:
+        threading.stack_size(previous)
+    t.join(600)
+    assert not t.is_alive()
+    assert not failures, failures[0]
+
+
+@pytest.mark.parametrize("fsm", ["numpy", "numba"])
+def test_lets_that_name_lets_twice_over_are_evaluated_once_each(fsm: str) -> None:
+    # two 301-value holes make each let too large to be a guard, so the FSM and
+    # the kernel evaluate the lets themselves: once a tick, not once per use
+    from sortsketch.engine import kernel
+
+    steps = 12
+    lets = "let a0 = x * h + g;\n" + "".join(
+        f"let a{i} = a{i - 1} + a{i - 1};\n" for i in range(1, steps)
+    )
+    program = compile_source(
+        'states "a", "b";\ninput x: number;\nvar v = 0;\n'
+        "hole h ~ uniform(0, 300, step=1);\nhole g ~ uniform(0, 300, step=1);\n"
+        + lets
+        + f'transition {{ v = v + 1; if (a{steps - 1} > v * 1000) {{ return "b"; }} }}\n',
+        "double.sks",
+    )
+    rng = np.random.default_rng(3)
+    inputs = {"x": rng.normal(size=20)}
+    grid = HoleGrid.of(program)
+    points = np.sort(rng.choice(grid.size, 40, replace=False))
+    assert assert_exact(program, grid, inputs, 20, points, fsm) is not None  # type: ignore[arg-type]
+    engine = VectorizedEngine(program, fsm="numba")
+    leaves = [(ast.node_key(e), True) for e in engine._guards]
+    source = kernel._Writer(engine.program, engine.codes.codes, leaves).source()
+    assert len(source) < 20_000  # 2^11 copies of a0 if lets were inlined
+
+
+def test_a_duration_that_fails_at_one_grid_point_is_located_by_the_engine() -> None:
+    program = compile_source(
+        'states "a", "b";\ninput x: number;\n'
+        "hole a ~ uniform(0, 200, step=1) = 1;\nhole b ~ uniform(0, 200, step=1) = 1;\n"
+        'let late = delay(x, 1000 / (a * b));\ntransition { if (late > 2) { return "b"; } }\n',
+        "d.sks",
+    )
+    with pytest.raises(SketchRuntimeError) as info:
+        VectorizedEngine(program).run({"x": np.ones(4)}, 4)
+    assert str(info.value) == (
+        "d.sks:5:26: error: the duration of 'delay' is inf ms, not a finite number"
+    )
