@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -114,7 +113,8 @@ def cmd_check_for_drivers(args: argparse.Namespace) -> int:
 
             load_scenario(scenario_path, program)
     for line in driver_warnings(program, args.user):
-        warnings.warn(line, stacklevel=1)
+        # written, not warnings.warn: Python shows a repeated warning once per process
+        sys.stderr.write(f"sortsketch: warning: {line}\n")
     return status
 
 

@@ -36,8 +36,10 @@ __all__ = [
     "RECORDINGS",
     "SCENARIO_FILE",
     "Behaviour",
+    "Resolved",
     "create_behaviour",
     "open_behaviour",
+    "resolve",
     "write_holes",
 ]
 
@@ -135,3 +137,83 @@ def create_behaviour(parent: str | os.PathLike[str], name: str, template: str) -
         write_text_atomic(folder / file_name, text)
     (folder / RECORDINGS).mkdir()
     return Behaviour(folder, folder / f"{name}.sks")
+
+
+@dataclass(frozen=True)
+class Resolved:
+    """What ``run`` and ``session`` work on, from SKETCH (a sketch or a behaviour folder)
+    and their flags: the program, the simulated person, the holes, where to write."""
+
+    program: Any
+    behaviour: Behaviour | None
+    scenario: Any
+    holes: dict[str, Any]
+    record_dir: str
+    posterior: str | None
+    holes_path: str | None
+
+
+def resolve(
+    sketch: str,
+    *,
+    user: str = "sim",
+    scenario: str | None = None,
+    holes: str | None = None,
+    posterior: str | None = None,
+    record: str | None = None,
+    default_record_dir: str = "recordings",
+) -> Resolved:
+    """Resolve SKETCH and the flags of ``run``/``session`` (None: not given).
+
+    A behaviour folder gives the sketch, ``scenario.toml`` (unless ``--scenario``),
+    ``recordings/`` (unless ``--record``), and the latest holes and posterior
+    (unless ``--holes``/``--posterior``); the session saves its posterior and holes
+    there. With ``user == "sim"`` the person is ``--scenario``, else the folder's,
+    else the bundled scenario of a sketch named like a bundled task.
+
+    Raises:
+        SortsketchError: a bad sketch, scenario or holes file, or a simulated user
+            with no scenario to follow (the message says how to write one).
+    """
+    from sortsketch.language import load
+    from sortsketch.simulation.scenario import (
+        bundled_scenario,
+        bundled_scenario_names,
+        load_scenario,
+    )
+
+    behaviour = open_behaviour(sketch)
+    program = load(str(behaviour.sketch) if behaviour else sketch)
+    person = None
+    if user == "sim":
+        if scenario is not None:
+            person = load_scenario(scenario, program)
+        elif behaviour is not None and behaviour.scenario.is_file():
+            person = load_scenario(behaviour.scenario, program)
+        elif program.name in bundled_scenario_names():
+            person = bundled_scenario(program.name, program)
+        else:
+            raise SortsketchError(
+                f"sketch {program.name} has no scenario for the simulated user: give "
+                f"--scenario FILE (write one with: sortsketch scenario new {sketch} --out "
+                f"{program.name}.toml), or make a behaviour folder (sortsketch new NAME)"
+            )
+    holes_source = holes or posterior
+    posterior_path = posterior
+    holes_path = None
+    if behaviour is not None:
+        if holes_source is None:
+            found = behaviour.latest_holes_source()
+            holes_source = str(found) if found is not None else None
+        posterior_path = posterior or str(behaviour.posterior)
+        holes_path = str(behaviour.holes)
+        if record is None:
+            behaviour.recordings.mkdir(exist_ok=True)
+    if holes_source is not None:
+        from sortsketch.cli import read_holes_file
+
+        bound = read_holes_file(program, holes_source)
+    else:
+        bound = program.initial_holes()
+    record_dir = record or (str(behaviour.recordings) if behaviour else default_record_dir)
+    return Resolved(program, behaviour, person, bound, record_dir, posterior_path, holes_path)
