@@ -241,9 +241,7 @@ def test_trace_of_a_sketch_failing_at_run_time(
 
 
 def test_a_bad_flag_is_one_line(files: tuple[str, str], capsys: pytest.CaptureFixture[str]) -> None:
-    with pytest.raises(SystemExit) as info:
-        main(["trace", *files, "--bogus"])
-    assert info.value.code == 2
+    assert main(["trace", *files, "--bogus"]) == 2
     out, err = capsys.readouterr()
     assert out == "" and err == "sortsketch: error: unrecognized arguments: --bogus (see --help)\n"
 
