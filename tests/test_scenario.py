@@ -274,3 +274,18 @@ def test_a_bundled_scenario_is_text_a_user_can_copy() -> None:
     assert text.startswith("# The storytelling listener")
     with pytest.raises(SortsketchError, match="no bundled scenario 'dance'"):
         bundled_scenario_text("dance")
+
+
+def test_the_documented_example_scenario_checks_against_the_greeter_template() -> None:
+    from sortsketch.templates import template_files
+
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "scenarios.md").read_text()
+    start = doc.index("```toml\n") + len("```toml\n")
+    text = doc[start : doc.index("```", start)]
+    files = template_files("greeter", "greeter")
+    program = compile_source(files["greeter.sks"], "greeter.sks")
+    scenario = parse_scenario(text, program, "docs/scenarios.md")
+    assert list(scenario.intentions) == ["away", "arrive", "answer", "leave"]
+    run = run_closed_loop(program, SimulatedUser(scenario, np.random.default_rng(0),
+                                                 program=program))
+    assert run.taps >= 1 and run.states[-1] == "goodbye"
