@@ -28,7 +28,7 @@ from sortsketch.repair.pipeline import (
     load_prior,
     repair,
 )
-from sortsketch.repair.scalable import flat_index, related_pairs
+from sortsketch.repair.scalable import flat_index, related_blocks
 
 TIE_SCORE = 1e-9
 
@@ -222,14 +222,42 @@ transition {
     assert kept.verdict == "nothing to repair"
 
 
-def test_related_pairs_are_the_holes_that_meet_in_one_operator_or_let() -> None:
+def test_related_blocks_are_the_holes_that_meet_in_one_operator_or_let() -> None:
     program = load("qa")
     names = [h.name for h in program.holes]
-    pairs = {(names[a], names[b]) for a, b in related_pairs(program)}
-    assert ("minVoiceLevel", "voiceWindow") in pairs
-    assert ("minVoiceLevel", "silenceTimeout") in pairs
-    assert ("maxEngagedAngle", "engagedWindow") in pairs
-    assert ("voiceWindow", "engagedWindow") not in pairs
+    blocks = {tuple(names[i] for i in b) for b in related_blocks(program)}
+    # speaking alone; finished = silent && looking && !averted: 28875 points, one block
+    assert blocks == {
+        ("minVoiceLevel", "voiceWindow"),
+        ("minVoiceLevel", "silenceTimeout", "maxEngagedAngle", "engagedWindow",
+         "minDisengagedAngle", "disengagedTimeout"),
+    }
+
+
+def test_a_group_too_large_for_one_block_is_split_into_pairs() -> None:
+    program = compile_source(
+        """program big;
+tick 100;
+states "a", "b";
+input x: number;
+hole p ~ uniform(0, 100, step=1);
+hole q ~ uniform(0, 100, step=1);
+hole r ~ uniform(0, 100, step=1);
+transition { if (x > p + q + r) { return "b"; } return "a"; }
+""", "big.sks")
+    assert related_blocks(program) == []  # no let, no temporal operator
+    program = compile_source(
+        """program big;
+tick 100;
+states "a", "b";
+input x: number;
+hole p ~ uniform(0, 100, step=1);
+hole q ~ uniform(0, 100, step=1);
+hole r ~ uniform(0, 100, step=1);
+let high = x > p + q + r;
+transition { if (high) { return "b"; } return "a"; }
+""", "big.sks")
+    assert related_blocks(program) == [(0, 1), (0, 2), (1, 2)]  # 101^3 > BLOCK_MAX_POINTS
 
 
 def test_flat_index_is_exact_past_64_bits() -> None:

@@ -22,8 +22,8 @@ loop, the experiments) goes through here, so that they cannot drift apart:
      grid order.
 3. **Algorithm** (:func:`choose_algorithm`): a grid of at most ``max_grid``
    points (:data:`DEFAULT_MAX_GRID`, ``--max-grid``) is enumerated: the
-   answer is exact. A larger one is searched by block coordinate ascent over
-   exact one- and two-hole conditionals with restarts
+   answer is exact. A larger one is searched by annealed Gibbs sweeps and
+   block coordinate ascent over exact conditionals
    (:mod:`sortsketch.repair.scalable`): a local optimum, and its posterior is
    factorized (:mod:`sortsketch.repair.particles`). The outcome names the
    algorithm and what it guarantees.
@@ -592,9 +592,9 @@ def _repair_searched(
             algorithm=scalable.NAME, guarantee=scalable.GUARANTEE, evaluations=scorer.calls,
         )
     mode = tuple(int(np.argmax(f)) for f in prior_factors)
-    starts = [_snapped(program, old), _snapped(program, program.initial_holes()), *particles, mode]
+    starts = [_snapped(program, old), *particles, _snapped(program, program.initial_holes()), mode]
     rng = np.random.default_rng(seed)
-    best, optima = scalable.search(scorer, starts, rng, restarts=restarts, prior=prior_factors)
+    best, optima = scalable.search(scorer, starts, rng, restarts=restarts)
     if method == "bayes" and not np.isfinite(best.score):
         raise RepairError(
             "no hole setting the search reached reproduces any tick of the desired trace "

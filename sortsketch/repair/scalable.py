@@ -1,23 +1,33 @@
-"""Repair past enumeration: block coordinate ascent over exact conditionals, with restarts.
+"""Repair past enumeration: annealed Gibbs sweeps and block coordinate ascent over
+exact conditionals.
 
 When a sketch's hole grid is too large to enumerate (20 holes of 10-40 values
 each is ~10^21 points), repair searches it instead. The search uses the
 structure of the problem: the vectorized engine scores *every* value of one
-hole (or of a related pair of holes) exactly in one call, on a
+hole (or of a block of related holes) exactly in one call, on a
 :class:`~sortsketch.engine.grid.HoleGrid` whose other axes are fixed to one
-value each. So each step is an exact conditional, not a sample:
+value each. So each step works on an exact conditional:
 
-1. **Coordinate steps**: for each hole in turn, score all its values with the
-   others fixed, move to the best (staying put on a tie).
-2. **Pair steps**, when no single hole can improve: pairs of holes that feed
-   the same temporal operator or the same ``let`` (a threshold and its
-   debounce window, say), whose joint grid is scored in one call. This is
-   what gets the search out of the plateaus where a threshold only pays off
-   with a different window.
-3. **Restarts**: from the current holes, the initial ones, the prior's mode,
-   given extra starts (a saved posterior's particles), random draws from the
-   prior and perturbations of the best point so far (a few holes re-drawn),
-   each ascended to a local optimum; the best one wins.
+1. **Annealing** (:func:`anneal`): from the best-scoring start (the current
+   holes first; a saved posterior's particles, the initial holes and the
+   prior's mode too), Gibbs sweeps over the holes, each hole's value drawn
+   from its exact conditional at a falling temperature
+   (:data:`TEMPERATURES`, in ticks of overlap: hot enough at first to cross
+   the plateaus where one hole only pays off with another, cold at the end).
+   Every conditional scored shows the objective of all its values, so the
+   best point ever seen is kept.
+2. **Ascent** (:func:`ascend`) from that point: coordinate steps (each hole
+   to its best value, staying put on a tie), then *block steps* when no single
+   hole improves: the holes that feed the same temporal operator or the same
+   ``let`` (a threshold and its debounce window; an operator choice with the
+   thresholds of its branches), their joint grid scored in one call (pairs
+   of them when the whole group's grid exceeds :data:`BLOCK_MAX_POINTS`).
+3. ``restarts`` more anneals from the best point, cooler (from the third
+   temperature), each followed by an ascent; the best wins.
+
+Coordinate ascent alone, from the initial holes, stalls: on the 20-hole
+benchmark sketch it stops at 0.98 training overlap after 1300 engine runs;
+annealing then ascending reaches 1.000 in ~800 (``benchmarks/README.md``).
 
 The objective is the pipeline's: for ``search`` the summed overlap over the
 examples, for ``bayes`` the log posterior under a factorized prior,
@@ -26,13 +36,13 @@ free-running overlap computed by the engine, so what is reported is what the
 holes do.
 
 What it guarantees: the result is a *local optimum* of the objective (no
-single hole's value and no related pair's values can be changed to score
-higher), the best of the starts tried; it is deterministic for a given seed.
-It does not guarantee the global optimum; on grids small enough to enumerate
+single hole's value and no related block's values can be changed to score
+higher), at least as good as every start; deterministic for a given seed. It
+does not guarantee the global optimum; on grids small enough to enumerate,
 the tests check it against exhaustive search.
 
-Blocks are memoized, so a restart that reaches a known neighbourhood costs
-nothing. Memory stays bounded by the largest block (:data:`PAIR_MAX_POINTS`).
+Blocks are memoized (a conditional already scored costs nothing). Memory
+stays bounded by the largest block (:data:`BLOCK_MAX_POINTS`).
 """
 
 from __future__ import annotations
@@ -57,15 +67,19 @@ NAME = "coordinate"
 """The algorithm's name in output and ``--algorithm``."""
 
 GUARANTEE = (
-    "a local optimum: no single hole's value, and no related pair's values, score higher; "
+    "a local optimum: no single hole's value, and no related block's values, score higher; "
     "best of several restarts; not guaranteed globally optimal"
 )
 
-PAIR_MAX_POINTS = 4096
-"""Largest joint grid of a pair step (one engine call)."""
+BLOCK_MAX_POINTS = 32768
+"""Largest joint grid of a block step (one engine call per trace)."""
 
-DEFAULT_RESTARTS = 8
-"""Restarts after the first ascent (random draws and perturbations of the best)."""
+DEFAULT_RESTARTS = 0
+"""Cooler anneals after the first anneal and ascent (each costs about as much again)."""
+
+TEMPERATURES = (9.0, 4.5, 1.8, 0.9, 0.45, 0.18)
+"""The annealing schedule, in ticks of overlap on one trace (divided by the mean
+trace length: 1.8 means a value 1.8 ticks worse is e times less likely)."""
 
 MAX_SWEEPS = 50
 """Most sweeps of one ascent (each sweep that moves strictly improves the score)."""
@@ -147,18 +161,26 @@ class Scorer:
         return [float(engine.run(ex.inputs, ex.n_ticks).overlap(ex.target)[0]) for ex in self.examples]
 
 
-def related_pairs(program: Program) -> list[tuple[int, int]]:
-    """Pairs of holes that meet in one temporal operator or one ``let``, in declaration order,
-    whose joint grid is at most :data:`PAIR_MAX_POINTS`."""
+def related_blocks(program: Program) -> list[tuple[int, ...]]:
+    """Groups of holes that meet in one temporal operator or one ``let``: each group
+    whole if its joint grid has at most :data:`BLOCK_MAX_POINTS` points, else its
+    pairs that fit; no block inside another; sorted."""
     index = {h.name: i for i, h in enumerate(program.holes)}
+    shape = [len(h.grid) for h in program.holes]
     groups = [op.holes for op in program.temporal] + [info.holes for info in program.lets.values()]
-    pairs: set[tuple[int, int]] = set()
+    blocks: set[tuple[int, ...]] = set()
     for group in groups:
-        members = sorted(index[n] for n in group if n in index)
-        for a, b in itertools.combinations(members, 2):
-            if len(program.holes[a].grid) * len(program.holes[b].grid) <= PAIR_MAX_POINTS:
-                pairs.add((a, b))
-    return sorted(pairs)
+        members = tuple(sorted(index[n] for n in group if n in index))
+        if len(members) < 2:
+            continue
+        if math.prod(shape[i] for i in members) <= BLOCK_MAX_POINTS:
+            blocks.add(members)
+            continue
+        for pair in itertools.combinations(members, 2):
+            if shape[pair[0]] * shape[pair[1]] <= BLOCK_MAX_POINTS:
+                blocks.add(pair)
+    kept = [b for b in blocks if not any(set(b) < set(c) for c in blocks)]
+    return sorted(kept)
 
 
 @dataclass
@@ -177,8 +199,8 @@ def _best_move(scores: np.ndarray, current: int) -> int:
     return best
 
 
-def ascend(scorer: Scorer, start: Sequence[int], pairs: Sequence[tuple[int, int]]) -> Ascent:
-    """Coordinate and pair steps from ``start`` until none improves (see the module doc)."""
+def ascend(scorer: Scorer, start: Sequence[int], blocks: Sequence[tuple[int, ...]]) -> Ascent:
+    """Coordinate and block steps from ``start`` until none improves (see the module doc)."""
     x = list(int(v) for v in start)
     n = len(x)
     shape = scorer.grid.shape
@@ -193,16 +215,43 @@ def ascend(scorer: Scorer, start: Sequence[int], pairs: Sequence[tuple[int, int]
                 x[h], moved = best, True
         if moved:
             continue
-        for a, b in pairs:
-            scores = scorer.block(x, (a, b))
-            current = x[a] * shape[b] + x[b]
+        for block in blocks:
+            scores = scorer.block(x, block)
+            sizes = tuple(shape[i] for i in block)
+            current = flat_index(sizes, [x[i] for i in block])
             best = _best_move(scores, current)
             if best != current:
-                x[a], x[b] = divmod(best, shape[b])
+                for i, v in zip(block, np.unravel_index(best, sizes), strict=True):
+                    x[i] = int(v)
                 moved = True
         if not moved:
             break
     return Ascent(tuple(x), scorer.score(x))
+
+
+def anneal(
+    scorer: Scorer, start: Sequence[int], rng: np.random.Generator, temperatures: Sequence[float]
+) -> tuple[tuple[int, ...], float]:
+    """Gibbs sweeps from ``start``, one per temperature (in the objective's units): each
+    hole's value drawn from its exact conditional ``∝ exp(score / t)``. Returns the
+    best point any conditional showed and its score (``start``'s on ties)."""
+    x = [int(v) for v in start]
+    best, best_score = tuple(x), scorer.score(x)
+    shape = scorer.grid.shape
+    for t in temperatures:
+        for h in range(len(x)):
+            if shape[h] < 2:
+                continue
+            scores = scorer.block(x, (h,))
+            top = int(np.argmax(scores))
+            if not math.isfinite(float(scores[top])):
+                continue  # every value scores zero here: nothing to draw from
+            if scores[top] > best_score + SCORE_ATOL:
+                best_score = float(scores[top])
+                best = (*x[:h], top, *x[h + 1 :])
+            w = np.exp((scores - scores[top]) / t)
+            x[h] = int(rng.choice(len(w), p=w / w.sum()))
+    return best, best_score
 
 
 def search(
@@ -211,42 +260,31 @@ def search(
     rng: np.random.Generator,
     *,
     restarts: int = DEFAULT_RESTARTS,
-    prior: Sequence[np.ndarray] | None = None,
 ) -> tuple[Ascent, list[Ascent]]:
-    """Ascend from each start, then ``restarts`` more times, alternately from a draw of
-    the prior and from the best point with a few holes re-drawn.
+    """Anneal from the best-scoring start (the first on ties), ascend; then ``restarts``
+    cooler anneals from the best point so far, each ascended (see the module doc).
 
-    Returns the best local optimum (the first start's on ties, so the current
-    holes stay when nothing beats them) and every distinct optimum found.
+    Returns the best local optimum and every distinct optimum found, best first.
     """
-    pairs = related_pairs(scorer.program)
-    shape = scorer.grid.shape
-    probs = [np.asarray(p, dtype=np.float64) for p in (prior or [np.ones(k) / k for k in shape])]
+    blocks = related_blocks(scorer.program)
+    ticks = float(np.mean([ex.n_ticks for ex in scorer.examples])) if scorer.examples else 1.0
+    temperatures = [t / max(ticks, 1.0) for t in TEMPERATURES]
+    unique: list[tuple[int, ...]] = []
+    for s in starts:
+        t = tuple(int(v) for v in s)
+        if t not in unique:
+            unique.append(t)
+    scores = [scorer.score(s) for s in unique]
+    first = unique[int(np.argmax(scores))]  # the first of the best on ties
     found: dict[tuple[int, ...], Ascent] = {}
     best: Ascent | None = None
-
-    def consider(start: Sequence[int]) -> None:
-        nonlocal best
-        a = ascend(scorer, start, pairs)
+    for r in range(restarts + 1):
+        origin = first if best is None else best.x
+        point, _ = anneal(scorer, origin, rng, temperatures if r == 0 else temperatures[2:])
+        a = ascend(scorer, point, blocks)
         found.setdefault(a.x, a)
         if best is None or a.score > best.score + SCORE_ATOL:
             best = a
-
-    seen: set[tuple[int, ...]] = set()
-    for s in starts:
-        t = tuple(int(v) for v in s)
-        if t not in seen:
-            seen.add(t)
-            consider(t)
-    for r in range(restarts):
-        if r % 2 == 0 or best is None:
-            start = [int(rng.choice(k, p=p)) for k, p in zip(shape, probs, strict=True)]
-        else:
-            start = list(best.x)
-            k = max(1, len(shape) // 5)
-            for h in rng.choice(len(shape), size=min(k, len(shape)), replace=False):
-                start[int(h)] = int(rng.choice(shape[int(h)], p=probs[int(h)]))
-        consider(start)
     assert best is not None
     return best, sorted(found.values(), key=lambda a: -a.score)
 
