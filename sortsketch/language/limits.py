@@ -74,12 +74,28 @@ their product and is never allocated by the checker."""
 MAX_WINDOW_TICKS = 1_000_000_000
 """The longest temporal window, in ticks (at 100 ms a tick, about three years)."""
 
-MAX_GRID_POINTS = 10_000_000
+MAX_GRID_POINTS = 20_000_000
 """The largest joint hole grid (``Program.grid_size``) the vectorized engine is
-asked to evaluate. ``sortsketch check`` warns above it and ``repair`` refuses.
-Measured on the qa sketch scaled up (its holes' grids refined, 1000 ticks):
-peak memory grows by about 0.9 GB per million grid points, so 10^7 points take
-about 9 GB of this machine's 24 GB."""
+asked to evaluate: ``sortsketch check`` warns above it and ``repair`` refuses.
+
+Measured (2026-12, this 24 GB machine) on the qa sketch with its holes' grids
+refined, on 1000 ticks of realistic inputs, one ``run`` and ``overlap``:
+
+=========== ============= ======= ===========
+grid points distinct keys time    peak memory
+=========== ============= ======= ===========
+173,250     33,294        2.2 s   0.26 GB
+1,386,000   243,969       5.2 s   0.62 GB
+5,544,000   1,972,432     33 s    2.42 GB
+11,088,000  3,930,724     59 s    4.64 GB
+=========== ============= ======= ===========
+
+About 0.42 GB per million points per 1000 ticks, most of it the ``(U, T)``
+state codes of the distinct keys: 2e7 points take about 8.5 GB on 1000 ticks.
+Memory grows with the trace length too, hence :data:`MAX_GRID_POINT_TICKS`."""
+
+MAX_GRID_POINT_TICKS = MAX_GRID_POINTS * 1000
+"""The largest ``grid_size * n_ticks`` of one engine run (about 8.5 GB, see above)."""
 
 
 @dataclass(frozen=True)
