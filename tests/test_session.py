@@ -231,3 +231,100 @@ def test_the_session_takes_the_correction_window_and_rejects_a_negative_one(tmp_
     assert float(narrow[3]) != float(wide[3])  # ... corrected differently
     assert main([*argv, "--window-ms", "-1"]) == 2
     assert "argument --window-ms: -1 is outside [0, 3600000]" in capsys.readouterr().err
+
+
+# --- session --user robot: the paper's loop on hardware, on files and the emulator -----------
+
+ROBOT_TIMEOUT_S = 120.0  # generous: two CPU-bound processes may run beside the test
+
+
+def _robot_media(folder: Path) -> tuple[Path, Path]:
+    """A 3 s video (no face: NaN angles) and a 3 s WAV tone, as the camera and microphone."""
+    import wave
+
+    import cv2
+    import numpy as np
+
+    video = folder / "face.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"),  # type: ignore[attr-defined]
+                             10.0, (64, 48))
+    for k in range(30):
+        writer.write(np.full((48, 64, 3), 4 * k, np.uint8))
+    writer.release()
+    audio = folder / "voice.wav"
+    with wave.open(str(audio), "wb") as out:
+        out.setnchannels(1)
+        out.setsampwidth(2)
+        out.setframerate(16000)
+        tone = 4000 * np.sin(2 * np.pi * 220 * np.arange(3 * 16000) / 16000)
+        out.writeframes(tone.astype("<i2").tobytes())
+    return video, audio
+
+
+TAPS = [(3.5, "Next"), (1.0, "Next"), (1.0, "Next"), (1.0, "Done")]
+"""(seconds after the previous, label): the first after the 2 s correction window, so the
+corrected trace keeps the start state's first ticks."""
+
+
+def _tapper(taps: list[tuple[float, str]]) -> tuple[Callable[[str], None], list[dict]]:
+    """An ``on_start`` that, in a thread of its own, opens the face page's websocket and
+    makes ``taps`` once the buttons are shown. Returns it and the screens it saw."""
+    import threading
+
+    seen: list[dict] = []
+
+    async def tap(url: str) -> None:
+        ws_url = url.replace("http://", "ws://").split("?")[0] + "ws"
+        async with aiohttp.ClientSession() as http, http.ws_connect(ws_url) as ws:
+            screen = await ws.receive_json()
+            seen.append(screen)
+            while "Done" not in screen.get("buttons", []):
+                screen = await ws.receive_json()
+                seen.append(screen)
+            for wait_s, label in taps:
+                await asyncio.sleep(wait_s)
+                await ws.send_json({"type": "tap", "label": label})
+
+    def on_start(url: str) -> None:
+        threading.Thread(target=lambda: asyncio.run(tap(url)), daemon=True).start()
+
+    return on_start, seen
+
+
+def test_a_robot_session_ends_on_done_repairs_from_the_taps_and_saves_the_posterior_each_time(
+    tmp_path: Path,
+) -> None:
+    from sortsketch.drivers.dynamixel_emulator import DynamixelEmulator
+    from sortsketch.runtime.session import DONE_LABEL, RobotInteraction
+
+    assert TAPS[-1][1] == DONE_LABEL
+
+    video, audio = _robot_media(tmp_path)
+    program = load("neck")
+    posterior = tmp_path / "posterior.npz"
+    holes_file = tmp_path / "holes.json"
+    on_start, seen = _tapper(TAPS)
+    with DynamixelEmulator((11, 12, 13, 14, 15), link=tmp_path / "ttyDXL") as arm:
+        robot = RobotInteraction(camera=str(video), mic=f"wav:{audio}", arm=str(arm.port),
+                                 port=0, max_ms=ROBOT_TIMEOUT_S * 1000, on_start=on_start)
+        robot.check()
+        its = []
+        for it in repair_loop(program, 2, 0, tmp_path / "rec", posterior, robot,
+                              holes_path=holes_file):
+            assert posterior.exists() and holes_file.exists()  # saved after this repair
+            assert json.loads(holes_file.read_text())["holes"] == it.repaired
+            its.append(it)
+            if len(its) == 1:
+                on_start_again, seen = _tapper(TAPS)
+                robot.on_start = on_start_again
+    assert [it.taps for it in its] == [3, 3]
+    assert its[1].holes == its[0].repaired  # the repaired holes ran the next interaction
+    assert all(it.verdict in ("repaired", "kept") for it in its)
+    assert all(it.n_ticks < ROBOT_TIMEOUT_S * 10 for it in its)  # ended by Done, not the cap
+    assert seen and "Go back" in seen[-1]["buttons"] and DONE_LABEL in seen[-1]["buttons"]
+    recorded = sorted((tmp_path / "rec").glob("*.jsonl"))
+    assert len(recorded) == 2
+    header = read_recording(recorded[0]).header
+    assert header["user"] == "robot" and header["iteration"] == 1
+    assert read_recording(recorded[0]).stream("nextTapped").times.size == 3
+    assert holes_from_posterior(program, load_posterior(posterior)) == its[-1].repaired
