@@ -5,9 +5,11 @@ the factored posterior across sessions."""
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import json
 import math
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 import pytest
@@ -19,15 +21,17 @@ from sortsketch.cli import main
 from sortsketch.engine.interpreter import run_trace
 from sortsketch.errors import SketchRuntimeError, SortsketchError
 from sortsketch.language import Program, compile_source, load
-from sortsketch.repair import Example, RepairError
+from sortsketch.repair import Example, RepairError, joint_prior
 from sortsketch.repair.particles import FactorPosterior, load_factored, save_factored
 from sortsketch.repair.pipeline import (
     DEFAULT_MAX_GRID,
     choose_algorithm,
     holes_from_posterior,
+    initial_posterior,
     load_prior,
     repair,
 )
+from sortsketch.repair.posterior import Posterior
 from sortsketch.repair.scalable import flat_index, related_blocks
 
 TIE_SCORE = 1e-9
@@ -352,3 +356,63 @@ def test_a_bad_factored_posterior_is_one_clear_line(
     with pytest.raises(SortsketchError) as e:
         load_factored(path)
     assert message in str(e.value) and "\n" not in str(e.value)
+
+
+def _museum() -> ModuleType:
+    """The benchmark's museum-guide sketches (``benchmarks/museum.py``)."""
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "museum.py"
+    spec = importlib.util.spec_from_file_location("museum", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_initial_posterior_is_dense_when_enumerated_and_factored_past_that() -> None:
+    museum = _museum()
+    big = compile_source(museum.museum_source(20), "museum20.sks")
+    assert big.grid_size > 10**23
+    assert isinstance(initial_posterior(big), FactorPosterior)
+    assert isinstance(initial_posterior(load("neck")), Posterior)
+    with pytest.raises(RepairError, match="not enumerated"):
+        joint_prior(big)  # one clear error, never a MemoryError
+
+
+def test_a_20_hole_sketch_repairs_from_the_cli_and_carries_its_posterior(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    museum = _museum()
+    sketch = tmp_path / "museum20.sks"
+    sketch.write_text(museum.museum_source(20))
+    program = compile_source(sketch.read_text(), str(sketch))
+    truth = program.bind({h.name: museum.TRUTH[h.name] for h in program.holes})
+    paths = []
+    for seed in range(2):
+        inputs = museum.visitor_inputs(np.random.default_rng(seed), 200)
+        table = tmp_path / f"visit{seed}.csv"
+        names = list(program.inputs)
+        rows = [",".join(["t", *names])]
+        for t in range(200):
+            cells = [repr(float(inputs[n][t])) if program.inputs[n] == "number"
+                     else str(int(inputs[n][t])) for n in names]
+            rows.append(",".join([str(100 * t), *cells]))
+        table.write_text("\n".join(rows).replace("nan", "") + "\n")
+        target = tmp_path / f"target{seed}.json"
+        target.write_text(json.dumps(run_trace(program, inputs, 200, truth).states))
+        paths.append((table, target))
+    post = tmp_path / "museum20.posterior.npz"
+    capsys.readouterr()
+    (table, target), (table2, target2) = paths
+    assert main(["repair", str(sketch), str(table), "--target", str(target),
+                 "--save-posterior", str(post), "--json"]) == 0
+    first = json.loads(capsys.readouterr().out)
+    assert first["algorithm"] == "coordinate" and first["grid_size"] > 10**23
+    assert first["overlap"][0] > first["overlap_before"][0]
+    assert main(["repair", str(sketch), str(table2), "--target", str(target2),
+                 "--prior", str(post), "--save-posterior", str(post), "--json"]) == 0
+    second = json.loads(capsys.readouterr().out)
+    assert second["algorithm"] == "coordinate"
+    saved = load_prior(program, post)
+    assert isinstance(saved, FactorPosterior) and len(saved.history) == 2
+    assert main(["apply", str(sketch), "--holes", str(post)]) == 0
+    assert "hole nearDistance" in capsys.readouterr().out

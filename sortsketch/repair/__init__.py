@@ -50,8 +50,21 @@ def without_feedback(program: Program, inputs: dict[str, np.ndarray]) -> dict[st
 
 
 def joint_prior(program: Program, grid: HoleGrid | None = None) -> np.ndarray:
-    """The product of the holes' priors over the grid, shape ``(N,)``, in grid order."""
+    """The product of the holes' priors over the grid, shape ``(N,)``, in grid order.
+
+    Raises:
+        RepairError: the grid has more points than the engine enumerates
+            (:data:`~sortsketch.language.limits.MAX_GRID_POINTS`): a posterior
+            past enumeration is factored (:mod:`sortsketch.repair.particles`).
+    """
+    from sortsketch.language.limits import MAX_GRID_POINTS
+
     grid = grid or HoleGrid.of(program)
+    if grid.size > MAX_GRID_POINTS:
+        raise RepairError(
+            f"{program.name}: a joint prior over {grid.size:.3g} grid points is not enumerated "
+            f"(at most {MAX_GRID_POINTS}); past that the posterior is factored"
+        )
     if grid.values != HoleGrid.of(program).values:
         sizes = grid.shape
         return np.full(int(np.prod(sizes)), 1.0 / float(np.prod(sizes)))

@@ -359,6 +359,16 @@ def _prior_probs(
     return probs
 
 
+def initial_posterior(program: Program, max_grid: int | None = None) -> AnyPosterior:
+    """The posterior before any evidence: the holes' joint prior, dense when
+    :func:`choose_algorithm` enumerates the grid, else factored (the holes' own
+    priors, the initial holes as the one particle). Callers that keep a
+    posterior across repairs (the session loop) start from this."""
+    if choose_algorithm(program, "auto", max_grid) == "exhaustive":
+        return Posterior.prior_of(program, joint_prior(program))
+    return FactorPosterior.prior_of(program)
+
+
 def _sizes(program: Program) -> str:
     return " x ".join(str(len(h.grid)) for h in program.holes)
 
