@@ -3,10 +3,11 @@
 exactly".
 
 The property is checked over the three tasks x 20 seeds x 5 repair iterations (plus one
-``run --fast`` per task and seed), ``run --holes``, ``run --posterior``, ``session
---realtime`` and a session killed with ``kill -9`` (then also cut inside its last line, and
-cut after every line). The sessions run in a process pool of two: about a minute on this
-project's 2-core machine.
+``run --fast`` per task and seed: 360 recordings), ``run --holes``, ``run --posterior``,
+``session --realtime`` and a session killed with ``kill -9`` (then also cut inside its last
+line), and recordings cut after any line. The sessions of each task run in a process pool
+of two: about 74 s of CPU for the three tasks (150 s of wall time measured on this
+project's 2-core machine at a load average of 8, other work beside it).
 """
 
 from __future__ import annotations
@@ -73,23 +74,22 @@ def session_case(task: str, seed: int, folder: str) -> list[tuple[str, int, str,
     return results
 
 
-def test_every_session_and_fast_run_recording_replays_exactly(tmp_path: Path) -> None:
-    cases = [(task, seed) for task in TASKS for seed in SEEDS]
+@pytest.mark.parametrize("task", TASKS)
+def test_every_session_and_fast_run_recording_replays_exactly(task: str, tmp_path: Path) -> None:
     started = time.perf_counter()
     with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
-        jobs = [pool.submit(session_case, task, seed, str(tmp_path)) for task, seed in cases]
+        jobs = [pool.submit(session_case, task, seed, str(tmp_path)) for seed in SEEDS]
         results = [r for job in jobs for r in job.result()]
     seconds = time.perf_counter() - started
     inexact = [(name, out) for name, status, out, _ in results if status != 0 or EXACT not in out]
     assert not inexact, inexact[:3]
-    assert len(results) == len(cases) * (ITERATIONS + 1)
+    assert len(results) == len(SEEDS) * (ITERATIONS + 1)
     # The later iterations ran with repaired holes, not the sketch's initial ones.
-    for task in TASKS:
-        initial = load(task).initial_holes()
-        repaired = [holes for name, _, _, holes in results
-                    if name.startswith(f"{task}-session") and holes != initial]
-        assert len(repaired) >= len(SEEDS), task
-    print(f"replayed {len(results)} recordings exactly in {seconds:.1f} s")
+    initial = load(task).initial_holes()
+    repaired = [holes for name, _, _, holes in results
+                if name.startswith(f"{task}-session") and holes != initial]
+    assert len(repaired) >= len(SEEDS)
+    print(f"{task}: replayed {len(results)} recordings exactly in {seconds:.1f} s")
 
 
 def test_a_run_with_repaired_holes_from_a_file_replays_exactly(tmp_path: Path) -> None:
