@@ -173,8 +173,8 @@ class RosInteraction:
     :class:`~sortsketch.runtime.session.Interact`.
 
     The person in front of the robot is the user: their face, voice and taps arrive on
-    the mapping's topics (taps not mapped can come from the face page, served when
-    ``screen`` is given). There is no simulated user, so no known wish: the
+    the mapping's topics (and taps from the face page too, served when ``screen`` is
+    given). There is no simulated user, so no known wish: the
     interaction's ``truth`` is empty, and it lasts ``max_ms``.
 
     Attributes:
@@ -220,9 +220,8 @@ class RosInteraction:
         if self.screen is not None:
             from sortsketch.drivers.touchscreen import make_touchscreen_driver
 
-            mapped = {spec.name for spec in self.mapping.inputs}
-            taps = [n for n, k in program.inputs.items()
-                    if k == "event" and n.endswith("Tapped") and n not in mapped]
+            # every tap, mapped or not: the page's and the robot's merge, as in ``run``
+            taps = [n for n, k in program.inputs.items() if k == "event" and n.endswith("Tapped")]
             host, port, allow_remote = self.screen
             extra["screen"] = make_touchscreen_driver(taps, host, port,
                                                       allow_remote=allow_remote, token=self.token)
