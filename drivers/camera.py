@@ -16,11 +16,12 @@ capture: a thread still inside OpenCV when the interpreter exits aborts the proc
 ("terminate called without an active exception"), so the worker must end before the program
 does.
 
-Once running, a camera that disappears gives failed reads: each yields NaN angles and ``facePresent=False``
-(the app goes on), ``failure_limit`` failed reads in a row put a warning on the ``warnings``
-stream and in the log, and from then on every ``failure_limit``-th failed read asks the worker
-to reopen the capture (a device plugged back in, a stream URL that comes back); the first good
-frame after that logs and emits a "camera is back" warning. A video file that has ended is not
+Once running, a camera that disappears gives failed reads: each yields NaN angles and
+``facePresent=False`` (the app goes on), ``failure_limit`` failed reads in a row put a warning
+on the ``warnings`` stream and in the log, and from then on every ``failure_limit``-th failed
+read asks the worker to reopen the capture (a device plugged back in, a stream URL that comes
+back; while there is no capture, every read tries to open it); the first good frame after
+that logs and emits a "camera is back" warning. A video file that has ended is not
 reopened (it would start again).
 """
 
