@@ -165,23 +165,27 @@ def collapsed(states: list[str]) -> list[str]:
 async def test_the_app_follows_the_scenario_the_robot_hears_its_outputs_and_the_run_replays(
     tmp_path: Path, program: Any, mapping: Any
 ) -> None:
-    robot = FakeRobotProcess(SCENARIO, tmp_path)
+    robot = FakeRobotProcess({**SCENARIO, "end_ms": None}, tmp_path)
     stop = asyncio.Event()
     record = tmp_path / "run.jsonl"
+    states: list[str] = []
 
-    async def stop_after_the_script() -> None:
+    async def stop_once_done() -> None:
+        """Until the app said goodbye and the robot heard it (however loaded the machine)."""
         try:
-            await robot.until("end", WAIT_S)
-            await asyncio.sleep(0.3)  # a few ticks for the last message to be sampled
+            async with asyncio.timeout(WAIT_S):
+                while states[-1:] != ["bye"] or robot.heard("say")[-1:] != ["Bye"]:
+                    await asyncio.sleep(0.05)
         finally:
             stop.set()
 
     await robot.start()
-    stopper = asyncio.create_task(stop_after_the_script())
+    stopper = asyncio.create_task(stop_once_done())
     try:
         async with asyncio.timeout(WAIT_S + 10):
             result = await run_on_ros(program, program.initial_holes(), mapping,
-                                      record_path=record, stop=stop)
+                                      record_path=record, stop=stop,
+                                      on_tick=lambda r: states.append(r.state))
         await stopper
     finally:
         await robot.kill()
