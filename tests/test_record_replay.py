@@ -213,3 +213,14 @@ def test_a_header_only_recording_is_a_one_line_error(
     assert replay_error(path, capsys) == (
         f"sortsketch: error: {path}: a header and no records: nothing to replay"
     )
+
+
+def test_a_recorded_window_too_long_to_hold_is_an_error_located_in_the_sketch(
+    neck_recording: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # 1e308 ms is a window of ~1e306 ticks: the engines refuse it where the sketch uses it.
+    path = variant(neck_recording, "long.jsonl", {"holes": {"tiltWindow": 1e308}})
+    error = replay_error(path, capsys)
+    assert error.startswith("neck.sks:") and error.endswith(
+        "is too long (1e+308 ms is more than 1000000000 ticks)"
+    )

@@ -418,22 +418,11 @@ def replay(
     type is a :class:`UsageError`.
 
     Raises:
-        SortsketchError: bad holes (as above, or a temporal window too long to
-            hold), or a missing or malformed recording.
+        SortsketchError: bad holes (as above, or a temporal operator's duration
+            the engines refuse, located in the sketch), or a missing or
+            malformed recording.
     """
-    from sortsketch.engine.interpreter import Interpreter
-    from sortsketch.errors import SortsketchError
-
     program = program.admitting(holes)
-    try:
-        Interpreter(program, holes).reset()
-    except OverflowError:  # a window of more ticks than an index can count (e.g. 1e308 ms)
-        bound = program.bind(holes)
-        named = sorted({h for op in program.temporal for h in op.holes if h in bound})
-        raise SortsketchError(
-            "a temporal operator's window is too long to run with "
-            + ", ".join(f"{name}={bound[name]!r}" for name in named)
-        ) from None
     scheduler = HistoricalScheduler(VIRTUAL_EPOCH)
     replay_driver = make_replay_driver(
         recording, program.inputs, scheduler, program.tick_ms, without
