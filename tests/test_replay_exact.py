@@ -4,8 +4,8 @@ exactly".
 
 The property is checked over the three tasks x 20 seeds x 5 repair iterations (plus one
 ``run --fast`` per task and seed: 360 recordings), ``run --holes``, ``run --posterior``,
-``session --realtime`` and a session killed with ``kill -9`` (then also cut inside its last
-line), and recordings cut after any line. The sessions of each task run in a process pool
+``run`` and ``session --realtime`` on the wall clock, a session killed with ``kill -9``
+(then also cut inside its last line), and recordings cut after any line. The sessions of each task run in a process pool
 of two: about 74 s of CPU for the three tasks (150 s of wall time measured on this
 project's 2-core machine at a load average of 8, other work beside it).
 """
@@ -134,6 +134,15 @@ def test_a_realtime_session_on_the_wall_clock_replays_exactly(tmp_path: Path) ->
         assert read_recording(path).header["clock"] == "real"
         status, out = replayed(path)
         assert status == 0 and EXACT in out, out
+
+
+def test_a_live_run_on_the_wall_clock_replays_exactly(tmp_path: Path) -> None:
+    status, out = cli(["run", "storytelling", "--duration", "1.5", "--screen", "127.0.0.1:0",
+                       "--record", str(tmp_path)])
+    assert status == 0, out
+    (path,) = tmp_path.glob("*.jsonl")
+    status, out = replayed(path)
+    assert status == 0 and EXACT in out, out
 
 
 def killed_session(folder: Path) -> list[Path]:
