@@ -1,5 +1,5 @@
-"""Sub-commands for writing your own behaviour: ``new``, ``scenario``, ``drivers``, and
-``check --user``.
+"""Sub-commands for writing your own behaviour: ``new``, ``scenario``, ``drivers``,
+``diagram`` and ``check --user``.
 
 :func:`add_behaviour_commands` registers them on the CLI's sub-parsers (called
 once from :func:`sortsketch.cli.build_parser`, after ``check`` exists: it adds
@@ -20,6 +20,7 @@ from sortsketch.errors import SortsketchError
 __all__ = [
     "add_behaviour_commands",
     "cmd_check_for_drivers",
+    "cmd_diagram",
     "cmd_drivers",
     "cmd_new",
     "cmd_scenario_check",
@@ -118,6 +119,22 @@ def cmd_check_for_drivers(args: argparse.Namespace) -> int:
     return status
 
 
+def cmd_diagram(args: argparse.Namespace) -> int:
+    """Draw SKETCH's states and transitions (Graphviz) with the holes' current values."""
+    from sortsketch.atomic import write_text_atomic
+    from sortsketch.behaviour.diagram import render_svg, to_dot
+    from sortsketch.behaviour.folder import resolve
+
+    resolved = resolve(args.sketch, user="robot", holes=args.holes)
+    dot = to_dot(resolved.program, resolved.holes)
+    out = Path(args.out)
+    text = dot if out.suffix == ".dot" else render_svg(dot)
+    write_text_atomic(out, text)
+    print(f"{out}: the state diagram of {resolved.program.name} "
+          f"({len(resolved.program.states)} states)")
+    return 0
+
+
 def add_behaviour_commands(sub: Any) -> None:
     """Register ``new``, ``scenario`` and ``drivers``; give ``check`` ``--user`` and
     ``--scenario`` (``check`` must be registered already)."""
@@ -146,6 +163,12 @@ def add_behaviour_commands(sub: Any) -> None:
     p = sub.add_parser("drivers", help="the inputs the robot's drivers fill, the outputs "
                                        "they read")
     p.set_defaults(run=cmd_drivers)
+
+    p = sub.add_parser("diagram", help="draw the states and transitions (Graphviz SVG)")
+    p.add_argument("sketch", metavar="SKETCH", help="a sketch or a behaviour folder")
+    p.add_argument("--out", required=True, metavar="FILE.svg", help="an .svg (or .dot) file")
+    p.add_argument("--holes", metavar="FILE", help="hole values to show (JSON or a posterior)")
+    p.set_defaults(run=cmd_diagram)
 
     check = sub.choices["check"]
     check.add_argument("--user", choices=("robot", "sim"), default=None,
