@@ -23,6 +23,7 @@ from sortsketch.errors import SketchRuntimeError, SortsketchError
 from sortsketch.language import ast, compile_source, load, read_sketch_file
 from sortsketch.language.limits import (
     MAX_DEPTH,
+    MAX_ERRORS,
     MAX_EXPANDED_NODES,
     MAX_GRID_POINTS,
     MAX_LINE_CHARS,
@@ -225,3 +226,17 @@ def test_the_deepest_accepted_expression_compiles_and_runs_in_a_thread() -> None
         return run_trace(compile_source(source, "deep.sks"), {"x": np.array([1.0, -1.0])}, 2).states
 
     assert _in_thread(run) == ["a", "b"]
+
+
+def test_a_sketch_with_many_errors_reports_the_first_fifty_and_a_note() -> None:
+    source = 'states "a";\noutput o: number;\ntransition {\n' + "o(y);\n" * (MAX_ERRORS + 10) + "}\n"
+    with pytest.raises(SortsketchError) as info:
+        compile_source(source, "e.sks")
+    lines = str(info.value).splitlines()
+    assert len(lines) == 3 * (MAX_ERRORS + 1)
+    assert lines[0] == "e.sks:4:3: error: unknown name 'y'"
+    assert lines[-3:] == [
+        f"e.sks:{4 + MAX_ERRORS}:3: error: 10 more errors from here on are not shown",
+        "o(y);",
+        "  ^",
+    ]

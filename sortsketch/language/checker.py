@@ -20,7 +20,7 @@ import numpy as np
 from sortsketch.errors import SketchError, SketchErrors, Span
 from sortsketch.language import ast
 from sortsketch.language.distributions import DistError, default_init, make_grid
-from sortsketch.language.limits import MAX_TOTAL_GRID_VALUES, MAX_WINDOW_TICKS
+from sortsketch.language.limits import MAX_TOTAL_GRID_VALUES, MAX_WINDOW_TICKS, first_errors
 from sortsketch.language.program import (
     AnyType,
     HoleSpec,
@@ -221,8 +221,7 @@ class _Checker:
             self.check_block(blocks.get(kw, ()), in_init=kw == "init")
 
         if self.errors:
-            self.errors.sort(key=lambda e: (e.span.line, e.span.column))
-            raise SketchErrors(self.errors)
+            raise SketchErrors(first_errors(self.errors))
         return Program(
             name=name,
             filename=self.sketch.filename,

@@ -31,8 +31,14 @@ from dataclasses import dataclass
 from sortsketch.errors import SketchError, SketchErrors, Span
 from sortsketch.language import ast
 
-MAX_SOURCE_BYTES = 1 << 20
-"""The largest sketch file, in bytes (1 MiB; the bundled sketches are under 5 KiB)."""
+MAX_SOURCE_BYTES = 1 << 18
+"""The largest sketch file, in bytes (256 KiB; the bundled sketches are under 5 KiB).
+
+lark parses about 100 KB a second here, so the largest sketch takes ~3 s."""
+
+MAX_ERRORS = 50
+"""The most errors reported for one sketch; the next is replaced by a note that
+more follow (as compilers stop after a screenful)."""
 
 MAX_LINE_CHARS = 10_000
 """The longest source line, in characters (so also the longest string literal)."""
@@ -63,8 +69,9 @@ MAX_HOLES = 32
 MAX_DECLS = 10_000
 """The most ``const``, ``var`` or ``let`` declarations (each kind separately)."""
 
-MAX_STATEMENTS = 100_000
-"""The most statements in ``init`` and ``transition`` together."""
+MAX_STATEMENTS = 10_000
+"""The most statements in ``init`` and ``transition`` together (the interpreter
+steps about 100,000 statements a second: a tick of the largest program takes 0.1 s)."""
 
 MAX_TOTAL_GRID_VALUES = 2_000_000
 """The most grid values of all holes together (each hole has at most
@@ -339,5 +346,19 @@ def check_sketch_limits(sketch: ast.Sketch) -> None:
     errors += walk.errors
     if errors:
         located = [e.located(sketch.filename, sketch.source) for e in errors]
-        located.sort(key=lambda e: (e.span.line, e.span.column))
-        raise SketchErrors(located)
+        raise SketchErrors(first_errors(located))
+
+
+def first_errors(errors: list[SketchError]) -> list[SketchError]:
+    """``errors`` in source order, at most :data:`MAX_ERRORS` and a note that more follow."""
+    errors = sorted(errors, key=lambda e: (e.span.line, e.span.column))
+    if len(errors) <= MAX_ERRORS:
+        return errors
+    more = errors[MAX_ERRORS]
+    note = SketchError(
+        f"{len(errors) - MAX_ERRORS} more errors from here on are not shown",
+        more.span,
+        more.filename,
+        more.source,
+    )
+    return [*errors[:MAX_ERRORS], note]
