@@ -263,7 +263,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
         raise SortsketchError(f"{args.recording}: no state stream to compare with")
     if states is None:  # cut before its first tick's state: that tick is the last
         states = result.states[:1]
-    has_outputs = any(name in recording.stream_names for name in program.outputs)
+    # outputs are compared unless the recording holds none of them while the replay
+    # emits some (an imported JS recording keeps the authors' own output streams)
+    has_outputs = not result.outputs or any(
+        name in recording.stream_names for name in program.outputs
+    )
     streams = {STATE_STREAM, *(program.outputs if has_outputs else ())}
     # every tick but the last in full; the last as far as the file goes
     last = n - 1
