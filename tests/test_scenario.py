@@ -289,3 +289,90 @@ def test_the_documented_example_scenario_checks_against_the_greeter_template() -
     run = run_closed_loop(program, SimulatedUser(scenario, np.random.default_rng(0),
                                                  program=program))
     assert run.taps >= 1 and run.states[-1] == "goodbye"
+
+
+STEPS = """
+program steps;
+tick 100;
+states "one", "two", "three";
+input level: number;
+input sayFinished: event;
+input goBackTapped: event;
+input nextTapped: event;
+output say: string;
+output buttons: string;
+feedback goBackTapped: back;
+feedback nextTapped: next;
+hole high ~ uniform(0, 10, step=1) = 5;
+let up = debounce(level > high, 500);
+init { buttons("Go back,Next"); say("xxxxxxxxxxxxxxxxxxxx"); }
+transition {
+  if (curState == "one") { if (up || nextTapped) { say("yyyyyyyyyyyyyyy"); return "two"; } }
+  else if (curState == "two") { if (goBackTapped) { return "one"; } if (up || nextTapped) { return "three"; } }
+}
+"""
+
+
+def steps_run(scenario_text: str, holes: dict[str, float] | None = None, seed: int = 0) -> object:
+    program = compile_source(STEPS, "steps.sks")
+    scenario = parse_scenario(scenario_text, program, "steps.toml")
+    user = SimulatedUser(scenario, np.random.default_rng(seed), program=program)
+    return run_closed_loop(program, user, holes)
+
+
+STEPS_SCENARIO = """
+format = "sortsketch-scenario"
+version = 1
+start = "listen"
+max_s = 40
+[inputs.level]
+uniform = [0, 1]
+[intentions.listen]            # until the robot's first sentence is over
+until = "spoken"
+delay_ms = 0
+next = "ready"
+[intentions.ready]             # until the robot, where wanted, has stopped speaking
+until = "asked"
+delay_ms = 500
+next_by_state = { one = "push", two = "push" }
+[intentions.push]
+want = "next"
+want_after_ms = 1000
+duration_ms = 2000
+next = "ready"
+back_taps = false
+inputs.level = { uniform = [8, 9] }
+"""
+
+
+def test_until_spoken_asked_next_by_state_and_want_after() -> None:
+    r = steps_run(STEPS_SCENARIO, {"high": 7.0})
+    starts = {name: [] for name in ("listen", "ready", "push")}
+    for at, name in r.intentions:
+        starts[name].append(round(at / 100))
+    said = np.flatnonzero(r.inputs["sayFinished"]).tolist()
+    assert said[0] == 12  # 20 characters: 1200 ms from the start
+    assert starts["ready"][0] == said[0] + 1  # spoken, no delay: the next tick
+    assert starts["push"][0] == starts["ready"][0] + 5 + 1  # asked, 500 ms later, next tick
+    first_change = r.truth.index("two")
+    assert first_change == starts["push"][0] + 10  # want "next" 1000 ms into the push
+    assert r.states[-1] == "three"  # level stays high: the robot runs on to the end
+
+
+def test_times_caps_an_intentions_visits_and_its_last_lasts_to_the_end() -> None:
+    text = STEPS_SCENARIO.replace("back_taps = false", "back_taps = false\ntimes = 1")
+    r = steps_run(text, {"high": 7.0})
+    assert [name for _, name in r.intentions].count("push") == 1
+    assert r.intentions[-1][1] == "push"  # never left, so never wanted more than "two"
+    assert r.truth[-1] == "two" and r.states[-1] == "three" and r.taps == 0
+
+
+def test_back_taps_off_while_the_person_is_already_doing_the_next_step() -> None:
+    # the robot moves on 500 ms into a push, before the person's hold is over; with
+    # back_taps (and a longer hold) the person taps Go back meanwhile
+    quiet = steps_run(STEPS_SCENARIO.replace("want_after_ms = 1000", "want_after_ms = 1900"),
+                      {"high": 2.0})
+    assert quiet.inputs["goBackTapped"].sum() == 0
+    eager = steps_run(STEPS_SCENARIO.replace("back_taps = false", "back_taps = true")
+                      .replace("want_after_ms = 1000", "want_after_ms = 1900"), {"high": 2.0})
+    assert eager.inputs["goBackTapped"].sum() >= 1
