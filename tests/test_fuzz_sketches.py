@@ -208,6 +208,40 @@ def test_every_bundled_sketch_compiles_and_runs_in_the_fuzz_harness() -> None:
         _run(program, 0)
 
 
+# declarations with hostile literals ---------------------------------------------
+
+LITERALS = [
+    "0", "-0", "1", "-1", "0.5", "1e308", "-1e308", "1e-308", "5e-324", "1e400", "1e9",
+    "1000000", "true", "false", '"a"', '""', "[]", "[1, 2]", "[[1], [2, 3]]", '["a", 1]',
+    "c", "nope",
+]  # fmt: skip
+DECLARATIONS = [
+    "tick {0};", "const c = {0};", "var v = {0};", "hole h ~ uniform({0}, {1}, step={2});",
+    "hole h ~ uniform({0}, {1}, bins={2});", "hole h ~ normal({0}, {1}, {2}, {3}, step={4});",
+    "hole h ~ bernoulli({0});", "hole h ~ categorical({0}, {1});",
+    "hole h ~ categorical({0}: {1}, {2}: {3});", "hole h ~ uniform(0, 10, step=1) = {0};",
+    "let y = delay(x, {0});", "let y = debounce(x > {0}, {1});", "let y = average(x, h * {0});",
+    "let y = x / {0} % {1};", "let z = c[{0}];",
+]  # fmt: skip
+
+
+@st.composite
+def hostile_declarations(draw: st.DrawFn) -> str:
+    lines = ['states "a", "b";', "input x: number;", "output o: number;"]
+    for template in draw(st.lists(st.sampled_from(DECLARATIONS), min_size=1, max_size=6)):
+        lines.append(template.format(*draw(st.lists(st.sampled_from(LITERALS), min_size=5, max_size=5))))
+    lines.append('transition { if (x > 0) { o(x); return "b"; } }')
+    return "\n".join(lines) + "\n"
+
+
+@fuzz(300)
+@given(hostile_declarations(), st.integers(0, 2**31))
+def test_declarations_with_hostile_literals_compile_or_are_one_user_error(
+    source: str, seed: int
+) -> None:
+    _check(source, seed)
+
+
 # deep nestings --------------------------------------------------------------------
 
 DEEP_HEAD = (

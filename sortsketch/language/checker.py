@@ -583,7 +583,9 @@ class _Checker:
             )
             return None, _Deps(static=False)
         at, ad = self.expr(arg)
+        errors_before = len(self.errors)
         dd = self.expect(duration, "number", f"the duration of '{f}'")
+        duration_typed = len(self.errors) == errors_before
         if ad.dynamic:
             self.error(
                 f"the first argument of '{f}' must not depend on curState or a var "
@@ -603,7 +605,7 @@ class _Checker:
         if at not in ("number", "bool"):
             self.error(f"'{f}' takes a number or a bool, not a {_type_name(at)}", arg.span)
             return None, _Deps(static=False)
-        if dd.static:
+        if dd.static and duration_typed:  # evaluate only a well-typed duration
             self.check_duration(e, dd.holes)
         deps = _Deps(set(ad.holes) | dd.holes, ad.dynamic, False)
         key = ast.node_key(e)
