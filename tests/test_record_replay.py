@@ -224,3 +224,46 @@ def test_a_recorded_window_too_long_to_hold_is_an_error_located_in_the_sketch(
     assert error.startswith("neck.sks:") and error.endswith(
         "is too long (1e+308 ms is more than 1000000000 ticks)"
     )
+
+
+def test_a_changed_output_is_reported_with_the_first_that_differs(
+    neck_recording: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    records = [json.loads(line) for line in neck_recording.read_text().splitlines()[1:]]
+    said = [r for r in records if r["stream"] == "say" and r["t"] > 0]
+    assert len(said) >= 2
+    target = said[1]
+
+    def reword(r: dict[str, Any]) -> dict[str, Any]:
+        return {**r, "value": "Something else"} if r == target else r
+
+    path = variant(neck_recording, "said.jsonl", edit=reword)
+    capsys.readouterr()
+    assert main(["replay", str(path)]) == 1
+    out = capsys.readouterr().out.splitlines()
+    outputs = [r for r in records if r["stream"] in load("neck").outputs]
+    tick = int(target["t"] // 100)
+    assert out[-1].startswith(
+        f"states agree; outputs differ from output {outputs.index(target) + 1}: "
+        f'recorded say("Something else") at tick {tick}, replayed say("'
+    )
+    assert out[-1].endswith(f'") at tick {tick}')
+
+
+def test_a_last_tick_that_contradicts_the_replay_is_reported(
+    neck_recording: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Cut just after a state change, then record another state for that change.
+    lines = neck_recording.read_text().splitlines()
+    at = max(i for i, line in enumerate(lines) if '"stream": "state"' in line
+             or '"stream":"state"' in line)
+    change = json.loads(lines[at])
+    other = next(s for s in load("neck").states if s != change["value"])
+    path = neck_recording.parent / "contradicted.jsonl"
+    path.write_text("\n".join([*lines[:at], json.dumps({**change, "value": other})]) + "\n")
+    capsys.readouterr()
+    assert main(["replay", str(path)]) == 1
+    last = int(change["t"] // 100)
+    assert capsys.readouterr().out.splitlines()[-1].startswith(
+        f"the last tick, {last} ({last / 10:g} s), differs: "
+    )
