@@ -205,7 +205,12 @@ def test_a_recording_cut_after_any_line_replays_exactly(tmp_path: Path) -> None:
 
 def set_flag(name: str, value: object) -> list[str]:
     """``--set NAME=VALUE`` for a hole value as the header holds it."""
-    text = json.dumps(value) if isinstance(value, bool) else repr(float(value))  # type: ignore[arg-type]
+    if isinstance(value, bool):
+        text = json.dumps(value)
+    elif isinstance(value, (int, float)):
+        text = repr(float(value))
+    else:
+        text = str(value)
     return ["--set", f"{name}={text}"]
 
 
