@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from functools import cache
 from importlib import resources
 from typing import Any
@@ -283,9 +284,10 @@ def _token_text(token: Token) -> str:
 
 
 def check_source_size(source: str, filename: str = "<sketch>") -> None:
-    """Raise if ``source`` is larger than :data:`MAX_SOURCE_BYTES` or has too long a line.
+    """Raise if ``source`` is too large, has too long a line or a line break but \\n.
 
     The line error shows no source line (it would be the over-long line).
+    Windows line ends (\\r\\n) are accepted.
     """
     if len(source) > MAX_SOURCE_BYTES or len(source.encode("utf-8", "replace")) > MAX_SOURCE_BYTES:
         raise SortsketchError(
@@ -298,6 +300,20 @@ def check_source_size(source: str, filename: str = "<sketch>") -> None:
                 Span(number, MAX_LINE_CHARS + 1),
                 filename,
             )
+        found = _OTHER_BREAKS.search(line)
+        if found is not None:
+            # lark counts lines by \n only; str.splitlines, which messages and
+            # rewrites use, also breaks at these: the two would disagree
+            raise SketchError(
+                f"a line break other than \\n ({_show_char(found.group()[0])}) is not allowed",
+                Span(number, found.start() + 1),
+                filename,
+                source,
+            )
+
+
+_OTHER_BREAKS = re.compile("\r(?!$)|[\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029]")
+"""Characters ``str.splitlines`` breaks lines at, besides \\n (and \\r\\n)."""
 
 
 def _show_char(char: str) -> str:
