@@ -299,9 +299,11 @@ def test_an_imported_js_session_replays_its_recorded_states_exactly(tmp_path: Pa
 def test_an_imported_js_simulation_without_holes_replays_and_reports_its_overlap(
     tmp_path: Path,
 ) -> None:
-    # sim.json records no hole values at all, and the authors' program runs on continuous
-    # time, not on 100 ms ticks: with the sketch's initial holes the replay runs, reports
-    # its overlap and the first tick that differs, exit 1.
+    # sim.json records no hole values at all, and the authors' program changes state on
+    # its own timers, off the 100 ms grid its poses come on (S2 at 6274.7 ms): with the
+    # sketch's initial holes the replay runs, reports its overlap and the first tick that
+    # differs, exit 1. (Measured: the JS defaults -15/15/500 ms reach 0.940, and the best of
+    # 15960 hole values on a widened grid 0.987; no hole values reproduce it exactly.)
     out = tmp_path / "sim.jsonl"
     assert cli(["import-js", str(REFERENCE_JS / "sim.json"), "--out", str(out)])[0] == 0
     status, text = replayed(out)
