@@ -9,9 +9,11 @@ trigger value on the tick that samples it, and the fake robot hears the echo.
 - **latency**: from the fake robot's publish of trigger value k to its receipt of
   ``echo(k)``, both on the fake robot's clock. A value waits for the end of its tick
   (uniform in 0..100 ms), so the target is one tick + 20 ms (120 ms) at most.
-- **CPU**: this process's user+system CPU time over the measured window divided by
-  its wall time (% of one core): the whole app, i.e. the bridge, sampler, interpreter
-  and record-free run (no recording, no face page).
+- **CPU**: user+system CPU time over the measured window divided by its wall time
+  (% of one core), for this whole process (the bridge, the tick sampler, the
+  interpreter; no recording, no face page) and for the driver's spin thread alone
+  (rclpy and DDS receiving, reading the fields, handing them to the loop), from
+  ``/proc/self/task/TID/stat``.
 
 Usage: ``python benchmarks/ros_latency.py [--triggers N] [--out FILE.json]``. Sets a
 localhost discovery range and a domain id of its own unless given in the environment.
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import math
 import os
 import resource
 import statistics
@@ -107,20 +110,33 @@ async def measure(triggers: int, folder: Path) -> dict[str, Any]:
         usage = resource.getrusage(resource.RUSAGE_SELF)
         return usage.ru_utime + usage.ru_stime
 
+    ros: list[Any] = []
+    ticks_per_s = os.sysconf("SC_CLK_TCK")
+
+    def spin_cpu_s() -> float:
+        tid = ros[0].spin_thread_id if ros else None
+        if tid is None:
+            return math.nan
+        fields = Path(f"/proc/self/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / ticks_per_s  # utime, stime
+
     async def measure_window() -> None:
         try:
             await robot.until("start", 120)
             await asyncio.sleep(1.0)  # past discovery and the first messages
-            window["cpu0"], window["wall0"] = cpu_s(), time.monotonic()
+            window["cpu0"], window["spin0"] = cpu_s(), spin_cpu_s()
+            window["wall0"] = time.monotonic()
             await robot.until("end", 600)
-            window["cpu1"], window["wall1"] = cpu_s(), time.monotonic()
+            window["cpu1"], window["spin1"] = cpu_s(), spin_cpu_s()
+            window["wall1"] = time.monotonic()
         finally:
             stop.set()
 
     await robot.start()
     measuring = asyncio.create_task(measure_window())
     try:
-        result = await run_on_ros(program, program.initial_holes(), mapping, stop=stop)
+        result = await run_on_ros(program, program.initial_holes(), mapping, stop=stop,
+                                  on_start=lambda sources: ros.append(sources["ros"]))
         await measuring
     finally:
         await robot.kill()
@@ -142,6 +158,7 @@ async def measure(triggers: int, folder: Path) -> dict[str, Any]:
         "target_ms": TICK_MS + 20,
         "within_target": sum(v <= TICK_MS + 20 for v in lat),
         "cpu_percent_of_one_core": round(100 * (window["cpu1"] - window["cpu0"]) / wall, 1),
+        "spin_thread_cpu_percent": round(100 * (window["spin1"] - window["spin0"]) / wall, 1),
         "measured_s": round(wall, 2),
         "ticks": result.n_ticks,
         "messages_published_by_robot": received,

@@ -598,6 +598,12 @@ class RosSource:
         return dict(self._subjects)
 
     @property
+    def spin_thread_id(self) -> int | None:
+        """The spin thread's native id while it runs (for CPU accounting), else None."""
+        thread = self._thread
+        return thread.native_id if thread is not None and thread.is_alive() else None
+
+    @property
     def node_name(self) -> str:
         """The node's fully qualified name, e.g. ``/robot/sortsketch``."""
         namespace = self.mapping.namespace.rstrip("/")
