@@ -6,33 +6,40 @@ of the pipeline (checker, rewrites, both engines, the kernel's generated
 Python) walks expressions recursively, so rather than make every walk
 iterative we bound what they can meet, once, right after parsing, with loops
 that do not recurse (:func:`check_sketch_limits`). Each limit is far above any
-real behaviour (the paper's sketches nest at most 9 levels, have 4 states and
-5 holes) and far below what breaks a stage; a sketch over a limit gets one
-positioned error (``FILE:LINE:COL: error: ...``), never a traceback.
+real behaviour and far below what breaks a stage (the bundled sketches nest
+11 to 25 levels deep, counting lets as below, have at most 7 states and 7
+holes, and are under 6 KB); a sketch over a limit gets one positioned error
+(``FILE:LINE:COL: error: ...``), never a traceback.
 
 Depth (:data:`MAX_DEPTH`) counts every level on the way from a statement or
 a ``let`` down to a leaf: each ``if`` around a statement, each operator, call,
-index and ternary, and a name that refers to a ``let`` counts one plus that
-let's own depth (the checker and the engines follow such names into the
-let's expression, so its depth adds up). A chain ``a + a + ... + a`` of n
-terms is n - 1 levels deep: a 200-term sum is accepted, a 250-term one is not.
-Why 200: the checker needs about four Python frames per level, and Python's
-default recursion limit is 1000 frames; Python's own parser accepts at most
-200 nested parentheses, the same order. Flattening same-operator chains would
-allow longer sums but needs every walk to special-case them, for programs no
-one writes by hand.
+index and ternary, the leaf itself, and a name that refers to a ``let`` counts
+one plus that let's own depth (the checker and the engines follow such names
+into the let's expression, so depths add up). A sum ``x + x + ... + x`` of n
+terms is n levels deep: a let of 198 terms compared in an ``if`` is exactly
+200 levels and accepted, a 250-term sum is refused.
+
+Why 200 and no flattening of same-operator chains: the checker needs about
+four Python frames per level and Python's default recursion limit is 1000
+frames (measured: every stage works to 240 levels on a shallow stack; at
+300, sums, calls and temporal operators fail), and Python's own parser, which reads the numba kernel generated
+from a program, accepts at most 200 nested brackets and 100 indents (deeper
+programs use numpy masks instead). Flattening chains would let sums grow
+longer but needs every walk, in every stage, to special-case them, for
+programs no one writes by hand. Threads: the deepest program runs in a thread
+with a 512 KiB stack (the numba compile fails at 256 KiB); Linux threads get
+8 MiB.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
 
 from sortsketch.errors import SketchError, SketchErrors, Span
 from sortsketch.language import ast
 
 MAX_SOURCE_BYTES = 1 << 18
-"""The largest sketch file, in bytes (256 KiB; the bundled sketches are under 5 KiB).
+"""The largest sketch file, in bytes (256 KiB; the bundled sketches are under 6 KB).
 
 lark parses about 100 KB a second here, so the largest sketch takes ~3 s."""
 
@@ -70,8 +77,8 @@ MAX_DECLS = 10_000
 """The most ``const``, ``var`` or ``let`` declarations (each kind separately)."""
 
 MAX_STATEMENTS = 10_000
-"""The most statements in ``init`` and ``transition`` together (the interpreter
-steps about 100,000 statements a second: a tick of the largest program takes 0.1 s)."""
+"""The most statements in ``init`` and ``transition`` together (measured: the
+interpreter steps 25,000 ``if``/``else`` statements in about 0.2 s a tick)."""
 
 MAX_TOTAL_GRID_VALUES = 2_000_000
 """The most grid values of all holes together (each hole has at most
@@ -103,14 +110,6 @@ Memory grows with the trace length too, hence :data:`MAX_GRID_POINT_TICKS`."""
 
 MAX_GRID_POINT_TICKS = MAX_GRID_POINTS * 1000
 """The largest ``grid_size * n_ticks`` of one engine run (about 8.5 GB, see above)."""
-
-
-@dataclass(frozen=True)
-class _Frame:
-    """One node on the explicit stack of the depth walk."""
-
-    node: object  # an ast.Expr or ast.Stmt
-    depth: int
 
 
 def _too_deep(span: Span) -> SketchError:
