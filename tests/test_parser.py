@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 
-from sortsketch.errors import SketchError, Span
+from sortsketch.errors import SketchError, SortsketchError, Span
 from sortsketch.language import ast
 from sortsketch.language.parser import parse
 
@@ -246,3 +246,29 @@ def test_end_of_file_errors_point_past_the_last_character() -> None:
 def test_keywords_are_not_names_where_a_declaration_starts() -> None:
     with pytest.raises(SketchError, match="unexpected 'transition', expected"):
         parse(HEAD + "let x = 1\ntransition {}\n")
+
+
+def test_numbers_that_overflow_a_double_are_errors_but_underflow_to_zero() -> None:
+    with pytest.raises(SketchError) as info:
+        let_expr("2e308")
+    assert info.value.message == (
+        "number 2e308 is out of range (a number is a finite double, at most 1.8e308)"
+    )
+    assert info.value.span == Span(1, 9)
+    assert let_expr("1e-400") == ast.Number(Span(1, 9), 0.0)
+
+
+def test_the_ast_is_built_without_recursion_however_deep_the_source_nests() -> None:
+    # 100,000 nested negations (one per line, within the size limit): lark's
+    # parser and the AST construction are loops; the depth limit then refuses it
+    source = HEAD + "let y =\n" + "-\n" * 100_000 + "1;\ntransition { }\n"
+    with pytest.raises(SortsketchError) as info:
+        parse(source, "deep.sks")
+    assert str(info.value) == (
+        "deep.sks:203:1: error: expression nested too deeply (more than 200 levels)\n-\n^"
+    )
+
+
+def test_parentheses_alone_make_no_nodes() -> None:
+    e = let_expr("(" * 4000 + "x" + ")" * 4000)
+    assert e == ast.Name(Span(1, 4009), "x")
