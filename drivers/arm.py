@@ -13,7 +13,8 @@ Structure, from the stream side to the wire:
   present positions) to a single worker thread, and on later ticks collects
   their outcomes: it emits positions and errors, tracks which servos answer,
   and after a lost port schedules reconnect attempts with exponential backoff
-  on the scheduler. Stream logic never blocks and never raises into the stream.
+  on the scheduler. A servo that answers again after a silence (it missed its
+  setup, or lost power and with it its torque) is set up again. Stream logic never blocks and never raises into the stream.
 * :class:`_BusWorker` is the one thread that talks to the hardware: the SDK
   blocks and busy-waits, and its PortHandler is not thread-safe.
 * :class:`ServoBus` is the small hardware interface the worker calls;
@@ -561,19 +562,23 @@ class ArmDriver:
         bus = self._bus
         bus.open()
         faults: dict[int, str] = {}
-        profile_velocity = velocity_units(self.config.max_velocity * 1.2)
         for servo_id in self.config.ids:
             try:
-                bus.ping(servo_id)
-                bus.write(servo_id, ADDR_PROFILE_ACCELERATION, 4, PROFILE_ACCELERATION)
-                bus.write(servo_id, ADDR_PROFILE_VELOCITY, 4, profile_velocity)
-                bus.write(servo_id, ADDR_TORQUE_ENABLE, 1, 1)
+                self._set_up(servo_id)
             except (ServoNoReplyError, ServoRefusedError) as error:
                 faults[servo_id] = str(error)
         answering = [i for i in self.config.ids if i not in faults]
         replies = bus.sync_read(ADDR_PRESENT_POSITION, 4, answering) if answering else {}
         positions = {servo_id: ticks_to_rad(value) for servo_id, (value, _) in replies.items()}
         return _Connected(positions, faults)
+
+    def _set_up(self, servo_id: int) -> None:
+        """Ping one servo, write its motion profile, turn its torque on."""
+        self._bus.ping(servo_id)
+        self._bus.write(servo_id, ADDR_PROFILE_ACCELERATION, 4, PROFILE_ACCELERATION)
+        profile_velocity = velocity_units(self.config.max_velocity * 1.2)
+        self._bus.write(servo_id, ADDR_PROFILE_VELOCITY, 4, profile_velocity)
+        self._bus.write(servo_id, ADDR_TORQUE_ENABLE, 1, 1)
 
     def _write_goal(self, goal: dict[int, int]) -> None:
         self._bus.sync_write(ADDR_GOAL_POSITION, 4, goal)
@@ -740,6 +745,13 @@ class ArmDriver:
             elif health != "ok":
                 log.info("arm: servo %d answers again", servo_id)
                 self._servos[servo_id] = "ok"
+                if health == "no response":
+                    # it missed its setup, or lost power (and so its torque): set it up again
+                    self._goal_dirty = True
+                    self._inflight.setdefault(
+                        f"setup of servo {servo_id}",
+                        self._worker.submit(lambda servo_id=servo_id: self._set_up(servo_id)),
+                    )
         positions = {servo_id: ticks_to_rad(value) for servo_id, (value, _) in replies.items()}
         if positions:
             self._present.update(positions)

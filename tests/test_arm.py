@@ -236,6 +236,38 @@ def test_a_servo_mute_at_startup_is_reported_on_the_first_tick(
     rig.source.dispose()
 
 
+def test_a_servo_that_missed_its_setup_is_set_up_when_it_answers(
+    emulator: DynamixelEmulator,
+) -> None:
+    emulator.mute(15)
+    rig = Rig(emulator)
+    rig.step(0.1)
+    assert emulator.servo(15).get("torque_enable") == 0
+    emulator.mute(15, False)
+    rig.step(0.2)  # the read at 0.2 s hears it; its setup runs before the next tick's
+    assert rig.source.status()["servos"][15] == "ok"
+    assert emulator.servo(15).get("torque_enable") == 1
+    assert emulator.servo(15).get("profile_acceleration") == 20
+    assert rig.errors == ["arm: setup of servo 15: no status packet"]
+    rig.source.dispose()
+    assert emulator.servo(15).get("torque_enable") == 0
+
+
+def test_a_servo_that_lost_power_gets_its_torque_back_when_it_answers_again(
+    emulator: DynamixelEmulator,
+) -> None:
+    rig = Rig(emulator)
+    rig.step(0.1)
+    emulator.mute(13)
+    rig.step(0.2)
+    emulator.servo(13).set("torque_enable", 0)  # a brown-out: the servo restarts limp
+    emulator.mute(13, False)
+    rig.step(0.2)
+    assert rig.source.status()["servos"][13] == "ok"
+    assert emulator.servo(13).get("torque_enable") == 1
+    rig.source.dispose()
+
+
 def test_an_unplugged_port_is_reported_and_reconnected_after_backoff(
     emulator: DynamixelEmulator,
 ) -> None:
