@@ -175,3 +175,25 @@ def test_bind_overrides_in_declaration_order_and_rejects_unknown_holes() -> None
     assert list(program.bind({"k": 2.0, "n": 0.0})) == ["n", "b", "c", "k"]
     with pytest.raises(UsageError, match=r"^unknown hole 'm' \(holes: n, b, c, k\)$"):
         program.bind({"m": 1.0})
+
+
+@given(
+    st.floats(-1.7e308, -1e307),
+    st.floats(1e307, 1.7e308),
+    st.floats(1e-300, 1e300, allow_subnormal=False),
+)
+def test_a_range_too_wide_for_its_step_is_an_error_not_an_overflow(
+    lo: float, hi: float, step: float
+) -> None:
+    # hi - lo overflows to inf, or the count is astronomical: never an OverflowError
+    with pytest.raises(DistError, match="too wide|more than"):
+        make_grid("uniform", [lo, hi], {"step": step}, [None, None])
+
+
+def test_categorical_duplicates_are_found_by_value_with_zero_equal_to_minus_zero() -> None:
+    with pytest.raises(DistError) as info:
+        make_grid("categorical", [0.0, 1.0, -0.0], {}, [None] * 3)
+    assert str(info.value) == "categorical: value -0 is listed twice" and info.value.index == 2
+    values = [float(i) for i in range(100_000)]  # one set lookup each, not a scan
+    grid = make_grid("categorical", values, {}, [None] * len(values))
+    assert len(grid.values) == 100_000
