@@ -24,7 +24,7 @@ from reactivex.abc import DisposableBase
 
 from sortsketch.errors import UsageError
 from sortsketch.language import Program
-from sortsketch.simulation.scenario import Scenario
+from sortsketch.simulation.scenario import Scenario, scenario_for
 from sortsketch.simulation.user import SimulatedUser, user_for_task
 
 
@@ -74,8 +74,9 @@ def make_simulated_user_driver(
     program: Program | None = None,
     scenario: Scenario | None = None,
 ) -> Callable[[Observable[Any]], SimulatedUserSource]:
-    """A driver for a simulated user: ``scenario``'s person for ``program`` if given,
-    else the bundled scenario of ``task`` (a bundled sketch's name).
+    """A driver for a simulated user: ``scenario``'s person for ``program``; without a
+    scenario, the bundled scenario named like ``program`` (or, without a program, the
+    bundled sketch and scenario of ``task``).
 
     Raises:
         UsageError: an unknown task, a scenario for another sketch, a bad seed or
@@ -84,12 +85,14 @@ def make_simulated_user_driver(
     if isinstance(seed, bool):
         raise UsageError(f"seed must be an integer, got {seed!r}")
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-    if scenario is not None:
+    if scenario is None and program is None:
+        user = user_for_task(task, rng, tick_ms)
+    else:
         if program is None:
             raise UsageError("a scenario needs the program it simulates a person for")
+        if scenario is None:
+            scenario = scenario_for(program)
         user = SimulatedUser(scenario, rng, tick_ms, program=program)
-    else:
-        user = user_for_task(task, rng, tick_ms)
 
     def simulated_user_driver(sink: Observable[Any]) -> SimulatedUserSource:
         source = SimulatedUserSource(user)

@@ -176,11 +176,7 @@ def resolve(
             with no scenario to follow (the message says how to write one).
     """
     from sortsketch.language import load
-    from sortsketch.simulation.scenario import (
-        bundled_scenario,
-        bundled_scenario_names,
-        load_scenario,
-    )
+    from sortsketch.simulation.scenario import load_scenario, scenario_for
 
     behaviour = open_behaviour(sketch)
     program = load(str(behaviour.sketch) if behaviour else sketch)
@@ -190,14 +186,8 @@ def resolve(
             person = load_scenario(scenario, program)
         elif behaviour is not None and behaviour.scenario.is_file():
             person = load_scenario(behaviour.scenario, program)
-        elif program.name in bundled_scenario_names():
-            person = bundled_scenario(program.name, program)
         else:
-            raise SortsketchError(
-                f"sketch {program.name} has no scenario for the simulated user: give "
-                f"--scenario FILE (write one with: sortsketch scenario new {sketch} --out "
-                f"{program.name}.toml), or make a behaviour folder (sortsketch new NAME)"
-            )
+            person = scenario_for(program)  # a bundled task's own, or a one-line error
     holes_source = holes or posterior
     posterior_path = posterior
     holes_path = None

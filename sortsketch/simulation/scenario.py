@@ -69,6 +69,8 @@ __all__ = [
     "Scenario",
     "bundled_scenario",
     "bundled_scenario_names",
+    "bundled_scenario_text",
+    "scenario_for",
     "load_scenario",
     "parse_scenario",
     "scenario_template",
@@ -453,12 +455,14 @@ def _feedback(table: Any) -> tuple[Duration, Duration, float, float]:
     return reaction, patience, miss, wrong
 
 
-def _reference(table: Any, program: Program) -> dict[str, Any]:
+def _reference(table: Any, program: Program, strict: bool) -> dict[str, Any]:
     table = _table(("reference",), table)
     out: dict[str, Any] = {}
     names = [h.name for h in program.holes]
     for name, value in table.items():
         if name not in names:
+            if not strict:
+                continue
             raise _BadKeyError(("reference", name), f"unknown hole '{name}' ({_name_list(names)})")
         try:
             out[name] = program.hole(name).check_value(value)
@@ -467,7 +471,7 @@ def _reference(table: Any, program: Program) -> dict[str, Any]:
     return out
 
 
-def _build(data: dict[str, Any], program: Program, path: str) -> Scenario:
+def _build(data: dict[str, Any], program: Program, path: str, strict: bool) -> Scenario:
     _check_keys((), data, _TOP_KEYS)
     if data.get("format") != FORMAT:
         raise _BadKeyError(("format",), f"not a scenario: format must be \"{FORMAT}\"")
@@ -513,7 +517,7 @@ def _build(data: dict[str, Any], program: Program, path: str) -> Scenario:
     return Scenario(
         path, program.name, start, intentions, max_s * 1000, final, final_s * 1000, accept,
         reaction, patience, miss, wrong, per_char, min_ms,
-        _reference(data.get("reference", {}), program),
+        _reference(data.get("reference", {}), program, strict),
     )
 
 
@@ -553,8 +557,13 @@ def _line_of(text: str, path: Sequence[str]) -> int | None:
     return best
 
 
-def parse_scenario(text: str, program: Program, path: str = "<scenario>") -> Scenario:
+def parse_scenario(
+    text: str, program: Program, path: str = "<scenario>", *, strict_reference: bool = True
+) -> Scenario:
     """Parse and check scenario ``text`` against ``program``.
+
+    ``strict_reference=False`` ignores ``[reference]`` holes the sketch lacks (a
+    bundled task's scenario for a cut-down copy of its sketch, e.g. the README's).
 
     Raises:
         TraceFormatError: ``PATH:LINE: error: ...`` (or ``PATH: error: ...`` when
@@ -569,7 +578,7 @@ def parse_scenario(text: str, program: Program, path: str = "<scenario>") -> Sce
         message = re.sub(r"\s*\(at (line \d+, column \d+|end of document)\)", "", message)
         raise TraceFormatError(path, line, f"not valid TOML: {message}") from None
     try:
-        return _build(data, program, path)
+        return _build(data, program, path, strict_reference)
     except _BadKeyError as bad:
         raise TraceFormatError(path, _line_of(text, bad.path), bad.message) from None
 
@@ -605,8 +614,26 @@ def bundled_scenario_text(name: str) -> str:
 
 
 def bundled_scenario(name: str, program: Program) -> Scenario:
-    """The bundled scenario ``name`` checked against ``program``."""
-    return parse_scenario(bundled_scenario_text(name), program, f"<bundled scenario {name}>")
+    """The bundled scenario ``name`` checked against ``program`` (its reference holes
+    that ``program`` lacks are ignored)."""
+    return parse_scenario(bundled_scenario_text(name), program, f"<bundled scenario {name}>",
+                          strict_reference=False)
+
+
+def scenario_for(program: Program) -> Scenario:
+    """The bundled scenario of the task ``program`` is named like.
+
+    Raises:
+        SortsketchError: no bundled scenario has that name (the message says how to
+            write one).
+    """
+    if program.name not in bundled_scenario_names():
+        raise SortsketchError(
+            f"sketch {program.name} has no scenario for the simulated user: give "
+            f"--scenario FILE (write one with: sortsketch scenario new {program.filename} "
+            f"--out {program.name}.toml), or make a behaviour folder (sortsketch new NAME)"
+        )
+    return bundled_scenario(program.name, program)
 
 
 # a starting scenario -------------------------------------------------------------
