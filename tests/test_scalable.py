@@ -21,6 +21,7 @@ from sortsketch.cli import main
 from sortsketch.engine.interpreter import run_trace
 from sortsketch.errors import SketchRuntimeError, SortsketchError
 from sortsketch.language import Program, compile_source, load
+from sortsketch.language.limits import MAX_GRID_POINTS
 from sortsketch.repair import Example, RepairError, joint_prior
 from sortsketch.repair.particles import FactorPosterior, load_factored, save_factored
 from sortsketch.repair.pipeline import (
@@ -90,8 +91,8 @@ def test_exhaustive_forced_over_the_budget_is_one_line_naming_the_size() -> None
         choose_algorithm(load("neck"), "exhaustive", max_grid=100)
     assert str(e.value) == (
         "neck: the hole grid has 714 points (17 x 21 x 2), more than the exhaustive budget of "
-        "100 (--max-grid); use --algorithm auto or coordinate, or raise --max-grid (at most "
-        "10000000)"
+        f"100 (--max-grid); use --algorithm auto or coordinate, or raise --max-grid (at most "
+        f"{MAX_GRID_POINTS})"
     )
 
 
@@ -107,7 +108,7 @@ def test_the_cli_refuses_forced_exhaustive_over_the_budget_with_exit_2(
     assert "714 points" in err and err.startswith("sortsketch: error: ")
 
 
-@pytest.mark.parametrize("flag", ["0", "-5", "10000001", "1e3", "many"])
+@pytest.mark.parametrize("flag", ["0", "-5", str(MAX_GRID_POINTS + 1), "1e3", "many"])
 def test_a_max_grid_out_of_range_is_a_one_line_usage_error(
     flag: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -238,30 +239,22 @@ def test_related_blocks_are_the_holes_that_meet_in_one_operator_or_let() -> None
     }
 
 
-def test_a_group_too_large_for_one_block_is_split_into_pairs() -> None:
+@pytest.mark.parametrize(("step", "blocks"), [(1, [(0, 1), (0, 2), (1, 2)]), (10, [(0, 1, 2)])])
+def test_a_group_too_large_for_one_block_is_split_into_pairs(
+    step: int, blocks: list[tuple[int, ...]]
+) -> None:
     program = compile_source(
-        """program big;
+        f"""program big;
 tick 100;
 states "a", "b";
 input x: number;
-hole p ~ uniform(0, 100, step=1);
-hole q ~ uniform(0, 100, step=1);
-hole r ~ uniform(0, 100, step=1);
-transition { if (x > p + q + r) { return "b"; } return "a"; }
+hole p ~ uniform(0, 100, step={step});
+hole q ~ uniform(0, 100, step={step});
+hole r ~ uniform(0, 100, step={step});
+transition {{ if (x > p + q + r) {{ return "b"; }} return "a"; }}
 """, "big.sks")
-    assert related_blocks(program) == []  # no let, no temporal operator
-    program = compile_source(
-        """program big;
-tick 100;
-states "a", "b";
-input x: number;
-hole p ~ uniform(0, 100, step=1);
-hole q ~ uniform(0, 100, step=1);
-hole r ~ uniform(0, 100, step=1);
-let high = x > p + q + r;
-transition { if (high) { return "b"; } return "a"; }
-""", "big.sks")
-    assert related_blocks(program) == [(0, 1), (0, 2), (1, 2)]  # 101^3 > BLOCK_MAX_POINTS
+    # one condition reads all three: 101^3 points is past BLOCK_MAX_POINTS, 11^3 is not
+    assert related_blocks(program) == blocks
 
 
 def test_flat_index_is_exact_past_64_bits() -> None:

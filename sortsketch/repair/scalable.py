@@ -57,8 +57,9 @@ import numpy as np
 
 from sortsketch.engine import kernel
 from sortsketch.engine.grid import HoleGrid
+from sortsketch.engine.signals import children, stmt_exprs
 from sortsketch.engine.vectorized import VectorizedEngine
-from sortsketch.language import Program
+from sortsketch.language import Program, ast
 from sortsketch.repair import Example
 
 Objective = Literal["search", "bayes"]
@@ -161,15 +162,42 @@ class Scorer:
         return [float(engine.run(ex.inputs, ex.n_ticks).overlap(ex.target)[0]) for ex in self.examples]
 
 
+def _groups(program: Program) -> list[frozenset[str]]:
+    """Hole sets that act together: each temporal operator's and each ``let``'s holes;
+    for each condition, assignment or ``let`` expression, the holes it reads directly
+    with those of all the lets it names, and with those of each one of them (an
+    operator choice with the thresholds of one branch)."""
+    holes = {h.name for h in program.holes}
+    groups = [op.holes for op in program.temporal] + [info.holes for info in program.lets.values()]
+    roots = stmt_exprs(program.init) + stmt_exprs(program.transition)
+    roots += [info.expr for info in program.lets.values()]
+    for root in roots:
+        direct: set[str] = set()
+        lets: set[str] = set()
+        stack = [root]
+        while stack:
+            e = stack.pop()
+            if isinstance(e, ast.Name):
+                if e.id in holes:
+                    direct.add(e.id)
+                elif e.id in program.lets:
+                    lets.add(e.id)
+            stack.extend(children(e))
+        reached = [program.lets[n].holes for n in sorted(lets)]
+        groups.append(frozenset(direct).union(*reached))
+        if direct:
+            groups += [frozenset(direct) | r for r in reached]
+    return groups
+
+
 def related_blocks(program: Program) -> list[tuple[int, ...]]:
-    """Groups of holes that meet in one temporal operator or one ``let``: each group
-    whole if its joint grid has at most :data:`BLOCK_MAX_POINTS` points, else its
-    pairs that fit; no block inside another; sorted."""
+    """Groups of holes that act together (:func:`_groups`): each group whole if its
+    joint grid has at most :data:`BLOCK_MAX_POINTS` points, else its pairs that fit;
+    no block inside another; sorted."""
     index = {h.name: i for i, h in enumerate(program.holes)}
     shape = [len(h.grid) for h in program.holes]
-    groups = [op.holes for op in program.temporal] + [info.holes for info in program.lets.values()]
     blocks: set[tuple[int, ...]] = set()
-    for group in groups:
+    for group in _groups(program):
         members = tuple(sorted(index[n] for n in group if n in index))
         if len(members) < 2:
             continue
