@@ -145,3 +145,25 @@ def test_a_sketch_without_a_scenario_says_how_to_write_one(tmp_path: Path) -> No
         resolve(str(sketch))
     assert resolve(str(sketch), user="robot").scenario is None
     assert resolve("storytelling").scenario is not None  # a bundled task's own
+
+
+def test_a_cut_down_copy_of_a_bundled_task_gets_its_scenario_for_its_own_inputs(
+    tmp_path: Path,
+) -> None:
+    import numpy as np
+
+    from sortsketch.drivers.simulated_user import make_simulated_user_driver
+    from sortsketch.simulation import SimulatedUser, run_closed_loop
+
+    sketch = tmp_path / "story.sks"
+    sketch.write_text(readme_sketch())  # program storytelling, without speakingWindow
+    resolved = resolve(str(sketch))
+    program = resolved.program
+    assert "speakingWindow" not in {h.name for h in program.holes}
+    assert set(resolved.scenario.reference) == {h.name for h in program.holes}
+    user = SimulatedUser(resolved.scenario, np.random.default_rng(0), program=program)
+    assert list(user.sense(0)) == list(program.inputs)
+    run = run_closed_loop(program, SimulatedUser(resolved.scenario, np.random.default_rng(0),
+                                                 program=program))
+    assert run.taps == 0  # the README's sketch shows no buttons: nobody can tap
+    assert callable(make_simulated_user_driver("x", 0, program=program))
