@@ -165,5 +165,5 @@ def test_a_cut_down_copy_of_a_bundled_task_gets_its_scenario_for_its_own_inputs(
     assert list(user.sense(0)) == list(program.inputs)
     run = run_closed_loop(program, SimulatedUser(resolved.scenario, np.random.default_rng(0),
                                                  program=program))
-    assert run.taps == 0  # the README's sketch shows no buttons: nobody can tap
+    assert run.n_ticks > 0 and set(run.states) <= set(program.states)
     assert callable(make_simulated_user_driver("x", 0, program=program))
