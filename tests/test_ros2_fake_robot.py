@@ -35,6 +35,23 @@ def ros_domain(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
     yield
 
 
+def test_the_shipped_qa_scenario_fits_the_example_mapping() -> None:
+    """docs/ros2-qa-scenario.json publishes on the topics docs/ros2-qa.toml reads, with
+    the same types and fields, and listens where it publishes."""
+    from sortsketch.drivers.ros2 import load_mapping
+    from sortsketch.language import load
+
+    docs = Path(__file__).resolve().parent.parent / "docs"
+    scenario = parse_scenario(json.loads((docs / "ros2-qa-scenario.json").read_text()))
+    mapping = load_mapping(str(docs / "ros2-qa.toml"), load("qa"))
+    reads = {s.topic: (s.msg_type, s.field) for s in mapping.inputs}
+    writes = {s.topic: (s.msg_type, s.field) for s in mapping.outputs}
+    for spec in scenario.publish.values():
+        assert reads[spec.topic] == (spec.msg_type, spec.field)
+    for spec in scenario.listen.values():
+        assert writes[spec.topic] == (spec.msg_type, spec.field)
+
+
 def test_a_script_is_sorted_by_time_and_names_only_published_topics() -> None:
     scenario = parse_scenario({
         "publish": {"v": FLOAT, "done": DONE}, "listen": {"t": TEXT},
