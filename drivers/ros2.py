@@ -113,6 +113,8 @@ INSTALL_HINT = (
 STATE_OUTPUT = "state"
 """The pseudo-output that publishes the sketch's state (at start and on change)."""
 MAX_DEPTH = 1000
+MAX_MAPPING_BYTES = 2**20
+"""Largest mapping file (a mapping of a hundred topics is a few kB)."""
 DEFAULT_NODE = "sortsketch"
 SPIN_TIMEOUT_S = 0.05
 """How long the spin thread waits for work before it checks whether to stop."""
@@ -452,6 +454,8 @@ def parse_mapping(text: str, path: str, inputs: Mapping[str, str], outputs: Mapp
     _require_rclpy()
     try:
         data = tomllib.loads(text)
+    except RecursionError:
+        raise RosMappingError(path, None, "not TOML within the limits: nested too deeply") from None
     except tomllib.TOMLDecodeError as error:
         message = str(error)
         found = re.search(r"\(at line (\d+), column \d+\)$", message)
@@ -489,7 +493,7 @@ def load_mapping(path: str, program: Any) -> RosMapping:
         RosMappingError, RosUnavailableError, SortsketchError: see :func:`parse_mapping`;
             an unreadable, oversized or non-UTF-8 file.
     """
-    data = read_input_bytes(path, "ROS mapping")
+    data = read_input_bytes(path, "ROS mapping", MAX_MAPPING_BYTES)
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as error:

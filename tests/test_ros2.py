@@ -204,6 +204,8 @@ BAD = [
     ("not TOML",
      '[inputs.nextTapped]\ntopic = /a\n',
      "robot.toml:2: error: not TOML: Invalid value"),
+    ("nested too deeply", "x = " + "[" * 100_000 + "]" * 100_000 + "\n",
+     "robot.toml: not TOML within the limits: nested too deeply"),
     ("nothing mapped", '[node]\nname = "app"\n',
      "robot.toml: maps no input and no output ([inputs.NAME], [outputs.NAME])"),
 ]
@@ -227,6 +229,11 @@ def test_a_mapping_file_is_read_within_the_limits_and_named_in_its_errors(tmp_pa
     os.mkfifo(fifo)
     with pytest.raises(SortsketchError, match=r"not a regular file \(a FIFO\), not a ROS mapping$"):
         load_mapping(str(fifo), program)
+    big = tmp_path / "big.toml"
+    big.write_bytes(b"#" * (2**20 + 1))
+    with pytest.raises(SortsketchError, match=r"big.toml: file is 1048577 bytes; a ROS mapping "
+                                              r"may have at most 1048576$"):
+        load_mapping(str(big), program)
     binary = tmp_path / "bin.toml"
     binary.write_bytes(b"[node]\n\xff\xfe\n")
     with pytest.raises(RosMappingError, match=r"bin.toml:2: error: not UTF-8 text$"):
