@@ -72,6 +72,7 @@ import contextlib
 import importlib
 import logging
 import math
+import os
 import re
 import threading
 import tomllib
@@ -771,6 +772,26 @@ class RosSource:
         self._context = None
 
 
+MAX_DOMAIN_ID = 232
+"""The largest domain id DDS can map to ports (Fast DDS ends the process beyond it)."""
+
+
+def check_domain_id(value: str | None) -> None:
+    """``ROS_DOMAIN_ID`` as the environment gives it: unset, empty, or 0..232.
+
+    Raises:
+        SortsketchError: anything else, before the middleware sees it (for a domain
+            beyond 232 Fast DDS ends the whole process without a word of ours).
+    """
+    if value is None or value.strip() == "":
+        return
+    text = value.strip()
+    if not text.isdigit() or int(text) > MAX_DOMAIN_ID:
+        shown = value if len(value) <= 20 else value[:17] + "..."
+        raise SortsketchError(f"ROS_DOMAIN_ID={shown!r}: must be an integer from 0 to "
+                              f"{MAX_DOMAIN_ID} (0-101 are safe on Linux)")
+
+
 def make_ros_driver(mapping: RosMapping, scheduler: SchedulerBase, post: Post) -> Callable[
         [Observable[Any]], RosSource]:
     """The ROS 2 driver of ``mapping``: rclpy and the message classes are checked now;
@@ -785,8 +806,10 @@ def make_ros_driver(mapping: RosMapping, scheduler: SchedulerBase, post: Post) -
     Raises:
         RosUnavailableError: rclpy cannot be imported.
         RosMappingError: a message type of the mapping cannot be imported (any more).
+        SortsketchError: ``ROS_DOMAIN_ID`` is not a domain (:func:`check_domain_id`).
     """
     _require_rclpy()
+    check_domain_id(os.environ.get("ROS_DOMAIN_ID"))
     classes: dict[str, Any] = {}
     for spec in (*mapping.inputs, *mapping.outputs):
         try:

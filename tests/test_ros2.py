@@ -429,6 +429,19 @@ async def test_a_message_that_cannot_be_published_is_logged_and_the_run_goes_on(
     assert messages[1].startswith("ros2: output gaze: cannot publish nan on /t/gaze: ")
 
 
+@pytest.mark.parametrize("domain", ["500", "233", "abc", "-1", "1e3"])
+def test_a_domain_id_the_middleware_cannot_use_is_refused_before_it_sees_it(
+    monkeypatch: pytest.MonkeyPatch, domain: str
+) -> None:
+    """(Fast DDS ends the process for a domain beyond 232; rcl refuses a non-number.)"""
+    monkeypatch.setenv("ROS_DOMAIN_ID", domain)
+    with pytest.raises(SortsketchError) as caught:
+        make_ros_driver(mapping_of(DRIVER_MAP), AsyncIOScheduler(asyncio.new_event_loop()),
+                        lambda f: None)
+    assert str(caught.value) == (f"ROS_DOMAIN_ID={domain!r}: must be an integer from 0 to 232 "
+                                 "(0-101 are safe on Linux)")
+
+
 def test_the_driver_refuses_a_mapping_whose_message_package_went_away() -> None:
     from dataclasses import replace
 
