@@ -101,6 +101,7 @@ class _Checker:
         self.temporal_keys: set[ast.NodeKey] = set()
         self.let_stack: list[str] = []
         self.let_deps: dict[str, _Deps] = {}
+        self.failed_lets: dict[str, _Deps] = {}  # lets whose type could not be found
         self.in_init = False
         self.grid_values = 0
         self.tick_ms = 100.0
@@ -351,6 +352,8 @@ class _Checker:
         if name in self.lets:
             info = self.lets[name]
             return info.type, self.let_deps[name]
+        if name in self.failed_lets:  # its errors are reported once, not at every use
+            return None, self.failed_lets[name]
         decl = self.let_decls[name]
         if name in self.let_stack:
             cycle = " -> ".join([*self.let_stack[self.let_stack.index(name) :], name])
@@ -362,12 +365,20 @@ class _Checker:
         if name in self.lets:  # reported inside a cycle already
             return self.lets[name].type, self.let_deps[name]
         deps.static = False
+        if isinstance(t, ListType):
+            self.error(
+                f"let '{name}' cannot hold a list: index the const where it is used",
+                decl.expr.span,
+            )
+            t = None
         if t is not None:
             self.lets[name] = LetInfo(
                 name, decl.expr, t, frozenset(deps.holes), deps.dynamic, decl.span
             )
             self.let_deps[name] = deps
             self.let_order.append(name)
+        else:
+            self.failed_lets[name] = deps
         return t, deps
 
     # statements -------------------------------------------------------------
@@ -459,6 +470,9 @@ class _Checker:
             t2, d2 = self.expr(e.orelse)
             deps.add(d1)
             deps.add(d2)
+            if isinstance(t1, ListType) or isinstance(t2, ListType):
+                self.error("'?:' cannot choose a list: index the const in each branch", e.span)
+                return None, deps
             if t1 is not None and t2 is not None and t1 != t2:
                 self.error(
                     f"both branches of '?:' must have one type, not {_type_name(t1)} and "
@@ -474,6 +488,10 @@ class _Checker:
                 return None, deps
             if not isinstance(tt, ListType):
                 self.error(f"only a list can be indexed, not a {_type_name(tt)}", e.span)
+                return None, deps
+            if not (isinstance(e.target, ast.Name) and e.target.id in self.consts):
+                # the engines hold one value per grid point and tick, never a list
+                self.error("a list is indexed by the name of its const, as in NAME[i]", e.span)
                 return None, deps
             return tt.element, deps
         if isinstance(e, ast.Call):
