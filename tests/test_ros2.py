@@ -475,3 +475,24 @@ async def test_an_input_that_never_had_a_message_is_warned_about_once_and_reads_
     assert warnings() == ["ros2: input faceYawAngle: no message on /t/nobody yet after 100 ms; "
                           "it reads NaN until one arrives"]
     assert values == [] and source.stale == set()
+
+
+async def test_relative_topics_resolve_in_the_nodes_namespace() -> None:
+    text = ('[node]\nname = "driver_ns"\nnamespace = "/t"\n'
+            '[inputs.faceYawAngle]\ntopic = "face"\ntype = "std_msgs/msg/Float64"\n'
+            'field = "data"\n')
+    loop = asyncio.get_running_loop()
+    peer = Peer()
+    source = make_ros_driver(mapping_of(text), AsyncIOScheduler(loop),
+                             loop.call_soon_threadsafe)(Subject())
+    faces: list[Any] = []
+    source.streams()["faceYawAngle"].subscribe(faces.append)
+    try:
+        assert source.node_name == "/t/driver_ns"
+        async with asyncio.timeout(WAIT_S):
+            while 5.0 not in faces:  # on /t/face, where the peer publishes
+                peer.publish_face(5.0)
+                await asyncio.sleep(0.05)
+    finally:
+        source.dispose()
+        peer.close()
