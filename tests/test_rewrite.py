@@ -1,9 +1,11 @@
-"""The grid rewrites: debounced comparisons against constants become window bounds."""
+"""The rewrites: debounced comparisons against constants become window bounds (engine);
+repaired hole values written into the source (language, for ``sortsketch apply``)."""
 
 from __future__ import annotations
 
 from sortsketch.engine.rewrite import with_window_bounds
 from sortsketch.language import ast, compile_source
+from sortsketch.language.rewrite import with_hole_values
 
 HEAD = (
     'program p; tick 100; states "a", "b"; input x: number; input y: number;\n'
@@ -62,3 +64,23 @@ def test_synthetic_nodes_never_share_a_key_with_the_source():
 
     walk(rewritten.lets["s"].expr)
     assert len(keys) == len(set(keys))
+
+
+def test_hole_values_are_written_past_comments_and_strings_that_hold_semicolons() -> None:
+    source = (
+        'states "a";\n'
+        'hole h ~ uniform(0, 10, step=1) /* ; */ // ;\n'
+        "  = 2;\n"
+        'hole s ~ categorical("x;", "y") /* ";" */ = "y";\n'
+        "hole g ~ uniform(0, 10, step=1);\n"
+        "transition { }\n"
+    )
+    program = compile_source(source, "p.sks")
+    rewritten = with_hole_values(program, {"h": 7.0, "s": "x;", "g": 2.5})
+    assert rewritten.splitlines()[1:4] == [
+        "hole h ~ uniform(0, 10, step=1) = 7;",
+        'hole s ~ categorical("x;", "y") = "x;";',
+        "hole g ~ uniform(0, 10, step=1) = 2.5;",
+    ]
+    again = compile_source(rewritten, "p.sks")  # the reader of the writer
+    assert again.initial_holes() == {"h": 7.0, "s": "x;", "g": 2.5}

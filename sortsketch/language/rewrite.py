@@ -45,7 +45,7 @@ def with_hole_values(program: Program, values: Mapping[str, ast.Value]) -> str:
 
 
 def _statement_end(source: str, at: int) -> int:
-    """The offset of the ``;`` ending a hole declaration, skipping strings."""
+    """The offset of the ``;`` ending a hole declaration, skipping strings and comments."""
     in_string = False
     i = at
     while i < len(source):
@@ -57,6 +57,14 @@ def _statement_end(source: str, at: int) -> int:
                 in_string = False
         elif ch == '"':
             in_string = True
+        elif source.startswith("//", i):
+            newline = source.find("\n", i)
+            i = len(source) if newline < 0 else newline
+            continue
+        elif source.startswith("/*", i):
+            end = source.find("*/", i + 2)
+            i = len(source) if end < 0 else end + 2
+            continue
         elif ch == ";":
             return i
         i += 1
