@@ -4,7 +4,13 @@ The checker resolves every name, infers every expression's type, builds the
 holes' grids and priors, orders the ``let`` signals and the temporal operators,
 and enforces the rules the engines rely on: a temporal operator's argument does
 not depend on ``curState`` or a ``var``; its duration is static (literals,
-consts and holes only). All errors found are reported together, in source order.
+consts and holes only) and, for the holes' grid values, a finite window of at
+most :data:`~sortsketch.language.limits.MAX_WINDOW_TICKS` ticks; a list is
+only indexed, by the name of its const (no let or ``?:`` holds a list: the
+engines hold one value per grid point and tick). All errors found are reported
+together, in source order (at most :data:`~sortsketch.language.limits.MAX_ERRORS`).
+Sizes and nesting are bounded before the checker runs
+(:mod:`sortsketch.language.limits`), so its recursion stays shallow.
 """
 
 from __future__ import annotations
