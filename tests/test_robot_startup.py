@@ -72,12 +72,15 @@ def emulator(tmp_path: Path) -> Iterator[DynamixelEmulator]:
 
 
 def run_robot(
-    media: Path, *flags: str, env: dict[str, str] | None = None
+    media: Path, *flags: str, env: dict[str, str] | None = None, omit: tuple[str, ...] = ()
 ) -> subprocess.CompletedProcess[str]:
-    """``sortsketch run neck --user robot`` with the media's camera and microphone by default."""
+    """``sortsketch run neck --user robot`` with the media's camera and microphone by default
+    (``omit`` leaves a default flag out)."""
     args = dict(zip(flags[::2], flags[1::2], strict=True))
     args.setdefault("--camera", "face.avi")
     args.setdefault("--mic", "wav:hello.wav")
+    for flag in omit:
+        del args[flag]
     args.setdefault("--screen", "127.0.0.1:0")
     args.setdefault("--record", str(media / "rec"))
     args.setdefault("--duration", "3")
@@ -162,6 +165,28 @@ def test_a_microphone_that_cannot_be_opened_after_the_camera_fails_in_one_line(
     assert (done.returncode, done.stderr) == (
         2,
         "sortsketch: error: --mic wav:notes.txt: not a WAV file (no RIFF/WAVE header)\n",
+    )
+    assert recordings(media) == []
+
+
+def _has_input_device() -> bool:
+    import sounddevice
+
+    try:
+        return any(d["max_input_channels"] > 0 for d in sounddevice.query_devices())
+    except sounddevice.PortAudioError:
+        return False
+
+
+@pytest.mark.skipif(_has_input_device(), reason="this machine has a sound input device")
+def test_without_mic_and_without_a_sound_card_the_default_input_is_named_in_one_line(
+    media: Path,
+) -> None:
+    done = run_robot(media, omit=("--mic",))
+    assert (done.returncode, done.stderr) == (
+        2,
+        "sortsketch: error: microphone: cannot open the default input device at 16000 Hz: "
+        "Error querying device -1; this machine has no sound input device\n",
     )
     assert recordings(media) == []
 

@@ -88,16 +88,16 @@ def robot_drivers(
     from sortsketch.drivers.microphone import make_microphone_driver
     from sortsketch.drivers.speech import make_speech_driver
 
+    microphone = make_microphone_driver(
+        None if mic is None else device_spec(mic), scheduler=scheduler
+    )
     drivers: dict[str, Driver] = {
         "camera": _named(
             "--camera", camera, make_camera_driver(device_spec(camera), scheduler=scheduler)
         ),
-        "microphone": _named(
-            "--mic",
-            "(default input)" if mic is None else mic,
-            make_microphone_driver(None if mic is None else device_spec(mic), scheduler=scheduler),
-        ),
-        # speech has no flag; its errors already say "speech: ..."
+        # without --mic (the default input) and for speech (no flag) the drivers' own
+        # errors already name the device: "microphone: ...", "speech: ..."
+        "microphone": microphone if mic is None else _named("--mic", mic, microphone),
         "speech": make_speech_driver(scheduler=scheduler),
     }
     if arm:
