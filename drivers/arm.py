@@ -50,6 +50,7 @@ import threading
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future
 from dataclasses import dataclass
+from functools import partial
 from typing import Any, Protocol, TypeVar
 
 import serial
@@ -748,10 +749,9 @@ class ArmDriver:
                 if health == "no response":
                     # it missed its setup, or lost power (and so its torque): set it up again
                     self._goal_dirty = True
-                    self._inflight.setdefault(
-                        f"setup of servo {servo_id}",
-                        self._worker.submit(lambda servo_id=servo_id: self._set_up(servo_id)),
-                    )
+                    kind = f"setup of servo {servo_id}"
+                    if kind not in self._inflight:
+                        self._inflight[kind] = self._worker.submit(partial(self._set_up, servo_id))
         positions = {servo_id: ticks_to_rad(value) for servo_id, (value, _) in replies.items()}
         if positions:
             self._present.update(positions)
