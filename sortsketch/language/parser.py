@@ -345,8 +345,14 @@ def parse(source: str, filename: str = "<sketch>") -> ast.Sketch:
         at_end = token.type == "$END" or token.line is None or token.column is None
         line = _last_line(source) if at_end else token.line
         col = _end_column(source) if at_end else token.column
-        # `accepts` is the full set; `expected` drops keywords that also match NAME
-        expected = _describe(e.accepts or e.expected, parser)
+        # `accepts` is the full set; `expected` drops keywords that also match NAME.
+        # lark finds it by feeding each token to a copy of the parser, which runs
+        # our reductions: one of them may raise (a number out of range)
+        try:
+            accepts = e.accepts
+        except SketchError:
+            accepts = None
+        expected = _describe(accepts or e.expected, parser)
         raise SketchError(
             f"unexpected {_token_text(token)}, expected {expected}",
             Span(line, col),
