@@ -14,9 +14,7 @@ interpreter tick for tick.
 
 from __future__ import annotations
 
-import signal
-from collections.abc import Iterator
-from contextlib import contextmanager
+import time
 from importlib import resources
 
 import numpy as np
@@ -42,30 +40,10 @@ def fuzz(examples: int) -> settings:
     """Hypothesis settings for ``examples`` fuzz cases, the same ones on every run."""
     return settings(
         max_examples=examples,
-        deadline=None,  # wall-clock deadlines flake beside other processes: _bounded does it
+        deadline=None,  # hypothesis' 200 ms flakes beside other processes: _check bounds it
         suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
         derandomize=True,  # a failure reproduces
     )
-
-
-class CaseTooSlowError(Exception):
-    """A fuzz case ran longer than :data:`CASE_SECONDS`."""
-
-
-@contextmanager
-def _bounded(seconds: int) -> Iterator[None]:
-    """Raise :class:`CaseTooSlowError` in the body if it runs longer than ``seconds``."""
-
-    def expire(signum: int, frame: object) -> None:
-        raise CaseTooSlowError(f"a case took more than {seconds} s")
-
-    previous = signal.signal(signal.SIGALRM, expire)
-    signal.alarm(seconds)
-    try:
-        yield
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, previous)
 
 
 def _compile(source: str) -> Program | None:
@@ -118,10 +96,17 @@ def _run(program: Program, seed: int) -> None:
 
 
 def _check(source: str, seed: int = 0) -> None:
-    with _bounded(CASE_SECONDS):
-        program = _compile(source)
-        if program is not None:
-            _run(program, seed)
+    """Compile (and run) one case; a case that takes too long fails like a wrong one.
+
+    A case that never ends is stopped by pytest-timeout (``timeout`` in
+    pyproject.toml); the bound here catches the merely slow.
+    """
+    start = time.perf_counter()
+    program = _compile(source)
+    if program is not None:
+        _run(program, seed)
+    elapsed = time.perf_counter() - start
+    assert elapsed < CASE_SECONDS, f"a case took {elapsed:.0f} s"
 
 
 # token soups ---------------------------------------------------------------
