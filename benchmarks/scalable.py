@@ -109,6 +109,18 @@ def small(repeats: int) -> dict[str, Any]:
         t = time.perf_counter()
         repair(program, [evidence.example], method="search")
         warm.append(time.perf_counter() - t)
+    # once numba is loaded in the process (a long-running review server or session
+    # loop that has warmed it), the engine steps even small grids with the kernel
+    t = time.perf_counter()
+    import numba  # noqa: F401
+
+    repair(program, [evidence.example], method="search")
+    warm_up = time.perf_counter() - t
+    warm_kernel = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        repair(program, [evidence.example], method="search")
+        warm_kernel.append(time.perf_counter() - t)
     return {
         "sketch": "neck-reference",
         "grid_size": program.grid_size,
@@ -119,6 +131,8 @@ def small(repeats: int) -> dict[str, Any]:
         "import_seconds": imported - started,
         "warm_median_seconds": float(np.median(warm)),
         "warm_min_seconds": float(np.min(warm)),
+        "kernel_warm_up_seconds": warm_up,
+        "warm_kernel_median_seconds": float(np.median(warm_kernel)),
     }
 
 

@@ -27,6 +27,7 @@ from sortsketch.repair.particles import FactorPosterior, load_factored, save_fac
 from sortsketch.repair.pipeline import (
     DEFAULT_MAX_GRID,
     choose_algorithm,
+    engine_for,
     holes_from_posterior,
     initial_posterior,
     load_prior,
@@ -409,3 +410,10 @@ def test_a_20_hole_sketch_repairs_from_the_cli_and_carries_its_posterior(
     assert isinstance(saved, FactorPosterior) and len(saved.history) == 2
     assert main(["apply", str(sketch), "--holes", str(post)]) == 0
     assert "hole nearDistance" in capsys.readouterr().out
+
+
+def test_the_pipeline_reuses_one_compiled_engine_per_sketch_and_grid() -> None:
+    neck = load("neck")
+    assert engine_for(neck) is engine_for(load("neck"))
+    assert engine_for(neck) is not engine_for(load("qa"))
+    assert engine_for(neck).grid.size == 714

@@ -35,7 +35,9 @@ loop, the experiments) goes through here, so that they cannot drift apart:
 from __future__ import annotations
 
 import os
+import threading
 import time
+from collections import OrderedDict
 from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -465,7 +467,7 @@ def repair(
             history=history, seed=seed, restarts=restarts,
         )
     old = program.bind_recorded(current) if current is not None else program.initial_holes()
-    engine = engine or VectorizedEngine(program)
+    engine = engine or engine_for(program)
     grid = engine.grid
     current_index = grid.index_of(old)
     started = time.perf_counter()
@@ -515,6 +517,30 @@ def repair(
         method, verdict, old, holes, index, before, per[:, index].tolist(), scores, posterior,
         grid.size, seconds, changed,
     )
+
+
+_ENGINES: OrderedDict[tuple[str, str, HoleGrid], VectorizedEngine] = OrderedDict()
+_ENGINES_LOCK = threading.Lock()
+ENGINE_CACHE_SIZE = 8
+"""Compiled engines kept for callers that pass none (the review page): parse once,
+evaluate many, across requests too."""
+
+
+def engine_for(program: Program) -> VectorizedEngine:
+    """A compiled engine for ``program``'s grid, reused across calls (the rewrite and
+    the kernel's generated source cost ~3 ms a repair otherwise)."""
+    key = (program.content_hash, program.filename, HoleGrid.of(program))
+    with _ENGINES_LOCK:
+        engine = _ENGINES.get(key)
+        if engine is not None:
+            _ENGINES.move_to_end(key)
+            return engine
+    engine = VectorizedEngine(program)
+    with _ENGINES_LOCK:
+        _ENGINES[key] = engine
+        while len(_ENGINES) > ENGINE_CACHE_SIZE:
+            _ENGINES.popitem(last=False)
+    return engine
 
 
 def _coords(program: Program, holes: Mapping[str, Value]) -> tuple[int, ...] | None:
