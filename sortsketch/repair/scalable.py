@@ -26,8 +26,18 @@ value each. So each step works on an exact conditional:
    temperature), each followed by an ascent; the best wins.
 
 Coordinate ascent alone, from the initial holes, stalls: on the 20-hole
-benchmark sketch it stops at 0.98 training overlap after 1300 engine runs;
-annealing then ascending reaches 1.000 in ~800 (``benchmarks/README.md``).
+benchmark sketch (5 traces) it stops at 0.98 training overlap after 1320
+engine runs; annealing then ascending reaches 1.000 in 930
+(``benchmarks/README.md``).
+
+Why no library: the costly part is scoring, and here it is an exact
+enumeration of one block by our own engine, vectorized over the block's
+values. SMC and MCMC libraries (``particles``, BlackJAX, PyMC's SMC) want a
+log density evaluated point by point (one engine run per particle, losing the
+block vectorization) or gradients (there are none: the grid is discrete and
+the overlap piecewise constant); constraint solvers (CP-SAT, z3) would need
+the free-running FSM with its debounce windows unrolled into constraints over
+every tick. The sampler on top of the engine is a few lines of numpy.
 
 The objective is the pipeline's: for ``search`` the summed overlap over the
 examples, for ``bayes`` the log posterior under a factorized prior,
