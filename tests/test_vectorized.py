@@ -645,3 +645,23 @@ def test_a_duration_that_fails_at_one_grid_point_is_located_by_the_engine() -> N
     assert str(info.value) == (
         "d.sks:5:26: error: the duration of 'delay' is inf ms, not a finite number"
     )
+
+
+def test_a_program_too_long_for_a_quick_kernel_compile_is_stepped_with_numpy_masks() -> None:
+    from sortsketch.engine import kernel
+
+    statements = "".join(
+        f"if (x > h + {i % 7}) {{ v = v + {i}; }} else {{ v = v - 1; }}\n" for i in range(120)
+    )
+    program = compile_source(
+        'states "a", "b";\ninput x: number;\nvar v = 0;\nhole h ~ uniform(0, 9, step=1);\n'
+        + "transition {\n" + statements + 'if (v > 3) { return "b"; }\n}\n',
+        "long.sks",
+    )
+    engine = VectorizedEngine(program, fsm="numba")
+    leaves = [(ast.node_key(e), True) for e in engine._guards]
+    with pytest.raises(kernel.KernelTooLargeError, match="lines"):
+        kernel.compile_kernel(engine.program, engine.codes.codes, leaves)
+    inputs = {"x": np.random.default_rng(2).normal(size=40) * 5}
+    grid = HoleGrid.of(program)
+    assert assert_exact(program, grid, inputs, 40, np.arange(grid.size), "numba") is not None

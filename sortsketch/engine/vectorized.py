@@ -20,8 +20,9 @@ faster, by using the structure of the problem:
    for control flow, in chunks so that memory stays bounded; when there are
    many distinct keys, a numba kernel generated from the program
    (:mod:`sortsketch.engine.kernel`) steps them with scalar code instead
-   (unless the program nests deeper than Python's parser allows the kernel's
-   source to: then numpy masks, even with ``fsm="numba"``).
+   (unless the kernel's source would nest deeper than Python parses or be too
+   long for numba to compile in seconds: then numpy masks, even with
+   ``fsm="numba"``).
 
 Axes: ``T`` ticks; ``N`` grid points (holes in declaration order, each hole's
 values in grid order, the last hole varying fastest); ``U`` distinct keys.
@@ -275,8 +276,8 @@ class VectorizedEngine:
             try:
                 states = self._run_kernel(guards, first, inputs, n_ticks)
                 return GridRun(self.program, self.grid, inverse.reshape(-1), states)
-            except kernel.KernelTooDeepError:
-                pass  # nested deeper than Python parses: numpy masks below
+            except kernel.KernelTooLargeError:
+                pass  # too deep for Python or too long for numba: numpy masks below
         states = np.empty((len(first), n_ticks), dtype=state_dtype(self.program))
         for lo in range(0, len(first), CHUNK_POINTS):
             reps = first[lo : lo + CHUNK_POINTS]
