@@ -417,3 +417,14 @@ def test_the_pipeline_reuses_one_compiled_engine_per_sketch_and_grid() -> None:
     assert engine_for(neck) is engine_for(load("neck"))
     assert engine_for(neck) is not engine_for(load("qa"))
     assert engine_for(neck).grid.size == 714
+
+
+def test_a_searched_repair_is_deterministic_and_no_worse_than_its_start() -> None:
+    program = load("storytelling")
+    rng = np.random.default_rng(11)
+    examples = truth_examples(program, rng, 2, 100, flip=0.1)
+    one = repair(program, examples, method="search", algorithm="coordinate")
+    two = repair(program, examples, method="search", algorithm="coordinate")
+    assert (one.holes, one.overlap_after) == (two.holes, two.overlap_after)
+    assert sum(one.overlap_after) >= sum(one.overlap_before)
+    assert one.evaluations > 0 and one.algorithm == "coordinate"
