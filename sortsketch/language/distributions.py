@@ -111,7 +111,8 @@ def make_grid(
             mu, sigma = nums[0], nums[1]
             if sigma <= 0:
                 raise DistError(f"normal: SIGMA must be positive, not {sigma:g}", 1)
-            prior = _normalized(np.exp(-(((values - mu) / sigma) ** 2) / 2))
+            with np.errstate(over="ignore"):  # far from MU the weight is 0, as it should be
+                prior = _normalized(np.exp(-(((values - mu) / sigma) ** 2) / 2))
         return Grid(tuple(float(v) for v in values), prior, lo, hi)
     if keywords and kind in ("bernoulli", "categorical"):
         raise DistError(f"{kind} takes no keyword arguments")

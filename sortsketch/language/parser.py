@@ -71,7 +71,19 @@ def _number(token: Token) -> float:
 
 
 def _string(token: Token) -> str:
-    return str(json.loads(str(token)))
+    """A string literal's value: JSON escapes; other characters (a tab, say) as written.
+
+    A lone UTF-16 surrogate (``"\\ud800"``) is refused: such a string cannot be
+    written as UTF-8, to a recording or a speech engine.
+    """
+    value = str(json.loads(str(token), strict=False))
+    for i, ch in enumerate(value):
+        if 0xD800 <= ord(ch) <= 0xDFFF:
+            raise SketchError(
+                f"a string may not hold a lone surrogate (\\u{ord(ch):04x}, character {i + 1})",
+                _span(token),
+            )
+    return value
 
 
 class _ToAst(Transformer[Token, tuple[ast.Decl, ...]]):
