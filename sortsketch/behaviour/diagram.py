@@ -164,7 +164,7 @@ def _replace_word(text: str, word: str, new: str) -> str:
     return re.sub(rf"(?<![A-Za-z0-9_>]){re.escape(word)}(?![A-Za-z0-9_<])", lambda _: new, text)
 
 
-def to_dot(program: Program, holes: Mapping[str, object] | None = None) -> str:
+def to_dot(program: Program, holes: Mapping[str, ast.Value] | None = None) -> str:
     """The diagram as Graphviz DOT (``holes``: the values to show; default the initial)."""
     values = program.bind(holes)
     lines = [

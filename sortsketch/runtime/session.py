@@ -364,11 +364,12 @@ class RobotInteraction:
 
         probed = _probed(program, bound, on_tick)
 
+        def with_done(screen: dict[str, Any]) -> dict[str, Any]:
+            return {**screen, "buttons": [*screen["buttons"], DONE_LABEL]}
+
         def with_done_button(sources: dict[str, Any]) -> dict[str, Any]:
             sinks = probed(sources)
-            sinks["screen"] = sinks["screen"].pipe(ops.map(
-                lambda screen: {**screen, "buttons": [*screen["buttons"], DONE_LABEL]}
-            ))
+            sinks["screen"] = sinks["screen"].pipe(ops.map(with_done))
             return sinks
 
         running = run(with_done_button, drivers)

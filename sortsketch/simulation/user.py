@@ -216,7 +216,7 @@ class SimulatedUser:
         self.states = program.states
         self._sensor_names = sensor_inputs(program)
         self._sensors = {name: _Sensor(self.tick_ms) for name in self._sensor_names}
-        self._tap_inputs = {kind: name for name, kind in program.feedback}
+        self._tap_inputs: dict[str, str] = {kind: name for name, kind in program.feedback}
         self._final = {program.states.index(s) for s in scenario.final}
         self._speaker = _Speaker(self.tick_ms, scenario.ms_per_char, scenario.min_speech_ms)
         self._intention: Intention = scenario.intentions[scenario.start]
