@@ -273,9 +273,17 @@ def _tapper(taps: list[tuple[float, str]]) -> tuple[Callable[[str], None], list[
 
     seen: list[dict] = []
 
+    async def connect(http: aiohttp.ClientSession, ws_url: str) -> aiohttp.ClientWebSocketResponse:
+        for _ in range(int(ROBOT_TIMEOUT_S / 0.2)):  # the page may be between interactions
+            try:
+                return await http.ws_connect(ws_url)
+            except aiohttp.ClientConnectionError:
+                await asyncio.sleep(0.2)
+        raise AssertionError(f"the face page at {ws_url} never answered")
+
     async def tap(url: str) -> None:
         ws_url = url.replace("http://", "ws://").split("?")[0] + "ws"
-        async with aiohttp.ClientSession() as http, http.ws_connect(ws_url) as ws:
+        async with aiohttp.ClientSession() as http, await connect(http, ws_url) as ws:
             screen = await ws.receive_json()
             seen.append(screen)
             while "Done" not in screen.get("buttons", []):
