@@ -74,8 +74,11 @@ def _range_grid(
 
 
 def _normalized(weights: np.ndarray) -> np.ndarray:
-    total = float(weights.sum())
-    if not total > 0 or not math.isfinite(total):
+    with np.errstate(over="ignore"):
+        total = float(weights.sum())
+    if math.isinf(total):
+        raise DistError("the weights add up to more than the largest number (1.8e308)")
+    if not total > 0:
         raise DistError("the distribution gives no value a positive weight")
     return weights / total
 
