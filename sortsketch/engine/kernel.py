@@ -78,6 +78,11 @@ def available() -> bool:
     return importlib.util.find_spec("numba") is not None
 
 
+def loaded() -> bool:
+    """Whether numba is already imported in this process (so a kernel costs no import)."""
+    return "numba" in sys.modules
+
+
 def _literal(v: ast.Value, codes: Mapping[str, int]) -> str:
     if isinstance(v, bool):
         return "True" if v else "False"

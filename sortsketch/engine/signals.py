@@ -11,7 +11,8 @@ raised only where the interpreter would evaluate them).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections import OrderedDict
+from collections.abc import Hashable, Mapping, Sequence
 
 import numpy as np
 
@@ -92,8 +93,56 @@ def all_exprs(program: Program) -> list[ast.Expr]:
     return out
 
 
+class SignalMemo:
+    """Temporal operators' results kept across engine runs on one input trace.
+
+    Repair past enumeration (:mod:`sortsketch.repair.scalable`) scores one
+    block of holes after another on the same traces; a temporal operator that
+    reads none of the block's holes gives the same array every time, and
+    computing it is most of a small run's cost. Entries are keyed by the
+    operator's node and the grid values of the holes it reads (its result's
+    layout depends on nothing else), so a memo is valid for **one input trace**
+    and one :class:`Codes` (the engines :meth:`VectorizedEngine.regrid` makes
+    share theirs; another ``Codes`` is refused). The oldest entries are dropped
+    past ``max_bytes``.
+    """
+
+    def __init__(self, max_bytes: int = 1 << 28):
+        self.max_bytes = max_bytes
+        self.bytes = 0
+        self._codes: Codes | None = None
+        self._store: OrderedDict[Hashable, np.ndarray] = OrderedDict()
+
+    def _check(self, codes: Codes) -> None:
+        if self._codes is None:
+            self._codes = codes
+        elif self._codes is not codes:
+            raise ValueError("a SignalMemo serves engines that share one Codes (see regrid)")
+
+    def get(self, codes: Codes, key: Hashable) -> np.ndarray | None:
+        self._check(codes)
+        hit = self._store.get(key)
+        if hit is not None:
+            self._store.move_to_end(key)
+        return hit
+
+    def put(self, codes: Codes, key: Hashable, value: np.ndarray) -> None:
+        self._check(codes)
+        if value.nbytes > self.max_bytes:
+            return
+        self._store[key] = value
+        self.bytes += value.nbytes
+        while self.bytes > self.max_bytes:
+            _, old = self._store.popitem(last=False)
+            self.bytes -= old.nbytes
+
+
 class StaticSignals:
-    """Evaluates state-independent expressions over all ticks in the broadcast layout."""
+    """Evaluates state-independent expressions over all ticks in the broadcast layout.
+
+    ``memo`` (optional) keeps temporal operators' results across runs on the
+    same input trace (see :class:`SignalMemo`).
+    """
 
     def __init__(
         self,
@@ -102,11 +151,14 @@ class StaticSignals:
         codes: Codes,
         inputs: Mapping[str, np.ndarray],
         n_ticks: int,
+        memo: SignalMemo | None = None,
     ):
         self.program = program
         self.grid = grid
         self.codes = codes
         self.n_ticks = n_ticks
+        self.memo = memo
+        self._hole_names: dict[ast.NodeKey, frozenset[str]] = {}
         self.rank = len(grid.names) + 1
         self.cache: dict[ast.NodeKey, np.ndarray] = {}
         self.poisons: dict[ast.NodeKey, np.ndarray | None] = {}
@@ -223,7 +275,36 @@ class StaticSignals:
         assert isinstance(target, ast.Name) and target.id in self.program.consts
         return self.codes.array(self.program.consts[target.id])
 
+    def holes_read(self, e: ast.Expr) -> frozenset[str]:
+        """The holes ``e`` reads, directly or through lets."""
+        key = ast.node_key(e)
+        if key not in self._hole_names:
+            if isinstance(e, ast.Name):
+                if e.id in self.holes:
+                    r = frozenset({e.id})
+                elif e.id in self.program.lets:
+                    r = self.program.lets[e.id].holes
+                else:
+                    r = frozenset()
+            else:
+                r = frozenset().union(*(self.holes_read(c) for c in children(e)))
+            self._hole_names[key] = r
+        return self._hole_names[key]
+
     def temporal(self, e: ast.Call) -> np.ndarray:
+        if self.memo is None:
+            return self._temporal(e)
+        axis = {n: i for i, n in enumerate(self.grid.names)}
+        key = (ast.node_key(e), tuple(
+            (n, self.grid.values[axis[n]]) for n in sorted(self.holes_read(e))
+        ))
+        hit = self.memo.get(self.codes, key)
+        if hit is None:
+            hit = self._temporal(e)
+            self.memo.put(self.codes, key, hit)
+        return hit
+
+    def _temporal(self, e: ast.Call) -> np.ndarray:
         x = self.eval(e.args[0])
         # a constant argument still has a history: give it the time axis
         x = np.broadcast_to(x, x.shape[:-1] + (self.n_ticks,))
@@ -232,13 +313,42 @@ class StaticSignals:
             duration
         )
         windows = np.unique(ks)
+        if len(windows) == 1:  # one window (a fixed duration): nothing to pick
+            out = temporal_op(e.func, x, int(windows[0]))
+            shape = np.broadcast_shapes(out.shape, ks.shape)
+            return out if shape == out.shape else np.broadcast_to(out, shape).copy()
         # one result per distinct window, then each element picks its own window's
         stack = np.stack([temporal_op(e.func, x, int(k)) for k in windows])
-        pick = np.asarray(np.searchsorted(windows, ks))[np.newaxis]
+        pick = np.asarray(np.searchsorted(windows, ks))
+        if pick.ndim == x.ndim and pick.shape[-1] == 1 and all(
+            p == 1 or s == 1 for p, s in zip(pick.shape[:-1], x.shape[:-1], strict=True)
+        ):
+            return _pick_disjoint(stack, pick)
+        pick = pick[np.newaxis]
         ndim = max(stack.ndim, pick.ndim)
         stack = stack.reshape((stack.shape[0],) + (1,) * (ndim - stack.ndim) + stack.shape[1:])
         pick = pick.reshape((1,) * (ndim - pick.ndim) + pick.shape)
         return np.take_along_axis(stack, pick, axis=0)[0]
+
+
+def _pick_disjoint(stack: np.ndarray, pick: np.ndarray) -> np.ndarray:
+    """Each element's own window's result when the windows vary only along hole axes
+    the argument does not (a duration hole that the argument does not read).
+
+    ``stack``: shape ``(W, *x_shape)``, one result per window; ``pick``: the window
+    of each duration, shape ``(*d_shape, 1)``, where on every hole axis one of
+    ``x_shape`` and ``d_shape`` is 1. The result, shape ``(*broadcast, T)``, is
+    ``stack`` gathered once along the window axis and transposed: no element is
+    repeated, so no full-size index arrays (``take_along_axis``) are built.
+    """
+    n = pick.ndim - 1  # hole axes
+    x_shape = stack.shape[1:]
+    gathered = stack[pick[..., 0]]  # (*d_shape[:-1], *x_shape)
+    d_axes = [i for i in range(n) if pick.shape[i] != 1]
+    order = [i if i in d_axes else n + i for i in range(n)] + [2 * n]
+    order += [n + i if i in d_axes else i for i in range(n)]
+    out_shape = tuple(pick.shape[i] if i in d_axes else x_shape[i] for i in range(n))
+    return gathered.transpose(order).reshape((*out_shape, x_shape[-1]))
 
 
 def union_mask(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:

@@ -47,12 +47,12 @@ from sortsketch.engine.fsm import MaskedFsm, state_dtype
 from sortsketch.engine.grid import HoleGrid
 from sortsketch.engine.interpreter import run_trace
 from sortsketch.engine.rewrite import with_window_bounds
-from sortsketch.engine.signals import Codes, StaticSignals, children, stmt_exprs
+from sortsketch.engine.signals import Codes, SignalMemo, StaticSignals, children, stmt_exprs
 from sortsketch.errors import UsageError
 from sortsketch.language import ast
 from sortsketch.language.program import ListType, Program
 
-__all__ = ["GridRun", "HoleGrid", "VectorizedEngine", "encode_states", "state_dtype"]
+__all__ = ["GridRun", "HoleGrid", "SignalMemo", "VectorizedEngine", "encode_states", "state_dtype"]
 
 GUARD_BYTES = 1 << 27
 """The most bytes one guard's table may take before dedupe, reckoned at 1024 ticks."""
@@ -184,6 +184,31 @@ class VectorizedEngine:
         self.codes = Codes(self.program, self.grid)
         self.analysis = _Analysis(self.program, self.grid)
         self._guards = self._find_guards()
+        self._kernels: dict[tuple[tuple[ast.NodeKey, bool], ...], tuple[object, list[str]]] = {}
+
+    def regrid(self, grid: HoleGrid) -> VectorizedEngine:
+        """This engine on another grid of the same holes, each axis a subset of this one's.
+
+        For repair past enumeration, which scores many small blocks of one big
+        grid: the program is not rewritten again, and the string codes and
+        compiled kernels are shared, so one :class:`SignalMemo` per input
+        trace serves every engine made this way.
+
+        Raises:
+            UsageError: another set of holes, or a value this grid lacks.
+        """
+        if grid.names != self.grid.names or any(
+            not set(v) <= set(mine) for v, mine in zip(grid.values, self.grid.values, strict=True)
+        ):
+            raise UsageError("regrid needs the same holes with values from this engine's grid")
+        other = object.__new__(VectorizedEngine)
+        other.source_program, other.program, other.fsm = self.source_program, self.program, self.fsm
+        other.grid = grid
+        other.codes = self.codes
+        other.analysis = _Analysis(self.program, grid)
+        other._guards = other._find_guards()
+        other._kernels = self._kernels
+        return other
 
     def _find_guards(self) -> list[ast.Expr]:
         """Maximal state-independent sub-expressions read by the FSM, bounded in size."""
@@ -227,9 +252,15 @@ class VectorizedEngine:
             visit(e)
         return list(guards.values())
 
-    def run(self, inputs: Mapping[str, np.ndarray], n_ticks: int) -> GridRun:
-        """Evaluate every grid point on one input trace."""
-        static = StaticSignals(self.program, self.grid, self.codes, inputs, n_ticks)
+    def run(
+        self, inputs: Mapping[str, np.ndarray], n_ticks: int, memo: SignalMemo | None = None
+    ) -> GridRun:
+        """Evaluate every grid point on one input trace.
+
+        ``memo``: temporal operators' results kept across runs on this same
+        trace by engines sharing these codes (see :meth:`regrid`).
+        """
+        static = StaticSignals(self.program, self.grid, self.codes, inputs, n_ticks, memo)
         n_points = self.grid.size
         full = self.grid.shape
         # the interpreter evaluates every let and every temporal argument at every tick
@@ -294,7 +325,9 @@ class VectorizedEngine:
             return False
         if self.fsm == "numba":
             return True
-        return work >= KERNEL_MIN_WORK and kernel.available()
+        # once numba is loaded (a long-running process that has used it), the kernel
+        # beats numpy masks at any size; loading it (~0.7 s) pays only for big grids
+        return (work >= KERNEL_MIN_WORK or kernel.loaded()) and kernel.available()
 
     def _run_kernel(
         self,
@@ -305,7 +338,13 @@ class VectorizedEngine:
     ) -> np.ndarray:
         """The FSM over the distinct keys with the compiled kernel, shape ``(U, T)``."""
         leaves = [(ast.node_key(g.expr), g.table.shape[1] > 1) for g in guards]
-        run, lists = kernel.compile_kernel(self.program, self.codes.codes, leaves)
+        compiled = self._kernels.get(tuple(leaves))
+        if compiled is None:  # generating the source costs ~1 ms: once per guard set
+            compiled = self._kernels[tuple(leaves)] = kernel.compile_kernel(
+                self.program, self.codes.codes, leaves
+            )
+        run, lists = compiled
+        assert callable(run)
         args: list[np.ndarray] = []
         for g in guards:
             args += [np.ascontiguousarray(g.table), np.ascontiguousarray(g.ids[first])]
