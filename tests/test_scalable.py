@@ -428,3 +428,18 @@ def test_a_searched_repair_is_deterministic_and_no_worse_than_its_start() -> Non
     assert (one.holes, one.overlap_after) == (two.holes, two.overlap_after)
     assert sum(one.overlap_after) >= sum(one.overlap_before)
     assert one.evaluations > 0 and one.algorithm == "coordinate"
+
+
+def test_save_posterior_writes_a_factored_posterior_that_load_prior_reads(
+    tmp_path: Path,
+) -> None:
+    # the session loop and the review page save whatever the pipeline returned
+    from sortsketch.repair.posterior import save_posterior
+
+    program = load("qa")
+    post = FactorPosterior.prior_of(program)
+    path = tmp_path / "qa.posterior.npz"
+    save_posterior(path, post)
+    back = load_prior(program, path)
+    assert isinstance(back, FactorPosterior)
+    assert [len(f) for f in back.factors] == [len(h.grid) for h in program.holes]

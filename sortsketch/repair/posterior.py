@@ -20,7 +20,7 @@ import os
 import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -36,6 +36,9 @@ from sortsketch.limits import (
     parse_json,
     read_input_bytes,
 )
+
+if TYPE_CHECKING:
+    from sortsketch.repair.particles import FactorPosterior
 
 FORMAT = "sortsketch-posterior"
 VERSION = 1
@@ -91,13 +94,22 @@ def _meta(p: Posterior) -> dict[str, Any]:
     }
 
 
-def save_posterior(path: str | os.PathLike[str], posterior: Posterior) -> None:
+def save_posterior(path: str | os.PathLike[str], posterior: Posterior | FactorPosterior) -> None:
     """Write atomically (see :mod:`sortsketch.atomic`); only over a regular file.
+
+    A factored posterior (a grid past enumeration) is written in its own format
+    (:func:`sortsketch.repair.particles.save_factored`), so every caller saves
+    whatever the pipeline returned.
 
     Raises:
         SortsketchError: the target is a directory, FIFO, device or link, its
             folder is missing, or the write fails (the old file is intact).
     """
+    from sortsketch.repair import particles  # it imports this module's readers
+
+    if isinstance(posterior, particles.FactorPosterior):
+        particles.save_factored(path, posterior)
+        return
     buffer = io.BytesIO()
     np.savez(
         buffer,

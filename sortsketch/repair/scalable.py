@@ -68,7 +68,7 @@ import numpy as np
 from sortsketch.engine import kernel
 from sortsketch.engine.grid import HoleGrid
 from sortsketch.engine.signals import children, stmt_exprs
-from sortsketch.engine.vectorized import VectorizedEngine
+from sortsketch.engine.vectorized import SignalMemo, VectorizedEngine
 from sortsketch.language import Program, ast
 from sortsketch.repair import Example
 
@@ -94,6 +94,9 @@ trace length: 1.8 means a value 1.8 ticks worse is e times less likely)."""
 
 MAX_SWEEPS = 50
 """Most sweeps of one ascent (each sweep that moves strictly improves the score)."""
+
+MEMO_BYTES = 1 << 28
+"""Temporal operators' results kept across blocks, over all traces (see SignalMemo)."""
 
 SCORE_ATOL = 1e-12
 """A move must improve the score by more than this (floating-point noise is not a move)."""
@@ -124,7 +127,11 @@ class Scorer:
 
     def __post_init__(self) -> None:
         self.grid = HoleGrid.of(self.program)
-        self._fsm: Literal["auto", "numba"] = "numba" if kernel.available() else "auto"
+        fsm: Literal["auto", "numba"] = "numba" if kernel.available() else "auto"
+        # one engine family (shared codes and kernels) and one memo per trace: a block
+        # recomputes only the temporal operators that read its own holes
+        self._engine = VectorizedEngine(self.program, fsm=fsm)
+        self._memos = [SignalMemo(MEMO_BYTES // max(1, len(self.examples))) for _ in self.examples]
 
     def block(self, x: Sequence[int], axes: tuple[int, ...]) -> np.ndarray:
         """Scores of every combination of the ``axes`` holes' values, the others at ``x``.
@@ -139,8 +146,11 @@ class Scorer:
         values = tuple(
             vals if i in axes else (vals[int(x[i])],) for i, vals in enumerate(self.grid.values)
         )
-        engine = VectorizedEngine(self.program, grid=HoleGrid(self.grid.names, values), fsm=self._fsm)
-        per = np.stack([engine.run(ex.inputs, ex.n_ticks).overlap(ex.target) for ex in self.examples])
+        engine = self._engine.regrid(HoleGrid(self.grid.names, values))
+        per = np.stack([
+            engine.run(ex.inputs, ex.n_ticks, memo).overlap(ex.target)
+            for ex, memo in zip(self.examples, self._memos, strict=True)
+        ])
         self.calls += len(self.examples)
         if self.objective == "search":
             scores = per.sum(axis=0)
@@ -167,9 +177,12 @@ class Scorer:
     def per_example(self, x: Sequence[int]) -> list[float]:
         """Each example's overlap at one grid point."""
         values = tuple((vals[int(x[i])],) for i, vals in enumerate(self.grid.values))
-        engine = VectorizedEngine(self.program, grid=HoleGrid(self.grid.names, values), fsm=self._fsm)
+        engine = self._engine.regrid(HoleGrid(self.grid.names, values))
         self.calls += len(self.examples)
-        return [float(engine.run(ex.inputs, ex.n_ticks).overlap(ex.target)[0]) for ex in self.examples]
+        return [
+            float(engine.run(ex.inputs, ex.n_ticks, memo).overlap(ex.target)[0])
+            for ex, memo in zip(self.examples, self._memos, strict=True)
+        ]
 
 
 def _groups(program: Program) -> list[frozenset[str]]:
