@@ -79,7 +79,7 @@ NAME = "coordinate"
 
 GUARANTEE = (
     "a local optimum: no single hole's value, and no related block's values, score higher; "
-    "best of several restarts; not guaranteed globally optimal"
+    "reached by annealed Gibbs sweeps from the best start; not guaranteed globally optimal"
 )
 
 BLOCK_MAX_POINTS = 32768
