@@ -316,7 +316,7 @@ class Outcome:
                 for h, f in zip(program.holes, factors, strict=True)
             }
         if self.scores is None:
-            if self.posterior is None:
+            if not isinstance(self.posterior, Posterior):
                 return {}
             scores = self.posterior.probs
         else:
@@ -353,8 +353,10 @@ def _prior_probs(
 ) -> np.ndarray:
     if isinstance(prior, FactorPosterior):
         probs = prior.dense()
+    elif isinstance(prior, Posterior):
+        probs = prior.probs
     else:
-        probs = joint_prior(program) if prior is None else getattr(prior, "probs", prior)
+        probs = joint_prior(program) if prior is None else prior
     probs = np.asarray(probs, dtype=np.float64)
     if probs.shape != (size,):
         raise RepairError(f"the prior has {probs.size} grid points but the grid has {size}")
@@ -504,6 +506,7 @@ def repair(
         )
     best = int(np.argmax(scores))
     top = float(scores[best])
+    verdict: Verdict
     if current_index is not None and float(scores[current_index]) >= top * (1 - TIE_RTOL):
         index, verdict = current_index, "kept"
     else:
