@@ -166,12 +166,13 @@ def cmd_check(args: argparse.Namespace) -> int:
         + (f" [{holes}]" if holes else "")
         + f", grid {program.grid_size} points, tick {fmt_ms(program.tick_ms)} ms"
     )
-    from sortsketch.language.limits import MAX_GRID_POINTS
+    from sortsketch.repair.pipeline import DEFAULT_MAX_GRID
 
-    if program.grid_size > MAX_GRID_POINTS:
+    if program.grid_size > DEFAULT_MAX_GRID:
         warnings.warn(
-            f"{program.filename}: the hole grid has {program.grid_size:.3g} points; repair "
-            f"enumerates at most {MAX_GRID_POINTS:.3g} and will refuse it",
+            f"{program.filename}: the hole grid has {program.grid_size:.3g} points, more than "
+            f"repair enumerates by default ({DEFAULT_MAX_GRID}); it will search for a local "
+            "optimum (--algorithm coordinate), or raise --max-grid",
             stacklevel=1,
         )
     return 0

@@ -60,9 +60,10 @@ CASES: list[tuple[list[str], str]] = [
     (["repair", "neck", "{tmp}/tapped.jsonl", "--method", "search", "--save-posterior",
       "{tmp}/p.npz"],
      "sortsketch: error: saving a posterior needs --method bayes"),
-    (["repair", "{tmp}/big.sks", "{tmp}/big.csv"],
-     "sortsketch: error: big: the hole grid has 1.04e+08 points (101 x 101 x 101 x 101); "
-     "repair enumerates at most 1e+07 (coarsen a hole's step or bins)"),
+    (["repair", "{tmp}/big.sks", "{tmp}/big.csv", "--algorithm", "exhaustive"],
+     "sortsketch: error: big: the hole grid has 1.04e+08 points (101 x 101 x 101 x 101), more "
+     "than the exhaustive budget of 300000 (--max-grid); use --algorithm auto or coordinate, "
+     "or raise --max-grid (at most 20000000)"),
     (["repair", "neck", "{tmp}/empty.jsonl"],
      "sortsketch: error: {tmp}/empty.jsonl: the trace has no ticks; there is nothing to repair "
      "on"),
@@ -108,14 +109,15 @@ def test_a_bad_command_line_is_one_line_and_exit_2_and_touches_nothing(
     assert not Path("/dev/null").is_file()
 
 
-def test_check_warns_about_a_grid_repair_would_refuse(
+def test_check_warns_about_a_grid_repair_will_search_instead_of_enumerating(
     tmp: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     assert main(["check", str(tmp / "big.sks")]) == 0
     _, err = capsys.readouterr()
     assert err == (
-        f"sortsketch: warning: {tmp}/big.sks: the hole grid has 1.04e+08 points; repair "
-        "enumerates at most 1e+07 and will refuse it\n"
+        f"sortsketch: warning: {tmp}/big.sks: the hole grid has 1.04e+08 points, more than "
+        "repair enumerates by default (300000); it will search for a local optimum "
+        "(--algorithm coordinate), or raise --max-grid\n"
     )
 
 

@@ -417,16 +417,6 @@ def choose_algorithm(
     return algorithm
 
 
-def check_grid(program: Program) -> None:
-    """Refuse a hole grid larger than the engine enumerates (:data:`MAX_GRID_POINTS`)."""
-    if program.grid_size > MAX_GRID_POINTS:
-        raise RepairError(
-            f"{program.name}: the hole grid has {program.grid_size:.3g} points "
-            f"({_sizes(program)}); repair enumerates at most {MAX_GRID_POINTS:.3g} "
-            "(coarsen a hole's step or bins)"
-        )
-
-
 def repair(
     program: Program,
     examples: Sequence[Example],

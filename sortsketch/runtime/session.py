@@ -40,18 +40,17 @@ from sortsketch.drivers.replay import make_replay_driver
 from sortsketch.drivers.simulated_user import SimulatedUserSource, make_simulated_user_driver
 from sortsketch.drivers.touchscreen import TouchscreenSource, make_touchscreen_driver
 from sortsketch.engine.interpreter import Value
-from sortsketch.engine.vectorized import VectorizedEngine
 from sortsketch.language import Program
-from sortsketch.repair import joint_prior
 from sortsketch.repair.corrections import DEFAULT_WINDOW_MS, overlap
 from sortsketch.repair.pipeline import (
-    check_grid,
+    engine_for,
     holes_from_posterior,
+    initial_posterior,
     load_evidence,
     load_prior,
     repair,
 )
-from sortsketch.repair.posterior import Posterior, save_posterior
+from sortsketch.repair.posterior import save_posterior
 from sortsketch.runtime.main import TickOutput, make_main
 from sortsketch.runtime.run import Driver, make_time_driver, run
 from sortsketch.simulation.scenario import Scenario
@@ -507,14 +506,13 @@ def repair_loop(
     if given, as a behaviour folder keeps them. Without a simulated person (the
     robot) there is no user's wish: ``truth_overlap`` is NaN.
     """
-    check_grid(program)
     directory = check_recording_dir(record_dir)
-    engine = VectorizedEngine(program)
+    engine = engine_for(program)
     if posterior_path is not None and Path(posterior_path).exists():
         posterior = load_prior(program, posterior_path)
         holes = holes_from_posterior(program, posterior)
     else:
-        posterior = Posterior.prior_of(program, joint_prior(program))
+        posterior = initial_posterior(program)
         holes = program.initial_holes()
     for k in range(iterations):
         path = free_path(directory, f"{program.name}-session-seed{seed}-iter{k + 1}")
