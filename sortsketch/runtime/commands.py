@@ -42,6 +42,21 @@ def _record_path(program: Program, directory: str, label: str) -> Path:
     return free_path(check_recording_dir(directory), f"{program.name}-{label}")
 
 
+def _ros_mapping(args: argparse.Namespace, program: Program) -> Any:
+    """The ``--ros`` mapping file, read and checked against ``program`` before anything
+    opens (:func:`~sortsketch.drivers.ros2.load_mapping`), and ``ROS_DOMAIN_ID``; None
+    without ``--ros``."""
+    if getattr(args, "ros", None) is None:
+        return None
+    import os
+
+    from sortsketch.drivers.ros2 import check_domain_id, load_mapping
+
+    mapping = load_mapping(args.ros, program)
+    check_domain_id(os.environ.get("ROS_DOMAIN_ID"))
+    return mapping
+
+
 def _robot_drivers(args: argparse.Namespace, scheduler: Any) -> dict[str, Any]:
     """The robot's device drivers from ``--camera``, ``--mic`` and ``--arm``, checked now,
     in the order they are opened (:mod:`sortsketch.runtime.robot`)."""
@@ -70,14 +85,19 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UsageError(f"--duration must be > 0 seconds, got {args.duration}")
     if args.fast and args.user == "robot":
         raise UsageError("--fast needs the simulated user (a robot runs in real time)")
+    if args.fast and args.ros is not None:
+        raise UsageError("--fast needs the simulated user (ROS runs in real time)")
+    mapping = _ros_mapping(args, program)
+    # with --ros the person is reached through the robot's topics: no simulated user
+    user = "ros" if mapping is not None and args.user == "sim" else args.user
     drivers: dict[str, Any] = {}
-    if args.user == "sim":
+    if user == "sim":
         drivers["user"] = make_simulated_user_driver(program.name, args.seed, program.tick_ms)
     path = None
     if args.record != "off":
-        path = _record_path(program, args.record, f"{args.user}-seed{args.seed}")
+        path = _record_path(program, args.record, f"{user}-seed{args.seed}")
         header = recording_header(
-            program, holes, user=args.user, seed=args.seed, started=datetime.now().isoformat()
+            program, holes, user=user, seed=args.seed, started=datetime.now().isoformat()
         )
         drivers["record"] = make_record_driver(path, header)
     taps = [n for n, k in program.inputs.items() if k == "event" and n.endswith("Tapped")]
@@ -98,6 +118,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     # flags checked) on the loop's scheduler before anything is opened.
     with asyncio.Runner() as runner:
         scheduler = AsyncIOScheduler(runner.get_loop())
+        if mapping is not None:
+            from sortsketch.drivers.ros2 import make_ros_driver
+
+            # the node before the recording: one that cannot open leaves no file
+            post = runner.get_loop().call_soon_threadsafe
+            drivers = {"ros": make_ros_driver(mapping, scheduler, post), **drivers}
         if args.user == "robot":
             # devices first: one that cannot be opened stops the start before the
             # recording file exists, and they are disposed last, after the recording
@@ -124,8 +150,13 @@ async def _run_live(
     from sortsketch.runtime.main import make_main
     from sortsketch.runtime.run import make_time_driver, run
 
+    main = make_main(program, holes)
+    if "ros" in drivers:
+        from sortsketch.runtime.ros import with_ros_sink
+
+        main = with_ros_sink(main)  # the ROS driver publishes from every tick's result
     # the time driver after the devices: tick 0 starts once they are open
-    running = run(make_main(program, holes), {**drivers, "time": make_time_driver(scheduler)})
+    running = run(main, {**drivers, "time": make_time_driver(scheduler)})
     screen = running.sources["screen"]
     try:
         await screen.start()
@@ -340,16 +371,23 @@ def _output_text(output: tuple[int, str, Any] | None) -> str:
     return f"{name}({text}) at " + ("init" if tick < 0 else f"tick {tick}")
 
 
-def _session_interaction(args: argparse.Namespace) -> Any:
+def _session_interaction(args: argparse.Namespace, program: Program) -> Any:
     """The loop's interaction: virtual time (``--fast``, the default) or real time with
-    the face page (``--realtime``); either capped by ``--duration`` seconds if given."""
+    the face page (``--realtime``); either capped by ``--duration`` seconds if given.
+    With ``--ros``, the robot's topics and the face page, for ``--duration`` seconds."""
     from functools import partial
 
     from sortsketch.drivers.touchscreen import make_touchscreen_driver
     from sortsketch.runtime.session import RealtimeInteraction, interact
 
     max_ms = None if args.duration is None else args.duration * 1000
-    if not args.realtime:
+    if args.ros is not None and args.fast:
+        raise UsageError("--fast needs the simulated user (ROS runs in real time)")
+    if args.ros is not None and max_ms is None:
+        raise UsageError("session --ros needs --duration S (the length of each interaction: "
+                         "no simulated user ends it)")
+    mapping = _ros_mapping(args, program)
+    if not args.realtime and mapping is None:
         return partial(interact, max_ms=max_ms)
     host, port = _screen(args.screen)
     make_touchscreen_driver([], host, port, allow_remote=args.allow_remote)  # checks now
@@ -360,6 +398,11 @@ def _session_interaction(args: argparse.Namespace) -> Any:
             shown.append(url)
             print(f"face page: {url}", flush=True)
 
+    if mapping is not None:
+        from sortsketch.runtime.ros import RosInteraction
+
+        assert max_ms is not None
+        return RosInteraction(mapping, max_ms, (host, port, args.allow_remote), announce)
     return RealtimeInteraction(host, port, args.allow_remote, max_ms=max_ms, on_start=announce)
 
 
@@ -372,7 +415,7 @@ def cmd_session(args: argparse.Namespace) -> int:
 
     program = load(args.sketch)
     check_recording_dir(args.record)
-    interaction = _session_interaction(args)
+    interaction = _session_interaction(args, program)
     loop = repair_loop(
         program, args.iterations, args.seed, args.record, args.posterior, interaction,
         args.window_ms,
@@ -421,6 +464,9 @@ def add_runtime_commands(sub: Any) -> None:
     speed = p.add_mutually_exclusive_group()
     speed.add_argument("--realtime", action="store_true", help="real time (the default)")
     speed.add_argument("--fast", action="store_true", help="virtual time, no face page")
+    p.add_argument("--ros", metavar="MAP.toml", default=None,
+                   help="read inputs from and publish outputs to ROS 2 topics, as the mapping "
+                        "file says (no simulated user; docs/ros2.md)")
     p.set_defaults(run=cmd_run)
 
     p = sub.add_parser("replay", help="replay a recording; does it reproduce?")
@@ -447,6 +493,9 @@ def add_runtime_commands(sub: Any) -> None:
                    help="where --realtime serves the face page (port 0: any free port)")
     p.add_argument("--allow-remote", action="store_true",
                    help="serve the face page beyond loopback (prints an access token)")
+    p.add_argument("--ros", metavar="MAP.toml", default=None,
+                   help="interact through ROS 2 topics, as the mapping file says, for "
+                        "--duration seconds each (docs/ros2.md)")
     p.set_defaults(run=cmd_session)
 
 
