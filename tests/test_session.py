@@ -336,3 +336,107 @@ def test_a_robot_session_ends_on_done_repairs_from_the_taps_and_saves_the_poster
     assert header["user"] == "robot" and header["iteration"] == 1
     assert read_recording(recorded[0]).stream("nextTapped").times.size == 3
     assert holes_from_posterior(program, load_posterior(posterior)) == its[-1].repaired
+
+
+# --- run and session on any sketch: a behaviour folder, --scenario, --user robot flags ------
+
+
+def test_session_on_a_behaviour_folder_records_and_saves_there_and_run_starts_from_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["new", "hello", "--dir", str(tmp_path)]) == 0
+    folder = tmp_path / "hello"
+    capsys.readouterr()
+    assert main(["session", str(folder), "--iterations", "3"]) == 0
+    out = capsys.readouterr().out
+    rows = [line.split() for line in out.splitlines() if line[:4].strip().isdigit()]
+    taps = [int(row[1]) for row in rows]
+    assert len(taps) == 3 and taps[0] >= 2 and taps[-1] < taps[0]
+    assert f"posterior saved to {folder / 'posterior.npz'}" in out
+    assert len(list((folder / "recordings").glob("*.jsonl"))) == 3
+    saved = json.loads((folder / "holes.json").read_text())["holes"]
+    assert out.splitlines()[-2] == "repaired holes: " + ", ".join(
+        f"{k}={v}" for k, v in saved.items())
+    assert main(["run", str(folder), "--fast", "--record", "off"]) == 0
+    ran = capsys.readouterr().out
+    assert ran.endswith("taps\n") and int(ran.split()[2]) < taps[0]
+
+
+def test_session_and_run_on_any_sketch_with_a_scenario(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    templates = Path(__file__).resolve().parent.parent / "sortsketch" / "templates"
+    sketch = tmp_path / "greet.sks"
+    sketch.write_text((templates / "greeter.sks").read_text())
+    assert main(["session", str(sketch), "--record", str(tmp_path)]) == 2
+    assert capsys.readouterr().err == (
+        "sortsketch: error: sketch greeter has no scenario for the simulated user: give "
+        f"--scenario FILE (write one with: sortsketch scenario new {sketch} --out "
+        "greeter.toml), or make a behaviour folder (sortsketch new NAME)\n")
+    scenario = tmp_path / "greet.toml"
+    scenario.write_text((templates / "greeter.toml").read_text())
+    assert main(["session", str(sketch), "--scenario", str(scenario), "--record",
+                 str(tmp_path), "--iterations", "2"]) == 0
+    assert "repaired holes:" in capsys.readouterr().out
+    assert main(["run", str(sketch), "--fast", "--scenario", str(scenario), "--record",
+                 str(tmp_path)]) == 0
+    assert " taps; recorded " in capsys.readouterr().out
+    header = read_recording(sorted(tmp_path.glob("greeter-session-*iter1.jsonl"))[0]).header
+    assert header["scenario"] == "greet.toml" and header["program"] == "greeter"
+    scenario.write_text(scenario.read_text().replace('want = "talking"', 'want = "chatting"'))
+    assert main(["session", str(sketch), "--scenario", str(scenario), "--record",
+                 str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"{scenario}:") and err.count("\n") == 1
+    assert "want 'chatting' is not a state of greeter" in err
+
+
+@pytest.mark.parametrize(("flags", "message"), [
+    (["--user", "robot", "--fast"], "--fast needs the simulated user (a robot runs in real time)"),
+    (["--user", "robot", "--final", "nowhere"],
+     "--final nowhere: not a state of neck (left1, right1, left2, right2, left3, right3, done)"),
+    (["--user", "robot", "--mic", "wav:/no/such.wav"], "microphone: no such WAV file: /no/such.wav"),
+])
+def test_session_on_the_robot_checks_its_flags_before_opening_anything(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], flags: list[str], message: str
+) -> None:
+    assert main(["session", "neck", "--record", str(tmp_path), *flags]) == 2
+    assert capsys.readouterr().err == f"sortsketch: error: {message}\n"
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_session_user_robot_end_to_end_from_the_command_line(tmp_path: Path) -> None:
+    """``sortsketch session neck --user robot`` in a subprocess: camera on a video file,
+    microphone on a WAV, the arm on the emulator, taps through the face page's websocket."""
+    import subprocess
+    import sys
+
+    from sortsketch.drivers.dynamixel_emulator import DynamixelEmulator
+
+    video, audio = _robot_media(tmp_path)
+    script = Path(sys.executable).with_name("sortsketch")
+    with DynamixelEmulator((11, 12, 13, 14, 15), link=tmp_path / "ttyDXL") as arm:
+        command = [str(script), "session", "neck", "--user", "robot", "--iterations", "2",
+                   "--camera", str(video), "--mic", f"wav:{audio}", "--arm", str(arm.port),
+                   "--screen", "127.0.0.1:0", "--record", str(tmp_path / "rec"),
+                   "--posterior", str(tmp_path / "p.npz"), "--duration", "100"]
+        with subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) as proc:
+            assert proc.stdout is not None
+            lines, url = [], ""
+            for line in proc.stdout:
+                lines.append(line)
+                if line.startswith("face page: "):
+                    url = line.split(": ", 1)[1].strip()
+                    _tapper(TAPS)[0](url)
+                if line.strip().startswith("1 "):
+                    # the page's address is kept: tap again once the next interaction serves
+                    _tapper(TAPS)[0](url)
+                    break
+            rest, err = proc.communicate(timeout=ROBOT_TIMEOUT_S)
+    out = "".join(lines) + rest
+    assert proc.returncode == 0, err
+    rows = [line.split() for line in out.splitlines() if line[:4].strip().isdigit()]
+    assert [int(row[1]) for row in rows] == [3, 3] and [row[5] for row in rows] == ["-", "-"]
+    assert f"posterior saved to {tmp_path / 'p.npz'}" in out
+    assert len(list((tmp_path / "rec").glob("neck-session-*.jsonl"))) == 2

@@ -75,12 +75,18 @@ def cmd_run(args: argparse.Namespace) -> int:
     """
     from reactivex.scheduler.eventloop import AsyncIOScheduler
 
+    from sortsketch.behaviour.folder import resolve
     from sortsketch.drivers.record import make_record_driver, recording_header
     from sortsketch.drivers.simulated_user import make_simulated_user_driver
     from sortsketch.drivers.touchscreen import make_touchscreen_driver
 
-    program = load(args.sketch)
-    holes = _holes(program, args)
+    # SKETCH may be a behaviour folder; the simulated person is its scenario (or --scenario)
+    person = args.user if getattr(args, "ros", None) is None else "robot"
+    resolved = resolve(
+        args.sketch, user=person, scenario=args.scenario, holes=args.holes,
+        posterior=args.posterior, record=args.record, default_record_dir=DEFAULT_RECORD_DIR,
+    )
+    program, holes = resolved.program, resolved.holes
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 seconds, got {args.duration}")
     if args.fast and args.user == "robot":
@@ -92,10 +98,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     user = "ros" if mapping is not None and args.user == "sim" else args.user
     drivers: dict[str, Any] = {}
     if user == "sim":
-        drivers["user"] = make_simulated_user_driver(program.name, args.seed, program.tick_ms)
+        drivers["user"] = make_simulated_user_driver(
+            program.name, args.seed, program.tick_ms, program=program, scenario=resolved.scenario
+        )
     path = None
-    if args.record != "off":
-        path = _record_path(program, args.record, f"{user}-seed{args.seed}")
+    if resolved.record_dir != "off":
+        path = _record_path(program, resolved.record_dir, f"{user}-seed{args.seed}")
         header = recording_header(
             program, holes, user=user, seed=args.seed, started=datetime.now().isoformat()
         )
@@ -106,7 +114,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         del drivers["user"]
         max_ms = None if args.duration is None else args.duration * 1000
-        result = interact(program, holes, args.seed, None, extra_drivers=drivers, max_ms=max_ms)
+        result = interact(program, holes, args.seed, None, extra_drivers=drivers, max_ms=max_ms,
+                          scenario=resolved.scenario)
         print(f"{result.n_ticks} ticks, {result.taps} taps" + (f"; recorded {path}" if path else ""))
         return 0
     host, port = _screen(args.screen)
@@ -410,15 +419,27 @@ def cmd_session(args: argparse.Namespace) -> int:
     """The repair loop with the simulated user: interact, correct, repair, repeat."""
     from tqdm import tqdm
 
+    from sortsketch.behaviour.commands import session_interaction
+    from sortsketch.behaviour.folder import resolve
     from sortsketch.drivers.record import check_recording_dir
     from sortsketch.runtime.session import repair_loop
 
-    program = load(args.sketch)
-    check_recording_dir(args.record)
-    interaction = _session_interaction(args, program)
+    if args.ros is not None and args.user == "robot":
+        raise UsageError("--ros and --user robot: give one (ROS topics, or the robot's drivers)")
+    # SKETCH may be a behaviour folder: its scenario, recordings/, posterior and holes.json
+    resolved = resolve(args.sketch, user="robot" if args.ros is not None else args.user,
+                       scenario=args.scenario, record=args.record,
+                       default_record_dir=DEFAULT_RECORD_DIR)
+    program = resolved.program
+    posterior = args.posterior or resolved.posterior
+    check_recording_dir(resolved.record_dir)
+    if args.ros is not None:
+        interaction = _session_interaction(args, program)
+    else:  # the simulated person (virtual or real time) or the robot's drivers
+        interaction = session_interaction(args, resolved)
     loop = repair_loop(
-        program, args.iterations, args.seed, args.record, args.posterior, interaction,
-        args.window_ms,
+        program, args.iterations, args.seed, resolved.record_dir, posterior, interaction,
+        args.window_ms, holes_path=resolved.holes_path,
     )
     print("iter  taps  ticks  overlap-before  overlap-after  with-user-wish  repair", flush=True)
     bar = tqdm(loop, total=args.iterations, unit="interaction", file=sys.stderr, leave=False)
@@ -426,8 +447,9 @@ def cmd_session(args: argparse.Namespace) -> int:
     try:
         for it in bar:
             done += 1
+            wish = "-" if math.isnan(it.truth_overlap) else f"{it.truth_overlap:.3f}"
             tqdm.write(f"{it.index:>4}  {it.taps:>4}  {it.n_ticks:>5}  {it.overlap_before:>14.3f}"
-                       f"  {it.overlap_after:>13.3f}  {it.truth_overlap:>14.3f}  {it.verdict}",
+                       f"  {it.overlap_after:>13.3f}  {wish:>14}  {it.verdict}",
                        file=sys.stdout)
     except KeyboardInterrupt:
         bar.close()
@@ -435,19 +457,21 @@ def cmd_session(args: argparse.Namespace) -> int:
         return 130
     holes = ", ".join(f"{k}={v}" for k, v in it.repaired.items())
     print(f"repaired holes: {holes}")
-    if args.posterior:
-        print(f"posterior saved to {args.posterior}" if Path(args.posterior).exists()
+    if posterior:
+        print(f"posterior saved to {posterior}" if Path(posterior).exists()
               else f"no posterior saved: nothing to repair in {done} interaction(s)")
     return 0
 
 
 def add_runtime_commands(sub: Any) -> None:
     """Register ``run``, ``replay`` and ``session`` on the CLI's sub-parsers."""
+    from sortsketch.behaviour.commands import add_person_flags
     from sortsketch.cli import COUNT, SECONDS, SEED, add_set_flag, add_window_flag, add_without_flag
 
     p = sub.add_parser("run", help="run a sketch on the robot or with the simulated user")
-    p.add_argument("sketch", metavar="SKETCH")
+    p.add_argument("sketch", metavar="SKETCH", help="a sketch, a bundled name or a behaviour folder")
     p.add_argument("--user", choices=("sim", "robot"), default="sim")
+    add_person_flags(p, session=False)
     p.add_argument("--camera", default="0", metavar="SPEC", help="device index, file or URL")
     p.add_argument("--mic", default=None, metavar="SPEC", help="device name/index or wav:PATH")
     p.add_argument("--arm", default=None, metavar="PORT", help="serial port of the neck arm")
@@ -457,8 +481,9 @@ def add_runtime_commands(sub: Any) -> None:
     group = p.add_mutually_exclusive_group()
     group.add_argument("--holes", metavar="FILE")
     group.add_argument("--posterior", metavar="FILE")
-    p.add_argument("--record", default=DEFAULT_RECORD_DIR, metavar="DIR",
-                   help="recording folder ('off' for none)")
+    p.add_argument("--record", default=None, metavar="DIR",
+                   help="recording folder ('off' for none; default: the behaviour folder's "
+                        f"recordings/, else {DEFAULT_RECORD_DIR})")
     p.add_argument("--duration", type=SECONDS, default=None, metavar="S")
     p.add_argument("--seed", type=SEED, default=0)
     speed = p.add_mutually_exclusive_group()
@@ -477,11 +502,14 @@ def add_runtime_commands(sub: Any) -> None:
     p.set_defaults(run=cmd_replay)
 
     p = sub.add_parser("session", help="interact, correct and repair, N times (paper Fig. 1)")
-    p.add_argument("sketch", metavar="SKETCH")
+    p.add_argument("sketch", metavar="SKETCH", help="a sketch, a bundled name or a behaviour folder")
+    add_person_flags(p, session=True)
     p.add_argument("--iterations", type=COUNT, default=5, metavar="N")
     p.add_argument("--seed", type=SEED, default=0)
-    p.add_argument("--record", default=DEFAULT_RECORD_DIR, metavar="DIR")
-    p.add_argument("--posterior", metavar="FILE")
+    p.add_argument("--record", default=None, metavar="DIR",
+                   help=f"default: the behaviour folder's recordings/, else {DEFAULT_RECORD_DIR}")
+    p.add_argument("--posterior", metavar="FILE",
+                   help="saved after every repair (default: the behaviour folder's)")
     add_window_flag(p)
     p.add_argument("--duration", type=SECONDS, default=None, metavar="S",
                    help="cap each interaction at S seconds (default: until the user is done)")
