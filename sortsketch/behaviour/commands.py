@@ -19,6 +19,8 @@ from sortsketch.errors import SortsketchError
 
 __all__ = [
     "add_behaviour_commands",
+    "add_person_flags",
+    "session_interaction",
     "cmd_check_for_drivers",
     "cmd_diagram",
     "cmd_drivers",
@@ -38,6 +40,69 @@ def sketch_argument(text: str) -> tuple[str, Any]:
     if behaviour is None:
         return text, None
     return str(behaviour.sketch), behaviour
+
+
+def add_person_flags(p: argparse.ArgumentParser, *, session: bool) -> None:
+    """``--scenario`` for ``run`` and ``session``; for ``session`` also ``--user`` and the
+    robot's devices (``run`` has its own)."""
+    p.add_argument("--scenario", metavar="FILE.toml",
+                   help="the simulated person (docs/scenarios.md); default: the behaviour "
+                        "folder's scenario.toml, or a bundled task's own")
+    if not session:
+        return
+    p.add_argument("--user", choices=("sim", "robot"), default="sim",
+                   help="the simulated person (default) or the robot's real drivers")
+    p.add_argument("--camera", default="0", metavar="SPEC",
+                   help="with --user robot: device index, video file or URL")
+    p.add_argument("--mic", default=None, metavar="SPEC",
+                   help="with --user robot: device name/index or wav:PATH")
+    p.add_argument("--arm", default=None, metavar="PORT",
+                   help="with --user robot: serial port of the neck arm")
+    p.add_argument("--final", action="append", default=None, metavar="STATE",
+                   help="with --user robot: a state that ends an interaction (repeatable; "
+                        "default: the sketch's last state)")
+
+
+def session_interaction(args: argparse.Namespace, resolved: Any) -> Any:
+    """The loop's interaction: the simulated person on virtual time (the default) or on
+    real time with the face page (``--realtime``), or the robot (``--user robot``: real
+    drivers, a Done button, the final state); each capped by ``--duration`` if given."""
+    from functools import partial
+
+    from sortsketch.errors import UsageError
+    from sortsketch.runtime.session import RealtimeInteraction, RobotInteraction, interact
+
+    max_ms = None if args.duration is None else args.duration * 1000
+    shown: list[str] = []
+
+    def announce(url: str) -> None:
+        if url not in shown:
+            shown.append(url)
+            print(f"face page: {url}", flush=True)
+
+    host, _, port = args.screen.rpartition(":")
+    if not host or not port.isdigit():
+        raise UsageError(f"--screen must be HOST:PORT, got '{args.screen}'")
+    if args.user == "robot":
+        if args.fast:
+            raise UsageError("--fast needs the simulated user (a robot runs in real time)")
+        final = tuple(args.final) if args.final else None
+        for state in final or ():
+            if state not in resolved.program.states:
+                raise UsageError(f"--final {state}: not a state of {resolved.program.name} "
+                                 f"({', '.join(resolved.program.states)})")
+        robot = RobotInteraction(args.camera, args.mic, args.arm, host, int(port),
+                                 args.allow_remote, max_ms=max_ms, final=final,
+                                 on_start=announce)
+        robot.check()
+        return robot
+    if not args.realtime:
+        return partial(interact, max_ms=max_ms, scenario=resolved.scenario)
+    from sortsketch.drivers.touchscreen import make_touchscreen_driver
+
+    make_touchscreen_driver([], host, int(port), allow_remote=args.allow_remote)  # checks now
+    return RealtimeInteraction(host, int(port), args.allow_remote, max_ms=max_ms,
+                               on_start=announce, scenario=resolved.scenario)
 
 
 def cmd_scenario_new(args: argparse.Namespace) -> int:
