@@ -440,3 +440,21 @@ def test_session_user_robot_end_to_end_from_the_command_line(tmp_path: Path) -> 
     assert [int(row[1]) for row in rows] == [3, 3] and [row[5] for row in rows] == ["-", "-"]
     assert f"posterior saved to {tmp_path / 'p.npz'}" in out
     assert len(list((tmp_path / "rec").glob("neck-session-*.jsonl"))) == 2
+
+
+def test_a_repair_no_setting_can_explain_keeps_the_holes_and_the_loop_going(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from sortsketch.repair import RepairError
+    from sortsketch.runtime import session
+
+    def unexplained(*args: object, **kwargs: object) -> None:
+        raise RepairError("every grid point has zero posterior mass")
+
+    monkeypatch.setattr(session, "repair", unexplained)
+    program = load("neck")
+    with pytest.warns(UserWarning, match="zero posterior mass"):
+        its = list(repair_loop(program, 2, 0, tmp_path, tmp_path / "p.npz"))
+    assert [it.verdict for it in its] == ["unexplained", "unexplained"]
+    assert its[1].holes == its[0].repaired == program.initial_holes()
+    assert not (tmp_path / "p.npz").exists()

@@ -20,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import math
 import os
+import warnings
 from collections.abc import Callable, Collection, Iterator, Mapping
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
@@ -41,6 +42,7 @@ from sortsketch.drivers.simulated_user import SimulatedUserSource, make_simulate
 from sortsketch.drivers.touchscreen import TouchscreenSource, make_touchscreen_driver
 from sortsketch.engine.interpreter import Value
 from sortsketch.language import Program
+from sortsketch.repair import RepairError
 from sortsketch.repair.corrections import DEFAULT_WINDOW_MS, overlap
 from sortsketch.repair.pipeline import (
     engine_for,
@@ -519,10 +521,18 @@ def repair_loop(
         run_seed = seed * 1000 + k
         done = interaction(program, holes, run_seed, path, header_extra={"iteration": k + 1})
         evidence = load_evidence(program, path, window_ms=window_ms)
-        outcome = repair(
-            program, [evidence.example], method="bayes", current=holes, prior=posterior,
-            engine=engine, history={"recording": path.name, "taps": done.taps},
-        )
+        try:
+            outcome = repair(
+                program, [evidence.example], method="bayes", current=holes, prior=posterior,
+                engine=engine, history={"recording": path.name, "taps": done.taps},
+            )
+        except RepairError as e:  # no hole setting explains the feedback: keep going as is
+            warnings.warn(f"{path.name}: {e}", stacklevel=1)
+            yield Iteration(
+                k + 1, path, dict(holes), done.taps, evidence.example.n_ticks, math.nan,
+                math.nan, math.nan, dict(holes), "unexplained",
+            )
+            continue
         assert outcome.posterior is not None
         if outcome.verdict != "nothing to repair":
             if posterior_path is not None:
