@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -55,7 +56,8 @@ def test_check_warns_about_an_input_no_driver_fills_and_taps_no_button_makes(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     sketch = tmp_path / "story.sks"
-    sketch.write_text(readme_sketch().replace("faceYawAngle", "faceYaw"))
+    without_buttons = re.sub(r'output buttons.*\n|buttons\("Go back,Next"\); ', "", readme_sketch())
+    sketch.write_text(without_buttons.replace("faceYawAngle", "faceYaw"))
     assert main(["check", str(sketch), "--user", "robot"]) == 0
     err = capsys.readouterr().err.splitlines()
     assert err == [
@@ -70,6 +72,17 @@ def test_check_warns_about_an_input_no_driver_fills_and_taps_no_button_makes(
     assert len(capsys.readouterr().err.splitlines()) == 2  # the scenario fills faceYaw
     assert main(["check", "neck", "--user", "robot"]) == 0
     assert capsys.readouterr().err == ""
+
+
+def test_the_readme_example_as_written_gets_taps_that_fall_over_a_session(
+    tmp_path: Path,
+) -> None:
+    program = compile_source(readme_sketch(), "story.sks")
+    assert driver_warnings(program, "robot") == []
+    its = list(repair_loop(program, 5, 0, tmp_path))
+    taps = [it.taps for it in its]
+    assert taps[0] > 0 and taps[-1] < taps[0], taps
+    assert its[0].verdict == "repaired"
 
 
 def test_the_drivers_command_prints_every_input_and_output(

@@ -37,6 +37,31 @@ def test_bundled_recordings_exist_for_every_sketch() -> None:
     assert {read_recording(p).header["program"] for p in BUNDLED} == {"storytelling", "neck", "qa"}
 
 
+# The last interaction of `sortsketch session TASK --iterations 3 --seed 1`: it ran with
+# the holes the first two repaired, not the sketch's initial ones.
+SESSIONS = sorted(RECORDINGS.glob("*-session-seed*-iter*.jsonl"))
+
+
+def test_a_bundled_repaired_session_recording_exists_for_every_sketch() -> None:
+    assert sorted(read_recording(p).header["program"] for p in SESSIONS) == [
+        "neck", "qa", "storytelling"
+    ]
+
+
+@pytest.mark.parametrize("path", SESSIONS, ids=lambda p: p.name)
+def test_a_bundled_session_recording_ran_repaired_holes_and_replays_exactly(
+    path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    header = read_recording(path).header
+    program = load(header["program"])
+    assert header["sketch_hash"] == program.content_hash
+    assert header["iteration"] == 3
+    assert header["holes"] != program.initial_holes()
+    assert program.bind(header["holes"]) == header["holes"]  # repaired: on the grid
+    assert main(["replay", str(path)]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == "reproduces the recording exactly"
+
+
 def test_a_live_recording_replays_to_the_same_states(tmp_path: Path) -> None:
     program = load("neck")
     done = interact(program, {}, 7, tmp_path / "n.jsonl")
