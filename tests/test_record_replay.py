@@ -37,9 +37,10 @@ def test_bundled_recordings_exist_for_every_sketch() -> None:
     assert {read_recording(p).header["program"] for p in BUNDLED} == {"storytelling", "neck", "qa"}
 
 
-# The last interaction of `sortsketch session TASK --iterations 3 --seed 1`: it ran with
-# the holes the first two repaired, not the sketch's initial ones.
-SESSIONS = sorted(RECORDINGS.glob("*-session-seed*-iter*.jsonl"))
+# TASK-repaired-seed1.jsonl: the last interaction of `sortsketch session TASK --iterations 3
+# --seed 1` (its file TASK-session-seed1-iter3.jsonl, renamed apart from the sessions a user
+# records into this folder); it ran with the holes repaired before it, not the initial ones.
+SESSIONS = sorted(RECORDINGS.glob("*-repaired-seed1.jsonl"))
 
 
 def test_a_bundled_repaired_session_recording_exists_for_every_sketch() -> None:
