@@ -17,13 +17,27 @@ from __future__ import annotations
 import html
 import shutil
 import subprocess
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 
 from sortsketch.errors import SortsketchError
 from sortsketch.language import Program, ast
 
-__all__ = ["Edge", "expr_text", "render_svg", "to_dot", "transitions"]
+__all__ = [
+    "Edge",
+    "GraphvizMissingError",
+    "Step",
+    "expr_text",
+    "fired_edge",
+    "render_svg",
+    "to_dot",
+    "transitions",
+]
+
+
+class GraphvizMissingError(SortsketchError):
+    """Graphviz's ``dot`` is not installed: the diagram cannot be drawn (the review
+    server answers 503, the page shows a note instead of the diagram)."""
 
 _PRECEDENCE = {"||": 1, "&&": 2, "==": 3, "!=": 3, "<": 4, "<=": 4, ">": 4, ">=": 4,
                "+": 5, "-": 5, "*": 6, "/": 6, "%": 6}
@@ -36,6 +50,13 @@ class Edge:
     source: str
     target: str
     guards: tuple[ast.Expr, ...]
+
+
+Step = tuple[int, int, int]
+"""One ``if`` on the way to a ``return``: its source ``(line, column)`` and the branch
+taken, 0 for ``then`` and 1 for ``else``, as the interpreter's explained branches
+(``TickResult.branches``) report it. The ``if``'s position is what is stable across
+rewrites of the program (hole bindings re-make nodes, never move them)."""
 
 
 def _value(v: object) -> str:
@@ -96,25 +117,30 @@ def _negated(e: ast.Expr) -> ast.Expr:
 
 
 def _walk(stmts: tuple[ast.Stmt, ...], states: frozenset[str],
-          guards: tuple[ast.Expr, ...]) -> Iterator[Edge]:
+          guards: tuple[ast.Expr, ...],
+          path: tuple[Step, ...] = ()) -> Iterator[tuple[Edge, tuple[Step, ...]]]:
+    """Each ``return`` reached, per source state, with the ``if`` branches on its way."""
     for stmt in stmts:
         if isinstance(stmt, ast.Return):
             for source in sorted(states):
-                yield Edge(source, stmt.state, guards)
+                yield Edge(source, stmt.state, guards), path
             return  # what follows a return is not reached on this path
         if isinstance(stmt, ast.If):
+            at = (stmt.span.line, stmt.span.column)
+            then_path, else_path = (*path, (*at, 0)), (*path, (*at, 1))
             test = _state_test(stmt.cond)
             if test is not None:
                 op, named = test
                 inside = states & named if op == "==" else states - named
                 outside = states - named if op == "==" else states & named
-                yield from _walk(stmt.then, frozenset(inside), guards)
-                yield from _walk(stmt.orelse, frozenset(outside), guards)
+                yield from _walk(stmt.then, frozenset(inside), guards, then_path)
+                yield from _walk(stmt.orelse, frozenset(outside), guards, else_path)
                 if _returns(stmt.then) and not stmt.orelse:
                     states = frozenset(outside)  # the rest runs only outside
             else:
-                yield from _walk(stmt.then, states, (*guards, stmt.cond))
-                yield from _walk(stmt.orelse, states, (*guards, _negated(stmt.cond)))
+                yield from _walk(stmt.then, states, (*guards, stmt.cond), then_path)
+                yield from _walk(stmt.orelse, states, (*guards, _negated(stmt.cond)),
+                                 else_path)
 
 
 def _returns(stmts: tuple[ast.Stmt, ...]) -> bool:
@@ -130,11 +156,31 @@ def _returns(stmts: tuple[ast.Stmt, ...]) -> bool:
 def transitions(program: Program) -> list[Edge]:
     """Every ``return`` of the transition block as edges, in source order."""
     seen: list[Edge] = []
-    for edge in _walk(program.transition, frozenset(program.states), ()):
+    for edge, _ in _walk(program.transition, frozenset(program.states), ()):
         if edge not in seen:
             seen.append(edge)
     order = {s: k for k, s in enumerate(program.states)}
     return sorted(seen, key=lambda e: order[e.source])
+
+
+def fired_edge(program: Program, before: str, after: str,
+               branches: Iterable[Step]) -> int | None:
+    """The index in :func:`transitions` (the diagram's ``edge-K``) of the transition that
+    fired on a tick, or None if no ``return`` was reached.
+
+    ``branches`` are the ``if`` branches the interpreter took that tick (see
+    :data:`Step`). A ``return`` was reached if every ``if`` on its way took the
+    branch leading to it and no earlier ``return`` (in source order, the order
+    they are tried) was reached first; its target must be the state after the tick.
+    """
+    taken = set(branches)
+    edges = transitions(program)
+    for edge, path in _walk(program.transition, frozenset(program.states), ()):
+        if edge.source == before and all(step in taken for step in path):
+            # the first return reached is the one that ran; a different target means
+            # the trail does not belong to this program
+            return edges.index(edge) if edge.target == after else None
+    return None
 
 
 def _names(e: ast.Expr) -> Iterator[str]:
@@ -164,9 +210,19 @@ def _replace_word(text: str, word: str, new: str) -> str:
     return re.sub(rf"(?<![A-Za-z0-9_>]){re.escape(word)}(?![A-Za-z0-9_<])", lambda _: new, text)
 
 
-def to_dot(program: Program, holes: Mapping[str, ast.Value] | None = None) -> str:
-    """The diagram as Graphviz DOT (``holes``: the values to show; default the initial)."""
-    values = program.bind(holes)
+def _quoted(text: str) -> str:
+    """``text`` inside a DOT double-quoted string (a state name may hold any character)."""
+    return text.replace("\\", "\\\\").replace('"', '\\"')
+
+
+def to_dot(program: Program, holes: Mapping[str, ast.Value] | None = None,
+           recorded: bool = False) -> str:
+    """The diagram as Graphviz DOT (``holes``: the values to show; default the initial).
+
+    ``recorded``: the holes are those a recording ran with, read leniently
+    (:meth:`Program.bind_recorded`: off the grid or out of range, as they ran).
+    """
+    values = program.bind_recorded(holes or {}) if recorded else program.bind(holes)
     lines = [
         f'digraph "{program.name}" {{',
         '  rankdir=LR; fontname="Helvetica";',
@@ -174,7 +230,8 @@ def to_dot(program: Program, holes: Mapping[str, ast.Value] | None = None) -> st
     ]
     for k, state in enumerate(program.states):
         shape = "doublecircle" if k == 0 else "circle"
-        lines.append(f'  "{state}" [shape={shape}, id="state-{state}"];')
+        name = _quoted(state)
+        lines.append(f'  "{name}" [shape={shape}, id="state-{name}"];')
     edges = transitions(program)
     per_source = {e.source: sum(f.source == e.source for f in edges) for e in edges}
     tried: dict[str, int] = {}
@@ -183,7 +240,8 @@ def to_dot(program: Program, holes: Mapping[str, ast.Value] | None = None) -> st
         tried[edge.source] = tried.get(edge.source, 0) + 1
         if per_source[edge.source] > 1:  # the order a state's transitions are tried in
             label = f"{tried[edge.source]}: {label}"
-        lines.append(f'  "{edge.source}" -> "{edge.target}" [label=<{label}>, id="edge-{k}"];')
+        lines.append(f'  "{_quoted(edge.source)}" -> "{_quoted(edge.target)}" '
+                     f'[label=<{label}>, id="edge-{k}"];')
     if values:
         rows = "".join(
             f'<tr><td align="left"><font color="#c0392b"><b>{html.escape(name)}</b></font></td>'
@@ -204,15 +262,16 @@ def to_dot(program: Program, holes: Mapping[str, ast.Value] | None = None) -> st
     return "\n".join(lines) + "\n"
 
 
-def render_svg(dot: str, timeout_s: float = 60.0) -> str:
-    """Lay ``dot`` out with Graphviz's ``dot -Tsvg``.
+def render_svg(dot: str, timeout_s: float = 60.0, executable: str = "dot") -> str:
+    """Lay ``dot`` out with Graphviz's ``dot -Tsvg`` (``executable``: its name or path).
 
     Raises:
-        SortsketchError: Graphviz is not installed, or it failed.
+        GraphvizMissingError: Graphviz is not installed.
+        SortsketchError: it failed or took longer than ``timeout_s``.
     """
-    exe = shutil.which("dot")
+    exe = shutil.which(executable)
     if exe is None:
-        raise SortsketchError("the diagram needs Graphviz's dot: apt-get install graphviz")
+        raise GraphvizMissingError("the diagram needs Graphviz's dot: apt-get install graphviz")
     try:
         done = subprocess.run([exe, "-Tsvg"], input=dot, capture_output=True, text=True,
                               timeout=timeout_s, check=False)

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from sortsketch.behaviour.folder import Behaviour, open_behaviour, write_holes
 from sortsketch.errors import SortsketchError
 from sortsketch.jsonvalues import json_value
 from sortsketch.language import Program, ast, load
@@ -46,6 +47,24 @@ class NotFoundError(SortsketchError):
 
 EXPLAINED_CACHE = 8
 """Recordings whose explained runs the review server keeps in memory."""
+DIAGRAM_CACHE = 16
+"""State diagrams (one per sketch and hole values) the review server keeps rendered."""
+REPLACED_POSTERIOR = "posterior.replaced.npz"
+"""Where a behaviour folder's posterior goes when Save writes holes without one
+(after a search repair): kept, but no longer what ``run``/``session`` start from."""
+
+
+def behaviour_folder(path: str | Path) -> Behaviour | None:
+    """``path`` as a behaviour folder (a folder with a ``recordings/`` folder and its
+    sketch), else None: a plain folder of recordings is reviewed as before.
+
+    Raises:
+        SortsketchError: a folder with ``recordings/`` but no ``.sks``, or several.
+    """
+    folder = Path(path)
+    if not (folder / "recordings").is_dir():
+        return None
+    return open_behaviour(folder)
 
 
 @dataclass(frozen=True)
@@ -222,6 +241,9 @@ class ReviewSession:
         window_ms: the implicit-correction window.
         out_dir: where "Save" writes holes and posteriors (default: the folder
             of the first recording, or the first folder given).
+        behaviour: a behaviour folder whose ``holes.json`` and ``posterior.npz``
+            "Save" writes (see :meth:`for_behaviour`), instead of ``out_dir``.
+        dot: Graphviz's ``dot`` (name or path) for the state diagram.
 
     The constructor only stores configuration; :meth:`setup` scans the paths.
     """
@@ -232,16 +254,32 @@ class ReviewSession:
         sketch: str | None = None,
         window_ms: float = DEFAULT_WINDOW_MS,
         out_dir: str | Path | None = None,
+        behaviour: Behaviour | None = None,
+        dot: str = "dot",
     ):
         self.paths = [Path(p) for p in paths]
         self.sketch = sketch
         self.window_ms = window_ms
         self.out_dir = Path(out_dir) if out_dir is not None else None
+        self.behaviour = behaviour
+        self.dot = dot
+        self._diagrams: dict[tuple[str, str], str] = {}
+        self._diagrams_lock = threading.Lock()
         self.entries: dict[str, _Entry] = {}
         self.last_repair: RepairResult | None = None
         self._programs: dict[tuple[str, object], Program] = {}
         self._explained: dict[str, tuple[tuple[int, int], _Explained]] = {}
         self._explained_lock = threading.Lock()
+
+    @classmethod
+    def for_behaviour(
+        cls, behaviour: Behaviour, window_ms: float = DEFAULT_WINDOW_MS, dot: str = "dot"
+    ) -> ReviewSession:
+        """A review of a behaviour folder: its ``recordings/*.jsonl`` with its sketch
+        (the headers' program name is not looked up), "Save" writing the folder's
+        ``holes.json`` and ``posterior.npz``, which ``run`` and ``session`` start from."""
+        return cls([behaviour.recordings], sketch=str(behaviour.sketch), window_ms=window_ms,
+                   out_dir=behaviour.folder, behaviour=behaviour, dot=dot)
 
     # setup -------------------------------------------------------------------
 
@@ -356,7 +394,8 @@ class ReviewSession:
         for e in self.entries.values():
             try:
                 header = read_recording(e.path).header
-                program, error = self.sketch or header.get("program"), None
+                shown = self.behaviour.name if self.behaviour is not None else self.sketch
+                program, error = shown or header.get("program"), None
             except SortsketchError as err:
                 program, error = None, str(err)
             out.append(
@@ -486,17 +525,51 @@ class ReviewSession:
                     "terms": terms,
                 }
             )
+        from sortsketch.behaviour.diagram import fired_edge
+
+        fired = fired_edge(program, before, result.state,
+                           [(n.span.line, n.span.column, taken) for n, taken in result.branches])
         return {
             "tick": tick,
             "t_ms": tick * program.tick_ms,
             "state_before": before,
             "state": result.state,
+            "edge": None if fired is None else f"edge-{fired}",
             "inputs": {k: _plain(v) for k, v in row.items()},
             "lets": {k: _plain(result.lets.get(k)) for k in program.let_order},
             "holes": {k: _plain(v) for k, v in holes.items()},
             "branches": branches,
             "outputs": [{"output": n, "value": _plain(v)} for n, v in result.outputs],
         }
+
+    def diagram(self, name: str) -> str:
+        """The state diagram (SVG) of a recording's sketch with the holes it ran with.
+
+        Rendered by Graphviz once per sketch and hole values (recordings of one
+        session share it). Node ids are ``state-NAME``, edge ids ``edge-K`` as
+        :meth:`explain_tick` reports the transition that fired.
+
+        Raises:
+            GraphvizMissingError: Graphviz is not installed (the server answers 503).
+        """
+        import json
+
+        from sortsketch.behaviour.diagram import render_svg, to_dot
+
+        entry = self.entry(name)
+        program = self.program_for(entry)
+        holes = self._holes(program, self._trace(entry, program))
+        key = (program.content_hash,
+               json.dumps({k: json_value(v) for k, v in holes.items()}, sort_keys=True))
+        with self._diagrams_lock:
+            svg = self._diagrams.get(key)
+        if svg is None:
+            svg = render_svg(to_dot(program, holes, recorded=True), executable=self.dot)
+            with self._diagrams_lock:
+                if len(self._diagrams) >= DIAGRAM_CACHE:
+                    self._diagrams.pop(next(iter(self._diagrams)), None)
+                self._diagrams[key] = svg
+        return svg
 
     def _explained_run(self, entry: _Entry, program: Program) -> _Explained:
         """The recording's run with every tick explained, computed once per file version.
@@ -619,9 +692,17 @@ class ReviewSession:
         return summary
 
     def save_repair(self) -> dict[str, Any]:
-        """Write the last repair's holes (``PROGRAM.holes.json``) and, after Bayes, its
-        posterior (``PROGRAM.posterior.npz``) into the output folder, atomically."""
+        """Write the last repair's holes and, after Bayes, its posterior, atomically.
+
+        In a behaviour folder (:meth:`for_behaviour`): its ``holes.json`` (the
+        folder's ``{"holes": {...}}``) and ``posterior.npz``; a repair without a
+        posterior (search) moves an older ``posterior.npz`` aside to
+        :data:`REPLACED_POSTERIOR`, since the folder's latest holes are the
+        posterior's when there is one. Else ``PROGRAM.holes.json`` (``{NAME: VALUE}``)
+        and ``PROGRAM.posterior.npz`` in the output folder.
+        """
         import json
+        import os
 
         from sortsketch.atomic import write_text_atomic
         from sortsketch.repair.posterior import save_posterior
@@ -630,10 +711,22 @@ class ReviewSession:
             raise ReviewRequestError("nothing to save: run Repair first")
         assert self.out_dir is not None
         r = self.last_repair
+        b = self.behaviour
+        saved: dict[str, Any] = {"holes": None, "posterior": None}
+        if b is not None:
+            write_holes(b.holes, r.holes)
+            saved["holes"] = str(b.holes)
+            if r.posterior is not None:
+                save_posterior(b.posterior, r.posterior)
+                saved["posterior"] = str(b.posterior)
+            elif b.posterior.exists():
+                os.replace(b.posterior, b.folder / REPLACED_POSTERIOR)
+                saved["replaced_posterior"] = str(b.folder / REPLACED_POSTERIOR)
+            return saved
         holes_path = self.out_dir / f"{r.program.name}.holes.json"
         text = json.dumps({k: json_value(v) for k, v in r.holes.items()}, indent=2) + "\n"
         write_text_atomic(holes_path, text)
-        saved = {"holes": str(holes_path), "posterior": None}
+        saved["holes"] = str(holes_path)
         if r.posterior is not None:
             post_path = self.out_dir / f"{r.program.name}.posterior.npz"
             save_posterior(post_path, r.posterior)

@@ -30,6 +30,7 @@ from typing import Any
 
 from aiohttp import web
 
+from sortsketch.behaviour.diagram import GraphvizMissingError
 from sortsketch.errors import SortsketchError
 from sortsketch.netguard import (
     MAX_BODY_BYTES,
@@ -161,7 +162,7 @@ TOKEN_KEY: web.AppKey[str] = web.AppKey("token", str)
 @web.middleware
 async def errors_as_json(request: web.Request, handler: Handler) -> web.StreamResponse:
     """Every failure becomes JSON ``{"error": MESSAGE}``: 404 for unknown recordings and
-    URLs, 403 for refused requests, 503 when busy, 400 for any other user error, 500
+    URLs, 403 for refused requests, 503 when busy or without Graphviz, 400 for any other user error, 500
     (with a generic message; the traceback goes to the server's log only) for bugs."""
     try:
         return await handler(request)
@@ -169,7 +170,7 @@ async def errors_as_json(request: web.Request, handler: Handler) -> web.StreamRe
         return refusal(404, str(e))
     except RequestRefusedError as e:
         return refusal(403, str(e))
-    except ServerBusyError as e:
+    except (ServerBusyError, GraphvizMissingError) as e:
         return refusal(503, str(e))
     except SortsketchError as e:
         return refusal(400, str(e))
@@ -245,6 +246,21 @@ async def get_tick(request: web.Request) -> web.Response:
     )
 
 
+DIAGRAM_CSP = "default-src 'none'; style-src 'unsafe-inline'; frame-ancestors 'none'"
+"""The diagram opened on its own runs nothing (Graphviz writes no script; this makes sure)."""
+
+
+async def get_diagram(request: web.Request) -> web.Response:
+    name = request.query.get("recording")
+    if not name:
+        raise SortsketchError("the diagram needs ?recording=NAME")
+    session = request.app[SESSION_KEY]
+    svg = await _work(request, session.diagram, name)
+    return web.Response(text=svg, content_type="image/svg+xml",
+                        headers={"Cache-Control": "no-store",
+                                 "Content-Security-Policy": DIAGRAM_CSP})
+
+
 async def get_corrections(request: web.Request) -> web.Response:
     session = request.app[SESSION_KEY]
     data = await _work(request, session.get_corrections, request.match_info["name"])
@@ -307,6 +323,7 @@ def make_app(
     app.router.add_get("/api/recordings/{name}", get_recording)
     app.router.add_get("/api/recordings/{name}/ticks/{tick}", get_tick)
     app.router.add_get("/api/recordings/{name}/corrections", get_corrections)
+    app.router.add_get("/api/diagram", get_diagram)
     app.router.add_put("/api/recordings/{name}/corrections", put_corrections)
     app.router.add_post("/api/repair", post_repair)
     app.router.add_post("/api/repair/save", post_save)
