@@ -6,8 +6,8 @@ The property is checked over the three tasks x 20 seeds x 5 repair iterations (p
 ``run --fast`` per task and seed: 360 recordings), ``run --holes``, ``run --posterior``,
 ``run`` and ``session --realtime`` on the wall clock, a session killed with ``kill -9``
 (then also cut inside its last line), and recordings cut after any line. The sessions of each task run in a process pool
-of two: about 74 s of CPU for the three tasks (150 s of wall time measured on this
-project's 2-core machine at a load average of 8, other work beside it).
+of two: about 70 s of CPU for the three tasks; measured on this project's 2-core machine,
+48 s of wall time at a load average of 1-2, 150-170 s at 8-12 (other work beside it).
 """
 
 from __future__ import annotations
