@@ -99,11 +99,15 @@ def test_inputs_are_the_sketches_inputs_with_their_dtypes_and_no_taps(task: str)
     assert times == sorted(times) and all(t % sim.tick_ms == 0 for t in times)
 
 
-@pytest.mark.parametrize(("task", "changes"), [("neck", 6), ("qa", 6)])
-def test_neck_and_qa_runs_have_one_truth_change_per_step(task: str, changes: int) -> None:
+@pytest.mark.parametrize(("task", "changes"), [("storytelling", 5), ("neck", 6), ("qa", 6)])
+def test_every_run_stops_after_the_papers_number_of_truth_changes(task: str, changes: int) -> None:
+    # paper Sec. IV-B: "the human simulator stopped when it changed the ground truth
+    # states 5, 5, 6 times" (neck needs 6: the sketch has six instructions); the runs
+    # end 1 s ([open_loop] tail_ms) after the last change
     runs = sims(task)
     assert {len(truth_changes(s.truth)) for s in runs} == {changes}
     assert {s.truth[-1] for s in runs} == {load(task).states[-1]}
+    assert {s.n_ticks - truth_changes(s.truth)[-1] for s in runs} == {10}
 
 
 def test_storytelling_truth_alternates_read_and_wait_until_the_story_ends() -> None:
@@ -114,22 +118,21 @@ def test_storytelling_truth_alternates_read_and_wait_until_the_story_ends() -> N
 
 
 @pytest.mark.parametrize(
-    ("task", "low_s", "high_s"),
-    # the paper's typical durations are 27, 53 and 62 s; storytelling runs longer here
-    # because the listener's pauses are not limited to two and each one restarts the
-    # sentence (spoken at 60 ms a character), neck shorter because the user follows the
-    # robot's instruction instead of resting 3.5-6.5 s between tilts
-    [("storytelling", 25.0, 60.0), ("neck", 30.0, 55.0), ("qa", 55.0, 85.0)],
+    ("task", "paper_mean_s", "paper_sd_s"),
+    # the paper's 100 traces: 27.02 (SD 5.53), 52.55 (SD 5.05), 61.63 (SD 6.78) s
+    [("storytelling", 27.02, 5.53), ("neck", 52.55, 5.05), ("qa", 61.63, 6.78)],
 )
-def test_mean_durations_are_in_the_documented_range(task: str, low_s: float, high_s: float) -> None:
-    mean_s = np.mean([s.n_ticks * s.tick_ms / 1000 for s in sims(task)])
-    assert low_s <= mean_s <= high_s, mean_s
+def test_durations_are_near_the_papers(task: str, paper_mean_s: float, paper_sd_s: float) -> None:
+    lengths = [s.n_ticks * s.tick_ms / 1000 for s in sims(task)]
+    assert abs(np.mean(lengths) - paper_mean_s) <= 2.0, np.mean(lengths)
+    assert paper_sd_s / 2 <= np.std(lengths, ddof=1) <= paper_sd_s * 1.5, np.std(lengths)
 
 
 def test_sensor_values_follow_the_documented_per_intention_distributions() -> None:
     # condition:        yaw range of |yaw|, voice range (or None if speech)
     expected_yaw = {True: (0, 10), False: (30, 80)}
     for task in ("storytelling", "qa"):
+        voiced_fraction = []
         for sim in sims(task, range(10)):
             per_tick = intention_per_tick(sim)
             yaw = np.abs(sim.inputs["faceYawAngle"])
@@ -145,9 +148,9 @@ def test_sensor_values_follow_the_documented_per_intention_distributions() -> No
             speaking = np.array([POSTURE[n][1] for n in per_tick])
             voiced = voice > -70
             assert not voiced[~speaking].any()
-            if speaking.any():  # pauses: mostly voiced, at most 4 quiet ticks in a row
-                assert 0.6 < voiced[speaking].mean() < 0.97
-                assert longest_run(~voiced & speaking) <= 4
+            voiced_fraction += voiced[speaking].tolist()
+            assert longest_run(~voiced & speaking) <= 4  # pauses of at most 400 ms
+        assert 0.6 < np.mean(voiced_fraction) < 0.97  # speech mostly voiced, with pauses
 
 
 def test_neck_tilts_match_the_intention_and_the_truth_advances_after_a_one_second_hold() -> None:
@@ -174,6 +177,19 @@ def test_storytelling_ends_the_story_on_the_sixth_sentence_the_speaker_finishes(
         assert gaps.min() >= 1
 
 
+def test_open_loop_sentences_last_the_papers_two_and_a_half_to_three_and_a_half_seconds() -> None:
+    # [open_loop] speech: U(2.5, 3.5) s whatever the sentence's length; while the story
+    # is read undisturbed, one sayFinished follows another that far apart
+    gaps = []
+    for sim in sims("storytelling", range(10)):
+        ends = np.flatnonzero(sim.inputs["sayFinished"]).tolist()
+        per_tick = intention_per_tick(sim)
+        for a, b in zip(ends, ends[1:], strict=False):
+            if set(per_tick[a:b + 1]) == {"engaged"}:
+                gaps.append(b - a)
+    assert len(gaps) > 10 and min(gaps) >= 25 and max(gaps) <= 36
+
+
 def test_qa_answers_start_a_reaction_delay_after_the_question_was_spoken() -> None:
     for sim in sims("qa", range(10)):
         ends = np.flatnonzero(sim.inputs["sayFinished"]).tolist()
@@ -185,7 +201,7 @@ def test_qa_answers_start_a_reaction_delay_after_the_question_was_spoken() -> No
             if previous == "finished":
                 assert name in ("answering", "answering_averted")
                 heard = [e for e in ends if e <= start]
-                assert heard and 7 <= start - heard[-1] <= 16  # reaction 0.7-1.5 s
+                assert heard and 5 <= start - heard[-1] <= 11  # [open_loop]: 0.5-1 s
             previous = name
 
 

@@ -6,7 +6,12 @@ one generic simulator (:class:`~sortsketch.simulation.user.SimulatedUser`): the
 scenario's person interacts with the sketch running the scenario's
 ``[reference]`` holes (a robot inside the holes' best region), with their taps
 turned off; the inputs are what the sensors read and the robot's speaker
-reported, the truth is what the person wanted on each tick. Nothing here is
+reported, the truth is what the person wanted on each tick. The scenario's
+``[open_loop]`` table, if it has one, sets up these runs as the paper did: a
+stop rule (after 5 / 6 / 6 changes of the truth, 1 s later) and the paper's
+timing (sentences of U(2.5, 3.5) s, at most two pauses of the story, a rest
+of U(1.5, 6.5) s before each neck instruction, question prompts of
+U(1.5, 2.5) s), without changing the closed-loop sessions. Nothing here is
 specific to a task: the three bundled tasks are their bundled scenarios
 (``sortsketch/scenarios/*.toml``).
 
@@ -99,7 +104,8 @@ def simulate_scenario(
     program: Program, scenario: object, rng: np.random.Generator, tick_ms: float | None = None
 ) -> Simulation:
     """Simulate one open-loop interaction of ``scenario``'s person with ``program``
-    running the scenario's reference holes (taps off).
+    running the scenario's reference holes (taps off), with its ``[open_loop]``
+    settings (:attr:`~sortsketch.simulation.scenario.Scenario.open_loop`) if it has any.
 
     Raises:
         UsageError: a non-positive tick, or a scenario for another sketch.
@@ -111,7 +117,8 @@ def simulate_scenario(
     tick = program.tick_ms if tick_ms is None else tick_ms
     if not tick > 0 or not math.isfinite(tick):
         raise UsageError(f"the tick must be a positive number of ms, got {tick}")
-    user = SimulatedUser(scenario, rng, tick, program=program, taps=False)
+    person = scenario.open_loop or scenario
+    user = SimulatedUser(person, rng, tick, program=program, taps=False)
     run = run_closed_loop(program, user, program.bind(scenario.reference))
     return Simulation(program.name, float(tick), run.n_ticks, run.inputs, run.truth,
                       run.intentions)

@@ -1,4 +1,4 @@
-"""Scenario files: a simulated person for any sketch, written as TOML (format version 1).
+"""Scenario files: a simulated person for any sketch, written as TOML (format version 2).
 
 A scenario says who the robot meets: the person's **intentions** (what they
 are doing), how long each lasts and what follows it, what every sensor input
@@ -9,7 +9,7 @@ bundled scenario files (``sortsketch/scenarios/*.toml``). The format is
 documented in ``docs/scenarios.md``; in short::
 
     format = "sortsketch-scenario"
-    version = 1
+    version = 2                  # 1 is read too (no [open_loop], no utterance_ms)
     start = "engaged"            # the first intention
     max_s = 120                  # the interaction's cap
     final = ["stop"]             # over this long after the robot reaches one:
@@ -34,6 +34,17 @@ documented in ``docs/scenarios.md``; in short::
     next = { looking_away = 0.5, speaking = 0.5 }
     inputs.faceYawAngle = { uniform = [-10, 10] }
 
+    [open_loop]                  # the Fig. 5 experiment's traces (paper Sec. IV-B)
+    changes = 5                  # stop once the truth has changed this often ...
+    tail_ms = 1000               # ... this long after that change
+    speech = { utterance_ms = [2500, 3500] }   # each sentence U(2.5, 3.5) s
+    intentions.engaged = { times = 3 }         # at most two pauses
+
+``[open_loop]`` is the setup of the open-loop traces, over the rest of the
+file: the experiment's person is the closed-loop one with these settings
+replaced (:attr:`Scenario.open_loop`), so the paper's fixed stop rule and
+timing do not change the repair sessions.
+
 TOML because the standard library reads it (:mod:`tomllib`), it has
 comments, and it has tables for the nested per-intention sections; JSON has
 no comments and YAML needs a dependency. tomllib gives no positions for
@@ -49,7 +60,7 @@ import math
 import re
 import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -77,17 +88,20 @@ __all__ = [
 ]
 
 FORMAT = "sortsketch-scenario"
-VERSION = 1
+VERSION = 2
+READS = (1, 2)
+"""The versions read: 2 added ``[open_loop]`` and ``[speech] utterance_ms``."""
 SPEAKER_INPUT = "sayFinished"
 """The event the simulated speaker fires when an utterance ends; never in a scenario."""
 MAX_MS = 24 * 3600 * 1000.0
 
 _TOP_KEYS = {
     "format", "version", "description", "start", "max_s", "final", "final_s",
-    "accept_final", "feedback", "speech", "reference", "inputs", "intentions",
+    "accept_final", "feedback", "speech", "reference", "inputs", "intentions", "open_loop",
 }
 _FEEDBACK_KEYS = {"reaction_ms", "patience_ms", "miss", "wrong"}
-_SPEECH_KEYS = {"ms_per_char", "min_ms"}
+_SPEECH_KEYS = {"ms_per_char", "min_ms", "utterance_ms"}
+_OPEN_LOOP_KEYS = {"changes", "tail_ms", "start", "max_s", "speech", "intentions"}
 _INTENTION_KEYS = {
     "want", "want_after_ms", "duration_ms", "next", "until", "delay_ms", "next_by_state",
     "times", "back_taps", "inputs", "description",
@@ -314,6 +328,14 @@ class Scenario:
     ms_per_char: float
     min_speech_ms: float
     reference: Mapping[str, Any]
+    utterance: Duration | None = None
+    """Each utterance lasts a duration drawn from this (not by its length) when given."""
+    stop_changes: int | None = None
+    """Stop ``tail_ms`` after the truth has changed this often (``[open_loop] changes``)."""
+    tail_ms: float = 1000.0
+    open_loop: Scenario | None = None
+    """The person of the open-loop runs: this scenario with ``[open_loop]`` applied
+    (None: the file has no ``[open_loop]``; the open loop uses the scenario itself)."""
 
 
 def _shown(value: Any) -> str:
@@ -476,9 +498,14 @@ def _build(data: dict[str, Any], program: Program, path: str, strict: bool) -> S
     if data.get("format") != FORMAT:
         raise _BadKeyError(("format",), f"not a scenario: format must be \"{FORMAT}\"")
     version = data.get("version")
-    if version != VERSION:
+    if isinstance(version, bool) or version not in READS:
         raise _BadKeyError(("version",), f"scenario version {_shown(version)} is not supported "
-                                 f"(this sortsketch reads version {VERSION})")
+                                 f"(this sortsketch reads versions "
+                                 f"{', '.join(map(str, READS))})")
+    if version < 2:
+        for newer in (("open_loop",), ("speech", "utterance_ms")):
+            if _holds(data, newer):
+                raise _BadKeyError(newer, f"{'.'.join(newer)} needs version = 2")
     defaults = _inputs(("inputs",), data.get("inputs", {}), program)
     raw = _table(("intentions",), data.get("intentions", {}))
     if not raw:
@@ -514,11 +541,71 @@ def _build(data: dict[str, Any], program: Program, path: str, strict: bool) -> S
     min_ms = _finite(("speech", "min_ms"), speech.get("min_ms", 800), "min_ms")
     if per_char < 0 or min_ms < 0:
         raise _BadKeyError(("speech",), "speech durations must be >= 0")
-    return Scenario(
+    utterance = None
+    if "utterance_ms" in speech:
+        utterance = _duration(("speech", "utterance_ms"), speech["utterance_ms"],
+                              "an utterance's length")
+    scenario = Scenario(
         path, program.name, start, intentions, max_s * 1000, final, final_s * 1000, accept,
         reaction, patience, miss, wrong, per_char, min_ms,
-        _reference(data.get("reference", {}), program, strict),
+        _reference(data.get("reference", {}), program, strict), utterance,
     )
+    if "open_loop" in data:
+        scenario = replace(scenario, open_loop=_open_loop(data, program, path, strict))
+    return scenario
+
+
+def _open_loop(data: dict[str, Any], program: Program, path: str, strict: bool) -> Scenario:
+    """The scenario with ``[open_loop]`` applied: its ``start``, ``max_s``, ``speech`` keys and
+    ``intentions.NAME`` keys replace the file's; ``changes`` and ``tail_ms`` set the stop rule.
+
+    A problem in a replaced value is located at its ``[open_loop]`` line.
+    """
+    over = _table(("open_loop",), data["open_loop"])
+    _check_keys(("open_loop",), over, _OPEN_LOOP_KEYS)
+    merged = {key: value for key, value in data.items() if key != "open_loop"}
+    for key in ("start", "max_s"):
+        if key in over:
+            merged[key] = over[key]
+    if "speech" in over:
+        merged["speech"] = {**_table(("speech",), data.get("speech", {})),
+                            **_table(("open_loop", "speech"), over["speech"])}
+    if "intentions" in over:
+        own = _table(("intentions",), data.get("intentions", {}))
+        changed = _table(("open_loop", "intentions"), over["intentions"])
+        intentions = dict(own)
+        for name, table in changed.items():
+            if name not in own:
+                raise _BadKeyError(("open_loop", "intentions", name),
+                                   f"[open_loop] changes intention '{name}', which the scenario "
+                                   f"does not define ({_name_list(list(own))})")
+            intentions[name] = {**_table(("intentions", name), own[name]),
+                                **_table(("open_loop", "intentions", name), table)}
+        merged["intentions"] = intentions
+    try:
+        scenario = _build(merged, program, path, strict)
+    except _BadKeyError as bad:
+        if _holds(over, bad.path):
+            raise _BadKeyError(("open_loop", *bad.path), bad.message) from None
+        raise
+    changes = over.get("changes")
+    if changes is not None and (isinstance(changes, bool) or not isinstance(changes, int)
+                                or changes < 1):
+        raise _BadKeyError(("open_loop", "changes"), "changes must be a whole number >= 1, "
+                                                     f"not {_shown(changes)}")
+    tail = _duration(("open_loop", "tail_ms"), over.get("tail_ms", 1000), "tail_ms")
+    if tail.low != tail.high:
+        raise _BadKeyError(("open_loop", "tail_ms"), "tail_ms must be one number of ms")
+    return replace(scenario, stop_changes=changes, tail_ms=tail.low)
+
+
+def _holds(table: Any, path: Sequence[str]) -> bool:
+    """Whether the nested ``table`` has a value at ``path`` or at one of its prefixes."""
+    for key in path:
+        if not isinstance(table, dict) or key not in table:
+            return False
+        table = table[key]
+    return True
 
 
 # locating problems ------------------------------------------------------------------

@@ -44,10 +44,13 @@ their :class:`~sortsketch.simulation.scenario.Scenario`:
   it, so the tap and the robot's transition share a tick as
   :func:`~sortsketch.repair.corrections.implicit_correction` expects.
 - **The speaker.** The user stands in for the robot's speaker: each ``say`` is
-  spoken for ``max(min_ms, ms_per_char * len(text))`` and then fires
-  ``sayFinished``; utterances queue, one ``sayFinished`` each, in order.
+  spoken for ``max(min_ms, ms_per_char * len(text))`` (or for a duration drawn
+  from ``utterance_ms``, whatever its length) and then fires ``sayFinished``;
+  utterances queue, one ``sayFinished`` each, in order.
 - **The end.** The interaction is over ``final_s`` after the robot entered a
-  final state (and stayed), or at ``max_s``.
+  final state (and stayed), or at ``max_s``; with a stop rule
+  (``[open_loop] changes``), ``tail_ms`` after the person's wish changed that
+  often.
 
 Everything random is drawn from the ``np.random.Generator`` given, in tick
 order, so a seed and the robot's behaviour fix the whole run.
@@ -89,17 +92,24 @@ Outputs = Sequence[tuple[str, Value]]
 class _Speaker:
     """The robot's speaker: queued utterances, each firing ``sayFinished`` when it ends."""
 
-    def __init__(self, tick_ms: float, ms_per_char: float, min_ms: float):
+    def __init__(self, tick_ms: float, ms_per_char: float, min_ms: float,
+                 utterance: Duration | None = None, rng: np.random.Generator | None = None):
         self.tick_ms = tick_ms
         self.ms_per_char = ms_per_char
         self.min_ms = min_ms
+        self.utterance = utterance
+        self.rng = rng
         self._free_ms = 0.0
         self._pending: deque[int] = deque()
 
     def say(self, t: int, text: str) -> int:
         """Queue ``text`` said on tick ``t`` (-1 for init); the tick its ``sayFinished`` fires."""
         start = max((t + 1) * self.tick_ms, self._free_ms)
-        self._free_ms = start + max(self.min_ms, self.ms_per_char * len(text))
+        if self.utterance is not None and self.rng is not None:
+            length = self.utterance.draw_ms(self.rng)
+        else:
+            length = max(self.min_ms, self.ms_per_char * len(text))
+        self._free_ms = start + length
         tick = math.floor(self._free_ms / self.tick_ms)
         self._pending.append(tick)
         return tick
@@ -218,7 +228,8 @@ class SimulatedUser:
         self._sensors = {name: _Sensor(self.tick_ms) for name in self._sensor_names}
         self._tap_inputs: dict[str, str] = {kind: name for name, kind in program.feedback}
         self._final = {program.states.index(s) for s in scenario.final}
-        self._speaker = _Speaker(self.tick_ms, scenario.ms_per_char, scenario.min_speech_ms)
+        self._speaker = _Speaker(self.tick_ms, scenario.ms_per_char, scenario.min_speech_ms,
+                                 scenario.utterance, rng)
         self._intention: Intention = scenario.intentions[scenario.start]
         self._entered = 0
         self._end_at: int | None = None
@@ -236,6 +247,8 @@ class SimulatedUser:
         self._shown: set[str] = set()
         self._went_wrong = False
         self._truth: list[str] = []
+        self._changes = 0
+        self._stop_at: int | None = None
         self._intentions: list[tuple[float, str]] = []
         self._complaint: str | None = None
         self._complaint_due = 0
@@ -343,7 +356,12 @@ class SimulatedUser:
         self._update_goal(t, robot)
         self._schedule_until(t, robot, changed)
         complaint = self._judge(robot, changed)
-        self._truth.append(self.states[self._goal])
+        wish = self.states[self._goal]
+        if self._truth and wish != self._truth[-1]:
+            self._changes += 1
+            if self._changes == self.scenario.stop_changes:
+                self._stop_at = t + _ticks(self.scenario.tail_ms, self.tick_ms)
+        self._truth.append(wish)
         if robot not in self._final:
             self._in_final_since = None
         elif self._in_final_since is None:
@@ -447,8 +465,11 @@ class SimulatedUser:
 
     def done(self, t: int) -> bool:
         """Whether the interaction is over after tick ``t``: the robot has been in a final
-        state for the scenario's ``final_s``, or the cap is reached."""
+        state for the scenario's ``final_s``, the cap is reached, or (a stop rule) the
+        person's wish changed ``stop_changes`` times ``tail_ms`` ago."""
         if (t + 1) * self.tick_ms >= self.max_ms:
+            return True
+        if self._stop_at is not None and t + 1 >= self._stop_at:
             return True
         since = self._in_final_since
         return (since is not None and t >= since
