@@ -1,7 +1,9 @@
 """The trace review page: inspect recordings, mark corrections, run repair, save the result.
 
-``sortsketch review [RECORDING... | DIR] [--sketch SKETCH] [--port P]`` serves the
-page on 127.0.0.1. ``--host`` beyond loopback needs ``--allow-remote`` and then an
+``sortsketch review [RECORDING... | DIR | FOLDER] [--sketch SKETCH] [--port P]`` serves
+the page on 127.0.0.1. A behaviour FOLDER (one with ``recordings/``; see
+:mod:`sortsketch.behaviour.folder`) is reviewed with its own sketch, and the page's
+Save writes its ``holes.json`` and ``posterior.npz``. ``--host`` beyond loopback needs ``--allow-remote`` and then an
 access token (printed once in the page's URL, or given with ``--token``). The
 logic lives in :mod:`sortsketch.review.api`, the HTTP layer in
 :mod:`sortsketch.review.server`, the access policy in :mod:`sortsketch.netguard`.
@@ -30,7 +32,18 @@ def cmd_review(args: argparse.Namespace) -> int:
     token = check_bind(
         "review", args.host, args.port, allow_remote=args.allow_remote, token=args.token
     )
-    session = ReviewSession(args.recordings or ["recordings"], args.sketch, args.window_ms)
+    from sortsketch.errors import SortsketchError
+    from sortsketch.review.api import behaviour_folder
+
+    paths = args.recordings or ["recordings"]
+    behaviour = behaviour_folder(paths[0]) if len(paths) == 1 else None
+    if behaviour is not None:
+        if args.sketch is not None:
+            raise SortsketchError(f"{paths[0]}: a behaviour folder is reviewed with its own "
+                                  f"sketch ({behaviour.sketch.name}); drop --sketch")
+        session = ReviewSession.for_behaviour(behaviour, args.window_ms)
+    else:
+        session = ReviewSession(paths, args.sketch, args.window_ms)
     session.setup()
 
     def announce(port: int) -> None:
@@ -54,7 +67,8 @@ def add_review_command(subparsers: Any) -> None:
     p = subparsers.add_parser("review", help="serve the trace review page")
     p.add_argument(
         "recordings", metavar="RECORDING", nargs="*",
-        help=".jsonl recordings or folders of them (default: recordings/)",
+        help=".jsonl recordings, folders of them, or one behaviour folder "
+             "(default: recordings/)",
     )
     p.add_argument("--sketch", metavar="SKETCH", help="sketch for every recording")
     p.add_argument("--port", type=int, default=8765, metavar="P")

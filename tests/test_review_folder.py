@@ -1,0 +1,176 @@
+"""``sortsketch review FOLDER`` on a behaviour folder: its own sketch, Save into the folder."""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import subprocess
+import sys
+import urllib.request
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+import sortsketch.sketches
+from sortsketch.behaviour.folder import resolve
+from sortsketch.cli import main, read_holes_file
+from sortsketch.language import load
+from sortsketch.repair.posterior import load_posterior
+from sortsketch.errors import SortsketchError
+from sortsketch.review.api import (
+    REPLACED_POSTERIOR,
+    ReviewRequestError,
+    ReviewSession,
+    behaviour_folder,
+)
+from sortsketch.traces import RecordingWriter
+
+SORTSKETCH = str(Path(sys.executable).with_name("sortsketch"))
+NECK_SKETCH = Path(sortsketch.sketches.__file__).with_name("neck.sks")
+
+
+def write_recording(path: Path, program: str, back_tap_ms: float = 3500) -> None:
+    """The neck session of ``test_review_api`` (an early advance on a glance, a Go-back
+    tap, then a real tilt), with ``program`` named in the header."""
+    with RecordingWriter(path, {"program": program, "tick_ms": 100, "holes": {}}) as w:
+        for t in range(120):
+            ms = t * 100
+            angle = -45.0 if 1000 <= ms < 3200 else -50.0 if 5000 <= ms < 8000 else 0.0
+            w.write(ms, "headTiltAngle", angle)
+            if ms == back_tap_ms:
+                w.write(ms, "goBackTapped", True)
+
+
+@pytest.fixture
+def behaviour(tmp_path: Path) -> Path:
+    """A behaviour folder ``tilts/`` holding the neck sketch as ``tilts.sks`` and two
+    recordings whose header names a program ``tilts`` found nowhere else."""
+    folder = tmp_path / "tilts"
+    (folder / "recordings").mkdir(parents=True)
+    (folder / "tilts.sks").write_text(
+        NECK_SKETCH.read_text().replace("program neck;", "program tilts;", 1))
+    write_recording(folder / "recordings" / "one.jsonl", "tilts")
+    write_recording(folder / "recordings" / "two.jsonl", "tilts", back_tap_ms=3800)
+    return folder
+
+
+def open_folder(folder: Path) -> ReviewSession:
+    found = behaviour_folder(folder)
+    assert found is not None
+    session = ReviewSession.for_behaviour(found)
+    session.setup()
+    return session
+
+
+def test_a_behaviour_folder_is_reviewed_with_its_own_sketch(behaviour: Path) -> None:
+    session = open_folder(behaviour)
+    assert [r["name"] for r in session.list_recordings()] == ["one.jsonl", "two.jsonl"]
+    assert {r["program"] for r in session.list_recordings()} == {"tilts"}
+    data = session.recording("one.jsonl")
+    assert data["program"] == "tilts"
+    assert data["states_declared"] == list(load("neck").states)
+    # a plain folder of the same recordings finds no sketch named "tilts" beside them
+    plain = ReviewSession([behaviour / "recordings"])
+    plain.setup()
+    with pytest.raises(ReviewRequestError, match="^one.jsonl: .*tilts"):
+        plain.recording("one.jsonl")
+
+
+def test_a_folder_without_recordings_is_a_plain_folder_and_one_without_a_sketch_an_error(
+    tmp_path: Path,
+) -> None:
+    assert behaviour_folder(tmp_path) is None
+    (tmp_path / "recordings").mkdir()
+    with pytest.raises(SortsketchError, match=r"holds one \.sks sketch; found none"):
+        behaviour_folder(tmp_path)
+
+
+def test_save_writes_the_folders_holes_and_posterior_that_run_and_session_start_from(
+    behaviour: Path,
+) -> None:
+    session = open_folder(behaviour)
+    summary = session.repair(["one.jsonl", "two.jsonl"], "bayes")
+    assert any(h["changed"] for h in summary["holes"])
+    saved = session.save_repair()
+    assert saved == {"holes": str(behaviour / "holes.json"),
+                     "posterior": str(behaviour / "posterior.npz")}
+    assert sorted(p.name for p in behaviour.iterdir()) == [
+        "holes.json", "posterior.npz", "recordings", "tilts.sks"]
+    program = load(str(behaviour / "tilts.sks"))
+    repaired = {h["name"]: h["new"] for h in summary["holes"]}
+    text = json.loads((behaviour / "holes.json").read_text())
+    assert text == {"holes": repaired}  # the folder's own layout, not {NAME: VALUE}
+    assert read_holes_file(program, str(behaviour / "holes.json")) == program.bind(repaired)
+    assert load_posterior(behaviour / "posterior.npz").map_holes() == program.bind(repaired)
+    # run and session given the folder start from the saved holes, no flags
+    resolved = resolve(str(behaviour), user="robot")
+    assert resolved.holes == program.bind(repaired)
+    assert resolved.posterior == str(behaviour / "posterior.npz")
+
+
+def test_a_search_repair_saved_in_a_folder_moves_the_older_posterior_aside(
+    behaviour: Path,
+) -> None:
+    session = open_folder(behaviour)
+    session.repair(["one.jsonl"], "bayes")
+    session.save_repair()
+    bayes_posterior = (behaviour / "posterior.npz").read_bytes()
+    summary = session.repair(["one.jsonl", "two.jsonl"], "search")
+    saved = session.save_repair()
+    assert saved["posterior"] is None
+    assert saved["replaced_posterior"] == str(behaviour / REPLACED_POSTERIOR)
+    assert not (behaviour / "posterior.npz").exists()
+    assert (behaviour / REPLACED_POSTERIOR).read_bytes() == bayes_posterior
+    program = load(str(behaviour / "tilts.sks"))
+    searched = program.bind({h["name"]: h["new"] for h in summary["holes"]})
+    assert resolve(str(behaviour), user="robot").holes == searched
+
+
+def test_review_refuses_a_sketch_flag_on_a_behaviour_folder_in_one_line(
+    behaviour: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["review", str(behaviour), "--sketch", "neck", "--port", "0"]) == 2
+    assert capsys.readouterr().err == (
+        f"sortsketch: error: {behaviour}: a behaviour folder is reviewed with its own "
+        "sketch (tilts.sks); drop --sketch\n")
+    (behaviour / "other.sks").write_text("")
+    assert main(["review", str(behaviour), "--port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"sortsketch: error: {behaviour}: a behaviour folder holds one .sks")
+    assert err.count("\n") == 1
+
+
+def post(url: str, path: str, body: Any) -> Any:
+    request = urllib.request.Request(
+        url.rstrip("/") + path, data=json.dumps(body).encode(), method="POST",
+        headers={"Content-Type": "application/json"})
+    with urllib.request.urlopen(request, timeout=120) as resp:
+        return json.loads(resp.read())
+
+
+def test_the_review_command_on_a_folder_saves_into_it(behaviour: Path) -> None:
+    proc = subprocess.Popen([SORTSKETCH, "review", str(behaviour), "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stderr is not None
+        line = proc.stderr.readline()
+        found = re.search(r"2 recordings; open (http://\S+)", line)
+        assert found, line
+        url = found.group(1)
+        with urllib.request.urlopen(url + "api/recordings", timeout=30) as resp:
+            listed = json.loads(resp.read())["recordings"]
+        assert [(r["name"], r["program"]) for r in listed] == [
+            ("one.jsonl", "tilts"), ("two.jsonl", "tilts")]
+        summary = post(url, "/api/repair", {"recordings": ["one.jsonl", "two.jsonl"]})
+        saved = post(url, "/api/repair/save", {})
+        assert saved["holes"] == str(behaviour / "holes.json")
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=10)
+    assert proc.returncode == 0
+    program = load(str(behaviour / "tilts.sks"))
+    repaired = program.bind({h["name"]: h["new"] for h in summary["holes"]})
+    assert resolve(str(behaviour), user="robot").holes == repaired
+    assert load_posterior(behaviour / "posterior.npz").map_holes() == repaired
