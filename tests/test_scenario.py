@@ -376,3 +376,105 @@ def test_back_taps_off_while_the_person_is_already_doing_the_next_step() -> None
     eager = steps_run(STEPS_SCENARIO.replace("back_taps = false", "back_taps = true")
                       .replace("want_after_ms = 1000", "want_after_ms = 1900"), {"high": 2.0})
     assert eager.inputs["goBackTapped"].sum() >= 1
+
+
+LAMP_OPEN_LOOP = LAMP_SCENARIO.replace("version = 1", "version = 2") + """
+[open_loop]
+changes = 3
+tail_ms = 500
+max_s = 50
+intentions.near = { duration_ms = 1000 }
+"""
+
+
+def test_open_loop_settings_replace_the_files_for_the_open_loop_runs_only() -> None:
+    from sortsketch.simulation import simulate_scenario
+    from sortsketch.simulation.humans import truth_changes
+
+    program = lamp()
+    scenario = parse_scenario(LAMP_OPEN_LOOP, program, "s.toml")
+    person = scenario.open_loop
+    assert person is not None and person.open_loop is None
+    assert (person.stop_changes, person.tail_ms, person.max_ms) == (3, 500.0, 50_000.0)
+    assert (scenario.stop_changes, scenario.max_ms) == (None, 60_000.0)  # closed loop: as written
+    assert scenario.intentions["near"].duration.high == 3000
+    assert person.intentions["near"].duration.low == person.intentions["near"].duration.high == 1000
+    assert person.intentions["far"] == scenario.intentions["far"]
+    for seed in range(5):
+        sim = simulate_scenario(program, scenario, np.random.default_rng(seed))
+        changes = truth_changes(sim.truth)
+        assert len(changes) == 3 and sim.n_ticks == changes[-1] + 5  # 500 ms after the third
+        nears = [round(at / 100) for at, name in sim.intentions if name == "near"]
+        assert all(sim.intentions[k + 1][0] - sim.intentions[k][0] == 1000
+                   for k, (_, name) in enumerate(sim.intentions[:-1]) if name == "near")
+        assert nears
+    closed = run_closed_loop(program, SimulatedUser(scenario, np.random.default_rng(0),
+                                                    program=program), {"near": 2.0})
+    assert len(truth_changes(closed.truth)) > 3  # the closed loop runs on to "done"
+
+
+def test_without_open_loop_the_open_loop_runs_are_the_scenario_itself() -> None:
+    from sortsketch.simulation import simulate_scenario
+
+    program = lamp()
+    scenario = parse_scenario(LAMP_SCENARIO, program)
+    assert scenario.open_loop is None
+    sim = simulate_scenario(program, scenario, np.random.default_rng(0))
+    user = SimulatedUser(scenario, np.random.default_rng(0), program=program, taps=False)
+    run = run_closed_loop(program, user, scenario.reference)
+    assert sim.truth == run.truth and sim.n_ticks == run.n_ticks
+
+
+# mutation of LAMP_OPEN_LOOP -> the whole expected message
+BAD_OPEN_LOOP = [
+    (("version = 2", "version = 1"), "s.toml:25: error: open_loop needs version = 2"),
+    (("changes = 3", "changes = 0"),
+     "s.toml:26: error: changes must be a whole number >= 1, not 0"),
+    (("changes = 3", "changes = 2.5"),
+     "s.toml:26: error: changes must be a whole number >= 1, not 2.5"),
+    (("tail_ms = 500", "tail_ms = [500, 900]"), "s.toml:27: error: tail_ms must be one number of ms"),
+    (("max_s = 50", "stop = 50"),
+     "s.toml:28: error: unknown key 'stop' in [open_loop] (keys: changes, intentions, max_s, "
+     "speech, start, tail_ms)"),
+    (("max_s = 50", "max_s = -1"), "s.toml:28: error: max_s must be in (0, 86400], not -1"),
+    (("intentions.near = { duration_ms = 1000 }", "intentions.nearby = { duration_ms = 1000 }"),
+     "s.toml:29: error: [open_loop] changes intention 'nearby', which the scenario does not "
+     "define (far, near)"),
+    (("intentions.near = { duration_ms = 1000 }", "intentions.near = { duration_ms = [2, 1] }"),
+     "s.toml:29: error: a duration must have 0 <= LOW <= HIGH <= 24 h, not [2, 1]"),
+    (("intentions.near = { duration_ms = 1000 }", "intentions.near = { times = 0 }"),
+     "s.toml:29: error: times must be a whole number >= 1, not 0"),
+    (("intentions.near = { duration_ms = 1000 }", "speech = { utterance_ms = [3, 1] }"),
+     "s.toml:29: error: an utterance's length must have 0 <= LOW <= HIGH <= 24 h, not [3, 1]"),
+    (("intentions.near = { duration_ms = 1000 }", "speech = { words = 3 }"),
+     "s.toml:29: error: unknown key 'words' in [speech] (keys: min_ms, ms_per_char, "
+     "utterance_ms)"),
+]
+
+
+@pytest.mark.parametrize(("change", "message"), BAD_OPEN_LOOP,
+                         ids=[m.split("error: ")[1][:40] for _, m in BAD_OPEN_LOOP])
+def test_a_bad_open_loop_table_is_one_line_located_in_it(change: tuple[str, str],
+                                                         message: str) -> None:
+    old, new = change
+    assert LAMP_OPEN_LOOP.count(old) == 1
+    with pytest.raises(SortsketchError) as caught:
+        parse_scenario(LAMP_OPEN_LOOP.replace(old, new).lstrip("\n"), lamp(), "s.toml")
+    assert str(caught.value) == message
+
+
+def test_utterance_ms_times_every_utterance_whatever_its_length() -> None:
+    text = STEPS_SCENARIO.replace("version = 1", "version = 2") + "[speech]\nutterance_ms = 2000\n"
+    r = steps_run(text, {"high": 7.0})
+    said = np.flatnonzero(r.inputs["sayFinished"]).tolist()
+    assert said[0] == 20  # 20 characters, but 2000 ms (not 1200) from the start
+    program = compile_source(STEPS, "steps.sks")
+    drawn = text.replace("utterance_ms = 2000", "utterance_ms = [500, 900]")
+    for seed in range(5):
+        r = run_closed_loop(program, SimulatedUser(parse_scenario(drawn, program),
+                                                   np.random.default_rng(seed),
+                                                   program=program), {"high": 7.0})
+        assert 5 <= np.flatnonzero(r.inputs["sayFinished"])[0] <= 9
+    with pytest.raises(SortsketchError, match="steps.toml:24: error: speech.utterance_ms "
+                                              "needs version = 2"):
+        parse_scenario(STEPS_SCENARIO + "[speech]\nutterance_ms = 2000\n", program, "steps.toml")

@@ -208,3 +208,24 @@ def test_done_at_the_duration_cap() -> None:
         user.sense(t)
         user.observe(t, "left1", [])
         assert user.done(t) == (t == 9)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_the_closed_loop_user_keeps_the_files_timing_and_the_open_loop_gets_the_papers(
+    task: str,
+) -> None:
+    # [open_loop] only sets up the Fig. 5 traces: a session's person has no stop rule,
+    # speaks 60 ms a character, and pauses the story as often as they like
+    scenario = user_for_task(task, np.random.default_rng(0)).scenario
+    person = scenario.open_loop
+    assert person is not None
+    assert scenario.stop_changes is None and scenario.utterance is None
+    assert person.stop_changes == {"storytelling": 5, "neck": 6, "qa": 6}[task]
+    assert person.tail_ms == 1000.0 and person.reference == scenario.reference
+    if task == "storytelling":
+        assert scenario.intentions["engaged"].times is None
+        assert person.intentions["engaged"].times == 3
+        assert person.utterance is not None
+        assert (person.utterance.low, person.utterance.high) == (2500.0, 3500.0)
+    r = run(task, 0, GOOD_HOLES[task])
+    assert r.states[-1] == load(task).states[-1]  # the session runs to its final state
