@@ -174,3 +174,66 @@ def test_with_a_token_the_page_loads_corrects_repairs_and_saves_and_without_it_i
                 headers: {"Content-Type": "application/json"}, body: "{}"})).status"""
         )
         assert status == 403
+
+
+def diagram_classes(page: Any) -> dict[str, list[str]]:
+    """The ids of the diagram's highlighted nodes and edges."""
+    return page.evaluate(
+        """() => ({
+            current: [...document.querySelectorAll("#diagram g.current")].map((g) => g.id),
+            fired: [...document.querySelectorAll("#diagram g.fired")].map((g) => g.id),
+        })"""
+    )
+
+
+@pytest.mark.skipif(shutil.which("dot") is None, reason="Graphviz (graphviz) is not installed")
+def test_the_diagram_highlights_the_state_at_the_cursor_and_the_transition_that_fired(
+    browser_page: Any, served: Any
+) -> None:
+    url, _ = served
+    page = browser_page
+    page.goto(url)
+    page.wait_for_function("review.data !== null && review.diagram !== null")
+    states = page.evaluate(
+        "[...document.querySelectorAll('#diagram g.node')].map((g) => g.id)")
+    assert [s for s in states if s.startswith("state-")] == [
+        f"state-{s}" for s in ("left1", "right1", "left2", "right2", "left3", "right3", "done")]
+    assert diagram_classes(page) == {"current": [], "fired": []}
+    # 3.5 s: the Go-back tap takes right1 back to left1 (the neck's edge-1)
+    x, y = band_point(page, "states", 3550)
+    page.mouse.move(x, y)
+    page.wait_for_function("document.getElementById('tick-title').textContent.startsWith('35 ')")
+    page.wait_for_function("document.querySelector('#diagram g.fired') !== null")
+    assert diagram_classes(page) == {"current": ["state-left1"], "fired": ["edge-1"]}
+    label = page.evaluate("document.querySelector('#diagram g.fired').textContent")
+    assert "goBackTapped" in label
+    fired_stroke = page.evaluate(
+        "getComputedStyle(document.querySelector('#diagram g.fired path')).stroke")
+    assert fired_stroke == "rgb(214, 45, 32)"
+    shot = screenshot(page, "review-diagram")
+    assert shot.stat().st_size > 10_000
+    # 4.5 s: no transition, the state stays left1: the node only
+    x, y = band_point(page, "states", 4550)
+    page.mouse.move(x, y)
+    page.wait_for_function("document.getElementById('tick-title').textContent.startsWith('45 ')")
+    page.wait_for_function("document.querySelector('#diagram g.fired') === null")
+    assert diagram_classes(page) == {"current": ["state-left1"], "fired": []}
+
+
+def test_without_graphviz_the_page_shows_a_one_line_note_instead_of_the_diagram(
+    browser_page: Any, tmp_path: Path
+) -> None:
+    write_neck_recording(tmp_path / "session1.jsonl")
+    session = ReviewSession([tmp_path], dot="no-such-graphviz-dot")
+    session.setup()
+    page = browser_page
+    with serve_in_thread(make_app(session)) as url:
+        page.goto(url)
+        page.locator("#diagram-note").wait_for()
+        assert page.locator("#diagram-note").inner_text() == (
+            "No state diagram: the diagram needs Graphviz's dot: apt-get install graphviz")
+        x, y = band_point(page, "states", 3550)
+        page.mouse.move(x, y)  # the tick inspector still works without the diagram
+        page.wait_for_function(
+            "document.getElementById('tick-title').textContent.startsWith('35 ')")
+        assert page.locator("#diagram svg").count() == 0

@@ -11,6 +11,8 @@ const review = {
   cursorMs: null,
   drag: null,         // {kind: "mark" | "pan", startMs, nowMs, startView}
   repair: null,       // last POST /api/repair result
+  diagram: null,      // the state diagram's <svg> (GET /api/diagram), or null
+  highlight: { state: null, edge: null },  // what the diagram shows as current
   rows: [],           // canvas layout: {key, label, y, h, kind}
   xOf: null,
   msOf: null,
@@ -97,7 +99,62 @@ async function loadRecording(name) {
   renderCorrections();
   layout();
   draw();
+  review.highlight = { state: null, edge: null };
+  loadDiagram(name).catch(fail);
   setStatus(`${name}: ${review.data.program}, ${review.data.n_ticks} ticks of ${review.data.tick_ms} ms`);
+}
+
+// ---- state diagram -----------------------------------------------------------
+
+// The SVG Graphviz drew for the recording's sketch and holes: nodes are
+// <g id="state-NAME">, edges <g id="edge-K"> as the tick inspector names them.
+// Without Graphviz the server answers 503 and the page says so in one line.
+async function loadDiagram(name) {
+  const box = $("diagram");
+  review.diagram = null;
+  const headers = TOKEN ? { "X-Sortsketch-Token": TOKEN } : {};
+  const resp = await fetch(`/api/diagram?recording=${encodeURIComponent(name)}`,
+    { headers, credentials: "same-origin" });
+  if (review.data === null || review.data.name !== name) return;  // another recording since
+  if (!resp.ok) {
+    let message = resp.statusText;
+    try { message = (await resp.json()).error || message; } catch (e) { /* not JSON */ }
+    box.replaceChildren(el("p", { class: "hint", id: "diagram-note" }, `No state diagram: ${message}`));
+    return;
+  }
+  const doc = new DOMParser().parseFromString(await resp.text(), "image/svg+xml");
+  const svg = doc.documentElement;
+  if (svg.nodeName !== "svg") {
+    box.replaceChildren(el("p", { class: "hint", id: "diagram-note" }, "No state diagram: not an SVG"));
+    return;
+  }
+  const natural = parseFloat(svg.getAttribute("width")) * 4 / 3;  // Graphviz gives pt
+  svg.removeAttribute("width");
+  svg.removeAttribute("height");
+  if (natural > 0) {
+    svg.style.width = "100%";
+    svg.style.minWidth = `${Math.round(0.6 * natural)}px`;
+    svg.style.maxWidth = `${Math.round(natural)}px`;
+  }
+  review.diagram = document.importNode(svg, true);
+  box.replaceChildren(review.diagram);
+  highlight(review.highlight.state, review.highlight.edge);
+}
+
+function diagramPart(id) {
+  if (!review.diagram || id === null) return null;
+  // by attribute, not a CSS selector: a state name may hold any character
+  return [...review.diagram.querySelectorAll("g.node, g.edge")].find((g) => g.id === id) || null;
+}
+
+function highlight(state, edge) {
+  review.highlight = { state, edge };
+  if (!review.diagram) return;
+  for (const g of review.diagram.querySelectorAll(".current, .fired")) g.classList.remove("current", "fired");
+  const node = diagramPart(state === null ? null : `state-${state}`);
+  if (node) node.classList.add("current");
+  const fired = diagramPart(edge);
+  if (fired) fired.classList.add("fired");
 }
 
 // ---- layout and drawing ----------------------------------------------------
@@ -351,6 +408,7 @@ async function showTick(t) {
   if (info.tick !== shownTick) return;
   $("tick-title").textContent = `${info.tick} (${(info.t_ms / 1000).toFixed(1)} s): ` +
     `${info.state_before} → ${info.state}`;
+  highlight(info.state, info.edge);
   const table = (obj) => el("table", {}, ...Object.entries(obj).map(([k, v]) =>
     el("tr", {}, el("td", {}, k), el("td", {}, fmt(v)))));
   const branches = el("ol", { id: "branches" }, ...info.branches.map((b) => el("li", {},
