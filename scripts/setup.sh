@@ -9,7 +9,7 @@ cd "$(dirname "$0")/.."
 want_test=0
 [ "${1:-}" = "--test" ] && want_test=1
 
-packages=(espeak-ng libportaudio2 alsa-utils)
+packages=(espeak-ng libportaudio2 alsa-utils graphviz)
 [ "$want_test" = 1 ] && packages+=(sox chromium)
 python3 -m venv --help >/dev/null 2>&1 && python3 -c "import ensurepip" 2>/dev/null || packages+=(python3-venv)
 
