@@ -153,6 +153,8 @@ def test_with_a_token_the_page_loads_corrects_repairs_and_saves_and_without_it_i
         page.goto(f"{url}/?token={token}")
         page.wait_for_function("review.data !== null && review.rows.length > 0")
         assert page.locator("#recording option").all_inner_texts() == ["session1.jsonl (neck)"]
+        if shutil.which("dot") is not None:  # the diagram's request carries the token too
+            page.wait_for_function("review.diagram !== null")
         x0, y = band_point(page, "corrected", 8000)
         x1, _ = band_point(page, "corrected", 10000)
         page.mouse.move(x0, y)
