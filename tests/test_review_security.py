@@ -75,6 +75,7 @@ ROUTES = [
     ("PUT", "/api/recordings/a.jsonl/corrections"),
     ("POST", "/api/repair"),
     ("POST", "/api/repair/save"),
+    ("GET", "/api/diagram"),
     ("GET", "/no/such/route"),
 ]
 
