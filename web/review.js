@@ -478,7 +478,8 @@ $("repair").addEventListener("click", async () => {
 $("save").addEventListener("click", async () => {
   try {
     const saved = await api("POST", "/api/repair/save");
-    setStatus(`saved holes to ${saved.holes}` + (saved.posterior ? `, posterior to ${saved.posterior}` : ""));
+    setStatus(`saved holes to ${saved.holes}` + (saved.posterior ? `, posterior to ${saved.posterior}` : "") +
+      (saved.replaced_posterior ? ` (the older posterior moved to ${saved.replaced_posterior})` : ""));
   } catch (e) { fail(e); }
 });
 
