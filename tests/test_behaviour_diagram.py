@@ -72,3 +72,21 @@ def test_a_bad_sketch_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert main(["diagram", str(tmp_path / "none.sks"), "--out", str(tmp_path / "x.svg")]) == 2
     assert capsys.readouterr().err.count("\n") == 1
     assert not (tmp_path / "x.svg").exists()
+
+
+@needs_dot
+def test_state_names_with_quotes_and_backslashes_come_back_as_the_svg_ids() -> None:
+    from sortsketch.behaviour.diagram import render_svg
+
+    program = compile_source(
+        'states "say \\"hi\\"", "back\\\\slash", "x] [id=\\"evil"; input go: bool;'
+        ' transition { if (go) { return "back\\\\slash"; } }', "q.sks")
+    assert program.states == ('say "hi"', "back\\slash", 'x] [id="evil')
+    svg = ET.fromstring(render_svg(to_dot(program)))
+    ids = [el.get("id") for el in svg.iter() if el.get("class") == "node"]
+    assert ids == ['state-say "hi"', "state-back\\slash", 'state-x] [id="evil']
+    shown = [el.findtext("{http://www.w3.org/2000/svg}text") for el in svg.iter()
+             if el.get("class") == "node"]
+    assert shown == ['say "hi"', "back\\slash", 'x] [id="evil']  # the names as written
+    assert [el.get("id") for el in svg.iter() if el.get("class") == "edge"] == [
+        "edge-0", "edge-1", "edge-2"]
