@@ -8,6 +8,12 @@ naming the program, its ``sketch_hash`` (content hash), ``tick_ms`` and the
 ``holes`` it ran with. :class:`~sortsketch.traces.recording.RecordingWriter`
 hands each line to the OS in one write, so a process killed at any moment
 leaves a file that loads (at most its last line is dropped).
+
+``main`` follows every tick's records with an ``END_STREAM`` record (how many
+ticks ran, where the last one ended); the driver does not write those but
+keeps the latest, and :meth:`RecordSource.dispose` (the run's clean end, a
+Ctrl-C handled) writes it as the file's end record, so the recording spans
+every tick that ran, quiet last ticks included, and says it is whole.
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ from reactivex.abc import DisposableBase
 
 from sortsketch.errors import SortsketchError
 from sortsketch.language import Program
-from sortsketch.traces.recording import Record, RecordingWriter
+from sortsketch.traces.recording import END_STREAM, Record, RecordingWriter
 
 
 def check_recording_dir(directory: str | os.PathLike[str]) -> Path:
@@ -115,12 +121,15 @@ def recording_header(
 
 
 class RecordSource:
-    """The record driver's source: where it writes, and how many records so far."""
+    """The record driver's source: where it writes, how many records so far, and the
+    ticks run so far (``n_ticks``, ending at ``end_ms``; None before ``init``)."""
 
     def __init__(self, writer: RecordingWriter):
         self.writer = writer
         self.path = writer.path
         self.count = 0
+        self.n_ticks: int | None = None
+        self.end_ms = 0.0
         self._subscription: DisposableBase | None = None
 
     def setup(self, sink: Observable[Record]) -> None:
@@ -128,15 +137,25 @@ class RecordSource:
         self._subscription = sink.subscribe(self._write)
 
     def _write(self, record: Record) -> None:
+        if record.stream == END_STREAM:
+            self.n_ticks, self.end_ms = int(record.value), record.t
+            return
         self.writer.write(record.t, record.stream, record.value)
         self.count += 1
 
     def dispose(self) -> None:
-        """Stop writing; sync and close the file (idempotent)."""
-        if self._subscription is not None:
-            self._subscription.dispose()
-            self._subscription = None
-        self.writer.close()
+        """Stop writing; write the end record if a tick (or ``init``) ran, then sync and
+        close the file (idempotent)."""
+        subscription, self._subscription = self._subscription, None
+        if subscription is None:  # never set up, or disposed already
+            self.writer.close()
+            return
+        subscription.dispose()
+        try:
+            if self.n_ticks is not None:
+                self.writer.write_end(self.end_ms, self.n_ticks)
+        finally:
+            self.writer.close()
 
 
 def make_record_driver(

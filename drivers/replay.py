@@ -22,11 +22,12 @@ from reactivex.disposable import CompositeDisposable
 
 from sortsketch.errors import UsageError
 from sortsketch.traces.recording import Recording, read_recording
-from sortsketch.traces.sampling import InputKind, tick_count, trace_from_recording
+from sortsketch.traces.sampling import InputKind, recording_ticks, trace_from_recording
 
 
 class ReplaySource:
-    """Streams of the recorded inputs; ``n_ticks`` is how many ticks the recording spans."""
+    """Streams of the recorded inputs; ``n_ticks`` is how many ticks the recording spans
+    (up to its end record, if it has one)."""
 
     def __init__(
         self, recording: Recording, names: Collection[str], scheduler: SchedulerBase,
@@ -36,7 +37,7 @@ class ReplaySource:
         self.names = list(names)
         self.scheduler = scheduler
         self.origin = origin
-        self.n_ticks = tick_count(recording.last_t, tick_ms)
+        self.n_ticks = recording_ticks(recording, tick_ms)
 
     def _stream(self, name: str) -> Observable[Any]:
         data = self.recording.stream(name)

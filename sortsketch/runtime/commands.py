@@ -277,11 +277,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
     States are compared tick by tick, and outputs too when the recording holds
     any of the sketch's outputs (an imported JS recording holds the authors'
     own output streams instead: its states alone are compared, and it says so).
-    The last tick is compared as far as the recording goes: a run killed while
+    A recording with an end record (a run that ended cleanly) is compared in
+    full, its last tick included. Without one (a run killed, an older file) the
+    last tick is compared as far as the recording goes: a run killed while
     writing the records of its last tick (its inputs, outputs, then the state)
     leaves some of them out, so the recorded ones must be the first of the
-    replayed ones (a file that ends cleanly has them all, and then they are
-    compared in full).
+    replayed ones.
     """
     from sortsketch.cli import parse_sets
     from sortsketch.repair.corrections import overlap
@@ -297,6 +298,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     result = replay(program, recording, holes, args.without)
     n = result.n_ticks
     states = sample_states(recording, n, program.tick_ms)
+    if n == 0 and recording.end is not None:
+        raise SortsketchError(f"{args.recording}: its end record says no tick ran: "
+                              "nothing to replay")
     if n == 0:
         raise SortsketchError(f"{args.recording}: a header and no records: nothing to replay")
     if states is None and n > 1:
@@ -309,7 +313,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         name in recording.stream_names for name in program.outputs
     )
     streams = {STATE_STREAM, *(program.outputs if has_outputs else ())}
-    # every tick but the last in full; the last as far as the file goes
+    # every tick but the last in full; the last in full too if the file has its end
+    # record, else as far as the file goes (a killed run may cut it short)
     last = n - 1
     diff = [t for t in range(last) if states[t] != result.states[t]]
     outputs = [o for o in recorded_outputs(program, recording, n) if o[0] < last and last > 0]
@@ -317,8 +322,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     outputs_agree = not has_outputs or outputs == replayed_outputs
     recorded_tail = _last_tick_records(program, recording, last, streams)
     replayed_tail = _replayed_last_tick(result, last, has_outputs)
-    tail_agrees = recorded_tail == replayed_tail[: len(recorded_tail)]
-    cut = tail_agrees and len(recorded_tail) < len(replayed_tail)
+    whole = recording.end is not None
+    tail_agrees = recorded_tail == replayed_tail[: None if whole else len(recorded_tail)]
+    cut = not whole and tail_agrees and len(recorded_tail) < len(replayed_tail)
     if recording.header.get("sketch_hash") not in (None, program.content_hash):
         print("note: the sketch changed since this recording was made")
     if program.holes and not recording.header.get("holes"):

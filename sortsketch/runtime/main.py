@@ -22,7 +22,10 @@ Sinks (keys match the driver names :func:`~sortsketch.runtime.run.run` is given)
 ``screen``  ``{"show", "buttons", "state"}`` snapshots, at start and on change
 ``user``    the :class:`TickOutput` stream again, for the simulated user
 ``record``  :class:`~sortsketch.traces.recording.Record` of every source value
-            received and every output and state change, with its tick time
+            received and every output and state change, with its tick time;
+            after each tick (and ``init``) an ``END_STREAM`` record saying how
+            many ticks ran and where the last ended, which the record driver
+            keeps back and writes once, as the end record, when disposed
 =========== ================================================================
 
 The outputs of ``init`` are emitted at time 0; those of tick ``t`` and its
@@ -49,7 +52,7 @@ from reactivex.disposable import CompositeDisposable
 from sortsketch.engine.interpreter import Interpreter, Value
 from sortsketch.language import Program
 from sortsketch.runtime.ticks import Tick, sample_ticks
-from sortsketch.traces.recording import Record
+from sortsketch.traces.recording import END_STREAM, Record
 
 STAMP_BEFORE_END_MS = 0.001
 Sources = Mapping[str, Any]
@@ -107,7 +110,7 @@ def make_main(program: Program, holes: Mapping[str, Value] | None = None) -> Mai
         kinds.update(program.inputs)
         ticks = sample_ticks(streams, kinds, program.tick_ms, time.scheduler, time.origin)
         model = _model(program, bound, ticks, time).pipe(ops.share())
-        return _view(model)
+        return _view(model, program.tick_ms)
 
     return main
 
@@ -161,8 +164,10 @@ _RecordsAcc = tuple[str | None, list[Record]]
 """The records fold: the last state recorded, and the records of the latest tick."""
 
 
-def _records(model: Observable[TickOutput]) -> Observable[Record]:
-    """Per tick, in time order: the inputs received, the outputs, the state if it changed."""
+def _records(model: Observable[TickOutput], tick_ms: float) -> Observable[Record]:
+    """Per tick, in time order: the inputs received, the outputs, the state if it changed,
+    then ``Record((t + 1) * tick_ms, END_STREAM, t + 1)``: the ticks run so far (the
+    tick's end computed as :func:`~sortsketch.runtime.ticks.sample_ticks` does)."""
 
     def fold(acc: _RecordsAcc, r: TickOutput) -> _RecordsAcc:
         previous = acc[0]
@@ -171,6 +176,7 @@ def _records(model: Observable[TickOutput]) -> Observable[Record]:
         if r.t >= 0 and r.state != previous:
             out.append(Record(r.stamp_ms, "state", r.state))
             previous = r.state
+        out.append(Record((r.t + 1) * tick_ms if r.t >= 0 else 0.0, END_STREAM, r.t + 1))
         return previous, out
 
     def records_of(acc: _RecordsAcc) -> Observable[Record]:
@@ -207,7 +213,7 @@ def _state_of(r: TickOutput) -> str:
     return r.state
 
 
-def _view(model: Observable[TickOutput]) -> Sinks:
+def _view(model: Observable[TickOutput], tick_ms: float) -> Sinks:
     ticks: Observable[TickOutput] = model.pipe(ops.filter(_is_tick))
     to_state: Callable[[Observable[TickOutput]], Observable[str]] = ops.map(_state_of)
     changes: Callable[[Observable[str]], Observable[str]] = ops.distinct_until_changed()
@@ -219,5 +225,5 @@ def _view(model: Observable[TickOutput]) -> Sinks:
         "arm": _output(model, "gesture"),
         "screen": _screen(model),
         "user": model,
-        "record": _records(model),
+        "record": _records(model, tick_ms),
     }

@@ -414,6 +414,9 @@ def replay(
 ) -> Replayed:
     """Replay the recorded inputs through ``make_main(program, holes)`` on virtual time.
 
+    The replay runs as many ticks as the recording spans: up to its end record
+    if it has one (quiet last ticks included), else up to its last record's tick.
+
     ``holes`` run as they are, in their hole's range and grid or not (see
     :meth:`Program.admitting`; a recording's header is bound with
     :meth:`Program.bind_recorded`); an unknown name or a value of the wrong

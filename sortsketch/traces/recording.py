@@ -6,11 +6,28 @@ A recording is one header line, then one line per observed value::
     {"t":0,"stream":"state","value":"S1"}
     {"t":12.5,"stream":"nextTapped","value":true}
 
+    {"t":1000,"stream":"#end","value":10}
+
 ``t`` is in milliseconds since the program started and never decreases from one
 line to the next. The writer flushes every line with a single ``write`` system
 call, so a process killed mid-run leaves at most its last line truncated; the
 reader drops such a last line with a :class:`TruncatedRecordingWarning` rather
 than refusing the whole session.
+
+A run that ends cleanly (its record driver disposed: the end of a run, a
+Ctrl-C handled) closes the file with one **end record** on the stream
+:data:`END_STREAM` (``"#end"``: ``#`` cannot occur in a sketch's identifiers,
+and :meth:`RecordingWriter.write` refuses the name, so no input, output or
+raw source stream can clash with it). Its ``value`` is the number of ticks
+that ran, ``N``, and its ``t`` the start of the tick after the last one,
+``N * tick_ms``: the recording spans exactly ``N`` ticks even when its last
+ones received and changed nothing, and its last tick is known to be whole.
+It is the last line; every other record lies before its ``t`` (``init``'s
+outputs at ``t = 0`` excepted when no tick ran). A file without one (a killed
+run, an older recording, an imported JS one) ends at its last record.
+Records after the end record, a second end record, or an end before the last
+record are :class:`TraceFormatError` at that line. The end record is not one
+of :attr:`Recording.records`; it is :attr:`Recording.end`.
 
 Small JSON helpers shared by the target, corrections and holes files also live
 here: :func:`read_json_file` (one JSON value, within the limits of
@@ -49,6 +66,8 @@ from sortsketch.limits import (
 
 FORMAT_NAME = "recording"
 FORMAT_VERSION = 1
+END_STREAM = "#end"
+"""The stream of the end record (not an identifier, so no sketch's name)."""
 
 
 class TruncatedRecordingWarning(UserWarning):
@@ -84,12 +103,17 @@ class Recording:
 
     ``lines[k]`` is the 1-based line number of ``records[k]``, kept so that
     later checks (a number stream holding a string, say) can say where.
+    ``end`` is the end record of a cleanly closed file (``t``: the end of its
+    last tick in ms, ``value``: its number of ticks), None for a file that
+    stops at its last record; ``end_line`` is its line.
     """
 
     path: str
     header: dict[str, Any]
     records: list[Record]
     lines: list[int]
+    end: Record | None = None
+    end_line: int | None = None
     _by_stream: dict[str, list[int]] = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -161,6 +185,8 @@ def _check_record(path: str, line: int, obj: Any, previous_t: float) -> Record:
         )
     if not isinstance(obj["stream"], str) or not obj["stream"]:
         raise TraceFormatError(path, line, '"stream" must be a non-empty string')
+    if obj["stream"] == END_STREAM:
+        return Record(float(t), END_STREAM, obj["value"])  # checked by _check_end
     if t < previous_t:
         raise TraceFormatError(
             path, line, f"time goes backwards: t={t:g} ms after t={previous_t:g} ms"
@@ -191,9 +217,17 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
     header: Any = None
     records: list[Record] = []
     lines: list[int] = []
+    end: Record | None = None
+    end_line: int | None = None
     previous_t = -math.inf
     last = len(chunks)
     for line, chunk in enumerate(chunks, start=1):
+        if end_line is not None:
+            what = "a second end record" if _is_end_line(chunk) else "a line"
+            raise TraceFormatError(
+                name, line, f"{what} after the end record of line {end_line} "
+                f"(a recording ends with its end record)"
+            )
         if len(chunk) > MAX_LINE_BYTES:
             raise TraceFormatError(
                 name, line, f"line of {len(chunk)} bytes; a line may have at most {MAX_LINE_BYTES}"
@@ -217,15 +251,76 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
             header = _check_header(name, obj)
             continue
         record = _check_record(name, line, obj, previous_t)
+        if record.stream == END_STREAM:
+            end = _check_end(name, line, record, header, previous_t, lines)
+            end_line = line
+            continue
         previous_t = record.t
         records.append(record)
         lines.append(line)
-    return Recording(path=name, header=header, records=records, lines=lines)
+    return Recording(
+        path=name, header=header, records=records, lines=lines, end=end, end_line=end_line
+    )
+
+
+def _is_end_line(chunk: bytes) -> bool:
+    """Whether a line (valid JSON or not) is meant as an end record, for the message."""
+    try:
+        obj = _decode_line(chunk)
+    except (ValueError, JsonLimitError):
+        return False
+    return isinstance(obj, dict) and obj.get("stream") == END_STREAM
+
+
+def ticks_before(end_ms: float, tick_ms: float) -> int:
+    """How many ticks ``k >= 0`` start before ``end_ms``: those with ``k * tick_ms < end_ms``.
+
+    ``ceil(end / tick)``, corrected once each way so that it agrees exactly
+    with the products ``k * tick_ms`` the sampler compares times with, even
+    where the float division rounds across an integer.
+    """
+    k = math.ceil(end_ms / tick_ms)
+    if k > 0 and (k - 1) * tick_ms >= end_ms:
+        k -= 1
+    if k * tick_ms < end_ms:
+        k += 1
+    return k
+
+
+def _check_end(
+    path: str, line: int, end: Record, header: dict[str, Any], previous_t: float,
+    lines: list[int],
+) -> Record:
+    """Validate the end record: a tick count, after every record, on the header's tick."""
+    n = end.value
+    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+        raise TraceFormatError(
+            path, line, f'the end record\'s "value" must be its number of ticks '
+            f"(an integer >= 0), got {_short(n)}"
+        )
+    if end.t < previous_t or (end.t == previous_t and end.t > 0):
+        raise TraceFormatError(
+            path, line, f"the end record (t={end.t:g} ms) is not after the last record "
+            f"(t={previous_t:g} ms, line {lines[-1]})"
+        )
+    tick = header.get("tick_ms")
+    if tick is not None and ticks_before(end.t, float(tick)) != n:
+        raise TraceFormatError(
+            path, line, f"the end record says {n} ticks, but t={end.t:g} ms is the end of "
+            f"{ticks_before(end.t, float(tick))} ticks of {float(tick):g} ms"
+        )
+    return Record(end.t, END_STREAM, n)
 
 
 def _decode_line(chunk: bytes) -> Any:
     """One JSONL line as JSON within the limits (``UnicodeDecodeError`` if not UTF-8)."""
     return parse_json(chunk.decode("utf-8"))
+
+
+def _short(value: Any) -> str:
+    """A JSON value for a message, at most 40 characters."""
+    text = json.dumps(value)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def _ms(t: float) -> str:
@@ -286,6 +381,7 @@ class RecordingWriter:
         self.reserved = reserved
         self._file: BinaryIO | None = None
         self._last_t = -math.inf
+        self._ended = False
 
     def open(self) -> None:
         """Create the file (exclusively) and write the header line.
@@ -355,17 +451,48 @@ class RecordingWriter:
         Raises:
             ValueError: ``t_ms`` is negative, smaller than the previous one or
                 beyond 24 h; ``value`` holds an infinite number; the line
-                would be longer or deeper than a reader accepts.
+                would be longer or deeper than a reader accepts; ``stream`` is
+                :data:`END_STREAM` (see :meth:`write_end`).
+            RuntimeError: the recording is not open, or has its end record.
         """
+        if stream == END_STREAM:
+            raise ValueError(f"{END_STREAM!r} is the end record's stream; use write_end")
+        self._check_t(t_ms)
+        self._write_all(self._line({"t": _number(t_ms), "stream": stream, "value": value}))
+        self._last_t = float(t_ms)
+
+    def write_end(self, t_ms: float, n_ticks: int) -> None:
+        """Append the end record: ``n_ticks`` ticks ran, the last ending at ``t_ms``.
+
+        The last line of the file: any later :meth:`write` or ``write_end``
+        raises. ``t_ms`` must lie after every record written (or be 0 with
+        only ``init``'s records at 0).
+
+        Raises:
+            ValueError: ``n_ticks`` is negative, ``t_ms`` before a record written.
+            RuntimeError: the recording is not open, or has its end record.
+        """
+        if isinstance(n_ticks, bool) or not isinstance(n_ticks, int) or n_ticks < 0:
+            raise ValueError(f"n_ticks={n_ticks!r} must be an integer >= 0")
+        self._check_t(t_ms)
+        if float(t_ms) == self._last_t and t_ms > 0:
+            raise ValueError(f"t_ms={t_ms} must be after the last record ({self._last_t})")
+        self._write_all(
+            self._line({"t": _number(t_ms), "stream": END_STREAM, "value": n_ticks})
+        )
+        self._ended = True
+
+    def _check_t(self, t_ms: float) -> None:
+        """Refuse a write to a closed or ended file, or at a time the reader would refuse."""
         if self._file is None:
             raise RuntimeError(f"{self.path}: recording is not open")
+        if self._ended:
+            raise RuntimeError(f"{self.path}: the recording has its end record already")
         t = float(t_ms)
         if not t >= 0 or t < self._last_t:
             raise ValueError(f"t_ms={t_ms} must be >= 0 and >= the previous t ({self._last_t})")
         if t > MAX_DURATION_MS:
             raise ValueError(f"t_ms={t_ms} is beyond the 24 h a recording may last")
-        self._write_all(self._line({"t": _number(t_ms), "stream": stream, "value": value}))
-        self._last_t = t
 
     def _write_all(self, data: bytes) -> None:
         assert self._file is not None

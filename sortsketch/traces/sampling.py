@@ -7,7 +7,11 @@ Ticks ``t = 0 .. T-1`` sit at ``t * tick_ms``; tick ``t`` covers the interval
   ``< (t + 1) * tick_ms`` (NaN / false before its first value);
 - an event input is true iff at least one of its records falls in the interval;
 - the recorded state is sampled like a number input;
-- ``T`` is the index of the tick holding the last record, plus one.
+- ``T`` is the number of ticks its end record says ran (the ticks that start
+  before the end record's ``t``; inputs hold their last values into quiet last
+  ticks, events are false there); without an end record (a killed run, an
+  older or imported file) the index of the tick holding the last record, plus
+  one (:func:`recording_ticks`).
 
 Sampling is vectorized with ``np.searchsorted`` over each stream's timestamps
 (records are in non-decreasing time order), so an hour-long recording costs a
@@ -28,7 +32,7 @@ import numpy as np
 
 from sortsketch.errors import SortsketchError, TraceFormatError, UsageError
 from sortsketch.limits import MAX_TICKS
-from sortsketch.traces.recording import Recording, StreamData, read_recording
+from sortsketch.traces.recording import Recording, StreamData, read_recording, ticks_before
 from sortsketch.traces.table import (
     check_time_column,
     flag_column,
@@ -68,20 +72,32 @@ class Trace:
     header: dict[str, Any] | None
 
 
-def tick_count(last_t_ms: float | None, tick_ms: float, path: str | None = None) -> int:
-    """``T`` for a recording whose last record is at ``last_t_ms`` (0 without records).
+def tick_count(
+    last_t_ms: float | None, tick_ms: float, path: str | None = None,
+    end_ms: float | None = None,
+) -> int:
+    """``T`` for a recording whose last record is at ``last_t_ms`` (0 without records),
+    or, given ``end_ms`` (its end record's ``t``), that ends there.
 
-    This is ``floor(last / tick) + 1``, computed so that it agrees exactly with
-    the interval test ``k * tick <= last < (k + 1) * tick`` used for sampling
-    even where the float division rounds across an integer. Below
-    :data:`MAX_TICKS` the division is off by at most one, so one correction
-    each way suffices: constant time whatever the numbers.
+    Without ``end_ms`` this is ``floor(last / tick) + 1``, computed so that it
+    agrees exactly with the interval test ``k * tick <= last < (k + 1) * tick``
+    used for sampling even where the float division rounds across an integer.
+    With it, the ticks ``k`` with ``k * tick < end``
+    (:func:`~sortsketch.traces.recording.ticks_before`), whatever the last
+    record. Below :data:`MAX_TICKS` the division is off by at most one, so one
+    correction each way suffices: constant time whatever the numbers.
 
     Raises:
         SortsketchError: more than :data:`MAX_TICKS` ticks (a
             :class:`TraceFormatError` naming ``path`` when given), or a time
             that is not a finite non-negative number.
     """
+    if end_ms is not None:
+        quotient = end_ms / tick_ms
+        if not (math.isfinite(quotient) and quotient >= 0):
+            raise ValueError(f"end_ms={end_ms}, tick_ms={tick_ms}: not a time on the tick grid")
+        check_tick_count(math.ceil(quotient) - 1, tick_ms, path)
+        return ticks_before(end_ms, tick_ms)
     if last_t_ms is None:
         return 0
     quotient = last_t_ms / tick_ms
@@ -94,6 +110,13 @@ def tick_count(last_t_ms: float | None, tick_ms: float, path: str | None = None)
     if k > 0 and k * tick_ms > last_t_ms:
         k -= 1
     return k + 1
+
+
+def recording_ticks(recording: Recording, tick_ms: float) -> int:
+    """``T`` of ``recording`` sampled at ``tick_ms``: up to its end record if it has one,
+    else up to the tick of its last record (see :func:`tick_count`)."""
+    end = None if recording.end is None else recording.end.t
+    return tick_count(recording.last_t, tick_ms, recording.path, end_ms=end)
 
 
 def check_tick_count(n_ticks: float, tick_ms: float, path: str | None = None) -> None:
@@ -228,7 +251,7 @@ def trace_from_recording(
     ``n_ticks`` overrides ``T`` (sampling holds the last values beyond the end).
     """
     if n_ticks is None:
-        count = tick_count(recording.last_t, tick_ms, recording.path)
+        count = recording_ticks(recording, tick_ms)
     else:
         check_tick_count(n_ticks, tick_ms, recording.path)
         count = n_ticks
