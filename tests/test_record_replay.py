@@ -8,16 +8,23 @@ import sys
 import time
 import warnings
 from collections.abc import Callable
+from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
 import pytest
+from reactivex.scheduler import HistoricalScheduler
 
 from sortsketch.cli import main
+from sortsketch.drivers.record import make_record_driver, recording_header
+from sortsketch.drivers.replay import make_replay_driver
 from sortsketch.language import load
-from sortsketch.runtime.session import interact, recorded_outputs, replay
+from sortsketch.runtime.main import make_main
+from sortsketch.runtime.run import make_time_driver, run
+from sortsketch.runtime.session import VIRTUAL_EPOCH, interact, recorded_outputs, replay
 from sortsketch.traces import read_recording
-from sortsketch.traces.sampling import sample_states
+from sortsketch.traces.recording import END_STREAM, Record
+from sortsketch.traces.sampling import load_trace, sample_states
 
 RECORDINGS = Path(__file__).parent.parent / "recordings"
 BUNDLED = sorted(RECORDINGS.glob("*-sim-seed*.jsonl"))
@@ -26,6 +33,7 @@ BUNDLED = sorted(RECORDINGS.glob("*-sim-seed*.jsonl"))
 @pytest.mark.parametrize("path", BUNDLED, ids=lambda p: p.name)
 def test_replaying_a_bundled_recording_reproduces_states_and_outputs(path: Path) -> None:
     recording = read_recording(path)
+    assert recording.end is None  # made before recordings had end records
     program = load(recording.header["program"])
     assert recording.header["sketch_hash"] == program.content_hash
     result = replay(program, path, recording.header["holes"])
@@ -57,6 +65,7 @@ def test_a_bundled_session_recording_ran_repaired_holes_and_replays_exactly(
     program = load(header["program"])
     assert header["sketch_hash"] == program.content_hash
     assert header["iteration"] == 3
+    assert read_recording(path).end is None  # made before recordings had end records
     assert header["holes"] != program.initial_holes()
     assert program.bind(header["holes"]) == header["holes"]  # repaired: on the grid
     assert main(["replay", str(path)]) == 0
@@ -67,8 +76,10 @@ def test_a_live_recording_replays_to_the_same_states(tmp_path: Path) -> None:
     program = load("neck")
     done = interact(program, {}, 7, tmp_path / "n.jsonl")
     result = replay(program, tmp_path / "n.jsonl", {})
-    assert result.states == done.states[: result.n_ticks]
-    assert result.n_ticks >= len(done.states) - 1
+    assert result.states == done.states
+    assert read_recording(tmp_path / "n.jsonl").end == Record(
+        done.n_ticks * program.tick_ms, END_STREAM, done.n_ticks
+    )
 
 
 def test_replay_with_other_holes_differs() -> None:
@@ -292,4 +303,180 @@ def test_a_last_tick_that_contradicts_the_replay_is_reported(
     last = int(change["t"] // 100)
     assert capsys.readouterr().out.splitlines()[-1].startswith(
         f"the last tick, {last} ({last / 10:g} s), differs: "
+    )
+
+
+# A sketch whose person taps once, early; every later tick receives and changes nothing
+# (a ROS topic gone quiet, a session turn with no robot).
+QUIET = """\
+program quiet;
+tick 100;
+states "idle", "greeted";
+input nextTapped: event;
+input level: number;
+output say: string;
+init { say("Hi"); }
+transition {
+  if (curState == "idle" && nextTapped) { say("Hello"); return "greeted"; }
+}
+"""
+
+
+def run_quiet(tmp_path: Path, n_ticks: int) -> tuple[Path, Path]:
+    """Run QUIET for ``n_ticks`` ticks on virtual time, fed by a replay driver that sends a
+    level at 0 ms and a tap at 150 ms and then nothing; return (sketch, its recording).
+
+    ===== ====== ====== ====== ... ======
+    tick    0      1      2    ...  n - 1
+    tap     .      x      .    ...    .
+    say   "Hi"*  "Hello"  .    ...    .      (* init, at 0 ms)
+    state idle   greeted  .    ...    .      (recorded when it changes)
+    ===== ====== ====== ====== ... ======
+    """
+    sketch = tmp_path / "quiet.sks"
+    sketch.write_text(QUIET)
+    program = load(str(sketch))
+    inputs = tmp_path / "inputs.jsonl"
+    inputs.write_text(
+        '{"sortsketch":"recording","version":1}\n'
+        '{"t":0,"stream":"level","value":3}\n{"t":150,"stream":"nextTapped","value":true}\n'
+    )
+    path = tmp_path / "rec" / "quiet.jsonl"
+    scheduler = HistoricalScheduler(VIRTUAL_EPOCH)
+    running = run(make_main(program, {}), {
+        "time": make_time_driver(scheduler),
+        "topic": make_replay_driver(inputs, program.inputs, scheduler, program.tick_ms),
+        "record": make_record_driver(path, recording_header(program, {})),
+    })
+    try:
+        scheduler.advance_to(VIRTUAL_EPOCH + timedelta(milliseconds=n_ticks * program.tick_ms))
+    finally:
+        running.dispose()
+    return sketch, path
+
+
+def replay_out(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, list[str]]:
+    """``sortsketch replay ARGS``: its exit status and the lines it printed."""
+    capsys.readouterr()
+    status = main(["replay", *args])
+    return status, capsys.readouterr().out.splitlines()
+
+
+def test_a_run_whose_last_ticks_are_quiet_reads_back_with_all_of_them_and_replays_exactly(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    sketch, path = run_quiet(tmp_path, 10)
+    recording = read_recording(path)
+    assert recording.last_t is not None and recording.last_t < 200  # ticks 2-9 wrote nothing
+    assert recording.end == Record(1000.0, END_STREAM, 10)
+    trace = load_trace(path, load(str(sketch)).inputs, 100)
+    assert trace.n_ticks == 10 and trace.states == ["idle"] + ["greeted"] * 9
+    assert trace.inputs["level"].tolist() == [3.0] * 10
+    assert trace.inputs["nextTapped"].tolist() == [False, True] + [False] * 8
+    assert replay(load(str(sketch)), path, {}).n_ticks == 10
+    assert replay_out(capsys, str(path), str(sketch)) == (
+        0, ["10 ticks; overlap with the recorded states 1.000", "reproduces the recording exactly"]
+    )
+    # the same file without its end record (as a killed run leaves it) stops at tick 1
+    cut = tmp_path / "rec" / "cut.jsonl"
+    cut.write_text("".join(path.read_text().splitlines(keepends=True)[:-1]))
+    assert replay_out(capsys, str(cut), str(sketch))[1][0].startswith("2 ticks;")
+
+
+def test_a_clean_recording_whose_last_tick_lacks_a_record_no_longer_passes_as_cut_short(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    sketch, path = run_quiet(tmp_path, 2)
+    lines = path.read_text().splitlines(keepends=True)
+    assert json.loads(lines[-2]) == {"t": 199.999, "stream": "state", "value": "greeted"}
+    assert json.loads(lines[-1]) == {"t": 200, "stream": END_STREAM, "value": 2}
+    tampered = tmp_path / "rec" / "tampered.jsonl"
+    tampered.write_text("".join(lines[:-2] + lines[-1:]))  # the state change taken out
+    status, out = replay_out(capsys, str(tampered), str(sketch))
+    assert status == 1
+    assert out[-1] == (
+        'the last tick, 1 (0.1 s), differs: recorded say("Hello"); '
+        'replayed say("Hello"), state "greeted"'
+    )
+    # without the end record the same lines are a run cut short in its last tick
+    killed = tmp_path / "rec" / "killed.jsonl"
+    killed.write_text("".join(lines[:-2]))
+    assert replay_out(capsys, str(killed), str(sketch)) == (0, [
+        "2 ticks; overlap with the recorded states 1.000",
+        "reproduces the recording exactly (its last tick, 1, is cut short: "
+        "compared as far as it goes)",
+    ])
+
+
+CHATTY = """\
+program chatty;
+tick 100;
+states "on";
+input level: number;
+output say: string;
+transition { say("tick"); }
+"""
+
+# Runs CHATTY on virtual time for ever, a level 50 ms into every tick, recording into
+# sys.argv[1]: the file grows until the process is killed.
+ENDLESS = """\
+import sys
+from datetime import timedelta
+import reactivex
+from reactivex import operators as ops
+from reactivex.scheduler import HistoricalScheduler
+from sortsketch.drivers.record import make_record_driver, recording_header
+from sortsketch.language import load
+from sortsketch.runtime.main import make_main
+from sortsketch.runtime.run import make_time_driver, run
+from sortsketch.runtime.session import VIRTUAL_EPOCH
+
+program = load(sys.argv[2])
+scheduler = HistoricalScheduler(VIRTUAL_EPOCH)
+ms = timedelta(milliseconds=1)
+
+
+class Level:
+    def streams(self):
+        return {"level": reactivex.timer(50 * ms, 100 * ms, scheduler=scheduler).pipe(
+            ops.map(float))}
+
+
+run(make_main(program, {}), {
+    "time": make_time_driver(scheduler),
+    "sensor": lambda _sink: Level(),
+    "record": make_record_driver(sys.argv[1], recording_header(program, {})),
+})
+while True:
+    scheduler.advance_by(100 * ms)
+"""
+
+
+def test_a_kill_9d_run_has_no_end_record_and_replays_under_the_cut_short_rule(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    sketch = tmp_path / "chatty.sks"
+    sketch.write_text(CHATTY)
+    path = tmp_path / "endless.jsonl"
+    proc = subprocess.Popen([sys.executable, "-c", ENDLESS, str(path), str(sketch)])
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and (
+            not path.exists() or path.stat().st_size < 20_000
+        ):
+            time.sleep(0.05)
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert path.stat().st_size >= 20_000
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a last line cut in the middle is dropped
+        recording = read_recording(path)
+        status, out = replay_out(capsys, str(path), str(sketch))
+    assert recording.end is None and len(recording.records) > 200
+    assert status == 0
+    assert out[-1] in (
+        "reproduces the recording exactly",
+        f"reproduces the recording exactly (its last tick, {int(out[0].split()[0]) - 1}, "
+        "is cut short: compared as far as it goes)",
     )

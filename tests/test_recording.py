@@ -16,11 +16,14 @@ import pytest
 
 from sortsketch.errors import SortsketchError, TraceFormatError
 from sortsketch.traces.recording import (
+    END_STREAM,
+    Record,
     RecordingWriter,
     TruncatedRecordingWarning,
     read_json_array,
     read_json_file,
     read_recording,
+    ticks_before,
     write_json_atomic,
 )
 
@@ -395,3 +398,75 @@ def test_read_json_file_applies_the_limits_and_locates_literals(tmp_path: Path) 
     assert str(info.value) == f"{path}:2: error: invalid JSON: the number 1e400 is out of range"
     path.write_text('{"level": 3, "deep": "[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[["}')
     assert read_json_file(path, "holes file")["level"] == 3  # brackets in strings do not nest
+
+
+def test_the_end_record_is_the_last_line_and_reads_back_apart_from_the_records(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "r.jsonl"
+    with RecordingWriter(path, HEADER) as writer:
+        writer.write(0, "state", "idle")
+        writer.write(150, "nextTapped", True)
+        writer.write_end(1000, 10)
+        with pytest.raises(RuntimeError, match="end record already"):
+            writer.write(1000, "nextTapped", True)
+        with pytest.raises(RuntimeError, match="end record already"):
+            writer.write_end(1100, 11)
+    assert path.read_text().splitlines()[-1] == '{"t":1000,"stream":"#end","value":10}'
+    recording = read_recording(path)
+    assert recording.end == Record(1000.0, END_STREAM, 10) and recording.end_line == 4
+    assert recording.records == [Record(0.0, "state", "idle"), Record(150.0, "nextTapped", True)]
+    assert recording.stream_names == ["state", "nextTapped"] and recording.last_t == 150.0
+
+
+def test_a_recording_without_an_end_record_reads_as_before(tmp_path: Path) -> None:
+    path = write_text(tmp_path / "r.jsonl", HEADER_LINE.rstrip("\n"),
+                      '{"t":0,"stream":"state","value":"idle"}')
+    recording = read_recording(path)
+    assert recording.end is None and recording.end_line is None
+    assert recording.records == [Record(0.0, "state", "idle")]
+
+
+def test_the_writer_keeps_the_end_stream_for_the_end_record(tmp_path: Path) -> None:
+    with RecordingWriter(tmp_path / "r.jsonl", HEADER) as writer:
+        with pytest.raises(ValueError, match="the end record's stream"):
+            writer.write(0, END_STREAM, 3)
+        writer.write(250, "state", "idle")
+        with pytest.raises(ValueError, match="after the last record"):
+            writer.write_end(250, 3)
+        with pytest.raises(ValueError, match=">= the previous t"):
+            writer.write_end(200, 2)
+        with pytest.raises(ValueError, match="integer >= 0"):
+            writer.write_end(300, -1)
+    assert (tmp_path / "r.jsonl").read_text().count("\n") == 2  # header, one record
+
+
+def test_a_run_that_ended_before_its_first_tick_ends_at_zero(tmp_path: Path) -> None:
+    path = tmp_path / "r.jsonl"
+    with RecordingWriter(path, HEADER) as writer:
+        writer.write(0, "say", "Hi")  # init's outputs are stamped 0
+        writer.write_end(0, 0)
+    recording = read_recording(path)
+    assert recording.end == Record(0.0, END_STREAM, 0)
+    assert recording.records == [Record(0.0, "say", "Hi")]
+
+
+def test_the_end_stream_cannot_be_a_sketch_name() -> None:
+    from sortsketch.language import compile_source
+
+    source = 'program p; tick 100; states "a"; input {}: event;\ntransition {{ }}\n'
+    assert compile_source(source.format(END_STREAM.lstrip("#"))).inputs == {"end": "event"}
+    with pytest.raises(SortsketchError, match="unexpected character '#'"):
+        compile_source(source.format(END_STREAM))
+
+
+@pytest.mark.parametrize(
+    ("end", "tick", "expected"),
+    [(0, 100, 0), (1000, 100, 10), (1000, 300, 4), (999.999, 100, 10), (1000.001, 100, 11),
+     (0.7, 0.1, 7), (26000.0, 100 / 3, 780), (223.2, 0.3, 744)],
+)
+def test_ticks_before_counts_the_ticks_that_start_before_the_end(
+    end: float, tick: float, expected: int
+) -> None:
+    assert ticks_before(end, tick) == expected
+    assert (expected - 1) * tick < end <= expected * tick or end == expected == 0

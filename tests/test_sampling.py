@@ -18,6 +18,7 @@ from sortsketch.traces.sampling import (
     InputKind,
     NoInputsWarning,
     load_trace,
+    recording_ticks,
     require_ticks,
     tick_count,
     trace_from_recording,
@@ -394,3 +395,64 @@ def test_an_explicit_tick_count_beyond_the_limit_is_refused(tmp_path: Path) -> N
         trace_from_recording(recording, NECK_INPUTS, 100, n_ticks=10**12)
     with pytest.raises(TraceFormatError, match="a trace may have at most 10000000 ticks"):
         load_target(DATA / "neck.jsonl", 100, n_ticks=10**12)
+
+
+def quiet_end(path: Path, end: bool) -> Path:
+    """A 10-tick run at 100 ms whose inputs stop after tick 1, with or without its end record.
+
+    ========= ===== ===== ===== ... =====
+    tick        0     1     2   ...   9
+    faceAngle  12    12    12   ...  12     (one record, at 0 ms: held)
+    nextTapped  .     x     .   ...   .     (one tap, at 150 ms)
+    state      a     b     b    ...   b     (the last change at 199.999 ms)
+    ========= ===== ===== ===== ... =====
+    """
+    with RecordingWriter(path, {"program": "p", "tick_ms": 100}) as writer:
+        writer.write(0, "faceAngle", 12)
+        writer.write(99.999, "state", "a")
+        writer.write(150, "nextTapped", True)
+        writer.write(199.999, "state", "b")
+        if end:
+            writer.write_end(1000, 10)
+    return path
+
+
+def test_an_end_record_gives_the_trace_all_its_ticks_holding_inputs_without_events(
+    tmp_path: Path,
+) -> None:
+    trace = load_trace(quiet_end(tmp_path / "r.jsonl", end=True), NECK_INPUTS, 100)
+    assert trace.n_ticks == 10
+    assert trace.inputs["faceAngle"].tolist() == [12.0] * 10
+    assert trace.inputs["nextTapped"].tolist() == [False, True] + [False] * 8
+    assert trace.inputs["userPresent"].tolist() == [False] * 10
+    assert trace.states == ["a"] + ["b"] * 9
+
+
+def test_without_its_end_record_the_same_run_stops_at_its_last_record(tmp_path: Path) -> None:
+    trace = load_trace(quiet_end(tmp_path / "r.jsonl", end=False), NECK_INPUTS, 100)
+    assert trace.n_ticks == 2 and trace.states == ["a", "b"]
+
+
+def test_an_end_record_is_sampled_at_the_sketch_tick_too(tmp_path: Path) -> None:
+    recording = read_recording(quiet_end(tmp_path / "r.jsonl", end=True))
+    # ticks of 300 ms starting before 1000 ms: 0, 300, 600, 900
+    assert recording_ticks(recording, 300) == 4
+    assert load_trace(recording.path, NECK_INPUTS, 300).n_ticks == 4
+    assert recording_ticks(recording, 100) == 10
+    assert recording_ticks(read_recording(quiet_end(tmp_path / "k.jsonl", end=False)), 100) == 2
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    n=st.integers(0, 100_000),
+    tick=st.floats(0.01, 5000, allow_nan=False, allow_infinity=False),
+)
+def test_tick_count_to_an_end_on_the_grid_is_the_number_of_ticks_run(n: int, tick: float) -> None:
+    # the record driver writes the end of tick n - 1 as main computes it: n * tick
+    assert tick_count(None, tick, end_ms=n * tick) == n
+    assert tick_count(n * tick + 1e6, tick, end_ms=n * tick) == n  # the end decides, not the last
+
+
+def test_tick_count_to_an_end_beyond_the_limit_is_an_error_not_a_hang() -> None:
+    with pytest.raises(TraceFormatError, match="a trace may have at most"):
+        tick_count(None, 1e-6, "r.jsonl", end_ms=86_400_000)
