@@ -130,6 +130,8 @@ class RecordSource:
         self.count = 0
         self.n_ticks: int | None = None
         self.end_ms = 0.0
+        self._broken = False
+        self._in_tick = False  # records of a tick written, its END_STREAM record not yet seen
         self._subscription: DisposableBase | None = None
 
     def setup(self, sink: Observable[Record]) -> None:
@@ -138,21 +140,30 @@ class RecordSource:
 
     def _write(self, record: Record) -> None:
         if record.stream == END_STREAM:
-            self.n_ticks, self.end_ms = int(record.value), record.t
+            if not self._broken:
+                self.n_ticks, self.end_ms, self._in_tick = int(record.value), record.t, False
             return
-        self.writer.write(record.t, record.stream, record.value)
+        self._in_tick = True
+        try:
+            self.writer.write(record.t, record.stream, record.value)
+        except BaseException:
+            # part of this tick may be written: the file must not claim to be whole
+            self._broken, self.n_ticks = True, None
+            raise
         self.count += 1
 
     def dispose(self) -> None:
-        """Stop writing; write the end record if a tick (or ``init``) ran, then sync and
-        close the file (idempotent)."""
+        """Stop writing; write the end record if ``init`` ran, no tick is half written
+        (disposed, a Ctrl-C say, between a tick's records and its END_STREAM record) and
+        no record failed to be written: such a file is cut short like a killed run's and
+        says so by having no end record. Then sync and close the file (idempotent)."""
         subscription, self._subscription = self._subscription, None
         if subscription is None:  # never set up, or disposed already
             self.writer.close()
             return
         subscription.dispose()
         try:
-            if self.n_ticks is not None:
+            if self.n_ticks is not None and not (self._in_tick or self._broken):
                 self.writer.write_end(self.end_ms, self.n_ticks)
         finally:
             self.writer.close()

@@ -470,3 +470,58 @@ def test_ticks_before_counts_the_ticks_that_start_before_the_end(
 ) -> None:
     assert ticks_before(end, tick) == expected
     assert (expected - 1) * tick < end <= expected * tick or end == expected == 0
+
+
+def record_driven(path: Path, records: list[Record]) -> Path:
+    """Feed ``records`` to the record driver (as ``main``'s sink would), then dispose it."""
+    from reactivex.subject import Subject
+
+    from sortsketch.drivers.record import make_record_driver
+
+    sink: Subject[Record] = Subject()
+    source = make_record_driver(path, {"program": "p", "tick_ms": 100})(sink)
+    try:
+        for record in records:
+            sink.on_next(record)
+    finally:
+        source.dispose()
+    return path
+
+
+# What main hands the driver for init and two ticks: each tick's records, then its end.
+TWO_TICKS = [
+    Record(0.0, "say", "Hi"), Record(0.0, END_STREAM, 0),
+    Record(20.0, "level", 1.0), Record(99.999, "state", "a"), Record(100.0, END_STREAM, 1),
+    Record(199.999, "say", "Bye"), Record(200.0, END_STREAM, 2),
+]
+
+
+def test_the_record_driver_writes_the_last_tick_end_once_when_disposed(tmp_path: Path) -> None:
+    path = record_driven(tmp_path / "r.jsonl", TWO_TICKS)
+    recording = read_recording(path)
+    assert recording.end == Record(200.0, END_STREAM, 2) and recording.end_line == 6
+    assert [r.stream for r in recording.records] == ["say", "level", "state", "say"]
+
+
+def test_a_record_driver_disposed_in_the_middle_of_a_tick_writes_no_end_record(
+    tmp_path: Path,
+) -> None:
+    # a Ctrl-C between a tick's records and its end: the tick may be cut short
+    path = record_driven(tmp_path / "r.jsonl", [*TWO_TICKS[:5], Record(150.0, "level", 2.0)])
+    recording = read_recording(path)
+    assert recording.end is None and recording.last_t == 150.0
+
+
+def test_a_record_that_cannot_be_written_leaves_the_file_without_an_end_record(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "r.jsonl"
+    with pytest.raises(ValueError, match="infinite"):
+        record_driven(path, [*TWO_TICKS[:2], Record(20.0, "level", [1.0, math.inf]),
+                             Record(100.0, END_STREAM, 1)])
+    assert read_recording(path).end is None
+
+
+def test_a_record_driver_disposed_before_init_writes_only_the_header(tmp_path: Path) -> None:
+    path = record_driven(tmp_path / "r.jsonl", [])
+    assert path.read_text().count("\n") == 1 and read_recording(path).end is None
