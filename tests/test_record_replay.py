@@ -480,3 +480,36 @@ def test_a_kill_9d_run_has_no_end_record_and_replays_under_the_cut_short_rule(
         f"reproduces the recording exactly (its last tick, {int(out[0].split()[0]) - 1}, "
         "is cut short: compared as far as it goes)",
     )
+
+
+def test_a_real_time_run_stopped_by_ctrl_c_ends_its_recording_and_replays_exactly(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    command = [sys.executable, "-m", "sortsketch.cli", "run", "neck", "--realtime",
+               "--screen", "127.0.0.1:0", "--record", str(tmp_path), "--duration", "120"]
+    # SIGINT as a terminal's Ctrl-C sends it (a background job may inherit it ignored)
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None and sum(
+            p.read_text().count("\n") for p in tmp_path.glob("*.jsonl")
+        ) < 20:
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130 and err == "interrupted\n"
+    [path] = tmp_path.glob("*.jsonl")
+    assert out.splitlines()[-1] == f"recorded {path}"
+    recording = read_recording(path)
+    assert recording.end is not None and recording.end_line == len(path.read_text().splitlines())
+    n = recording.end.value
+    assert n >= 1 and recording.end.t == n * 100
+    status, printed = replay_out(capsys, str(path))
+    assert status == 0
+    assert printed == [f"{n} ticks; overlap with the recorded states 1.000",
+                       "reproduces the recording exactly"]
