@@ -31,6 +31,11 @@ fi
 .venv/bin/python -m pip install -q --upgrade pip 2>/dev/null || true
 if [ "$want_test" = 1 ]; then
   .venv/bin/python -m pip install -q -e ".[test,ros]"
+  # ROS's rosidl-parser wheel depends on the old "lark-parser" distribution, which
+  # installs into the same lark/ package as lark 1.x: whichever is unpacked last
+  # wins. Put lark 1.x's files back so the sketch parser always runs the lark it
+  # was written for (rosidl-parser works with it).
+  .venv/bin/python -m pip install -q --force-reinstall --no-deps "$(.venv/bin/python -c 'import importlib.metadata as m; print("lark==" + m.version("lark"))')"
 else
   .venv/bin/python -m pip install -q -e .
 fi

@@ -272,3 +272,12 @@ def test_the_ast_is_built_without_recursion_however_deep_the_source_nests() -> N
 def test_parentheses_alone_make_no_nodes() -> None:
     e = let_expr("(" * 4000 + "x" + ")" * 4000)
     assert e == ast.Name(Span(1, 4009), "x")
+
+
+def test_the_parser_runs_on_lark_1_not_the_old_lark_parser_distribution() -> None:
+    # ROS's rosidl-parser pulls in "lark-parser" 0.12, which unpacks into the same
+    # lark/ package; scripts/setup.sh puts lark 1.x back. Error messages (the
+    # expected tokens) differ between the two, and the corpus pins lark 1's.
+    import lark
+
+    assert lark.__version__.split(".")[0] == "1", lark.__version__
