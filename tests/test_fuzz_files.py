@@ -257,8 +257,10 @@ def test_random_json_is_read_or_refused_in_one_line(tmp_path: Path, value: Any, 
         st.floats(0, 1e13) | st.integers(0, 10**13) | st.sampled_from([86_400_000, 86_400_001, 0.1]),
         max_size=12,
     ),
-    streams=st.lists(st.sampled_from(["state", "voiceLevel", "nextTapped", "userPresent", "x"]),
-                     min_size=12, max_size=12),
+    streams=st.lists(
+        st.sampled_from(["state", "voiceLevel", "nextTapped", "userPresent", "x", "#end"]),
+        min_size=12, max_size=12,
+    ),
     values=st.lists(json_values, min_size=12, max_size=12),
     tick=st.sampled_from(["100", "0.001", "1e-300", "1e308", "33.3"]),
     ordered=st.booleans(),
@@ -278,10 +280,11 @@ def test_recordings_with_any_times_and_values_are_read_or_refused(
         for read in readers_for("r.jsonl", path, folder):
             outcome(read)
         if outcome(lambda: read_recording(path)) == "ok":  # and replay's tick count
-            from sortsketch.traces.sampling import tick_count
+            from sortsketch.traces.sampling import recording_ticks, tick_count
 
             recording = read_recording(path)
             outcome(lambda: tick_count(recording.last_t, float(tick)))
+            outcome(lambda: recording_ticks(recording, float(tick)))
 
 
 def valid_posterior_bytes() -> bytes:

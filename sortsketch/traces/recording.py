@@ -278,8 +278,14 @@ def ticks_before(end_ms: float, tick_ms: float) -> int:
     ``ceil(end / tick)``, corrected once each way so that it agrees exactly
     with the products ``k * tick_ms`` the sampler compares times with, even
     where the float division rounds across an integer.
+
+    Raises:
+        ValueError: ``end_ms / tick_ms`` is not a finite non-negative number.
     """
-    k = math.ceil(end_ms / tick_ms)
+    quotient = end_ms / tick_ms
+    if not (math.isfinite(quotient) and quotient >= 0):
+        raise ValueError(f"end_ms={end_ms}, tick_ms={tick_ms}: not a time on the tick grid")
+    k = math.ceil(quotient)
     if k > 0 and (k - 1) * tick_ms >= end_ms:
         k -= 1
     if k * tick_ms < end_ms:
@@ -304,10 +310,18 @@ def _check_end(
             f"(t={previous_t:g} ms, line {lines[-1]})"
         )
     tick = header.get("tick_ms")
-    if tick is not None and ticks_before(end.t, float(tick)) != n:
+    if tick is None:
+        return Record(end.t, END_STREAM, n)
+    tick = float(tick)
+    if not math.isfinite(end.t / tick):
         raise TraceFormatError(
-            path, line, f"the end record says {n} ticks, but t={end.t:g} ms is the end of "
-            f"{ticks_before(end.t, float(tick))} ticks of {float(tick):g} ms"
+            path, line, f"the end record's t={end.t:g} ms is too many ticks of {tick:g} ms "
+            f"to count"
+        )
+    if ticks_before(end.t, tick) != n:
+        raise TraceFormatError(
+            path, line, f"the end record says {_short(n)} ticks, but t={end.t:g} ms is the end "
+            f"of {ticks_before(end.t, tick)} ticks of {tick:g} ms"
         )
     return Record(end.t, END_STREAM, n)
 
