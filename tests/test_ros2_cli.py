@@ -137,9 +137,9 @@ def test_a_session_turn_on_ros_runs_for_its_duration_and_repairs(files: dict[str
     lines = done.stdout.splitlines()
     assert lines[0].startswith("iter  taps  ticks")
     row = next(line.split() for line in lines if line.strip().startswith("1 "))
-    # no taps; the ticks are those the recording spans: up to its last record (here the
-    # first tick's state, as nothing was published; a robot's sensors fill every tick)
-    assert row[:3] == ["1", "0", "1"]
+    # no taps; all 10 ticks of the second it ran, though nothing was published after the
+    # first: the recording's end record says where it ends
+    assert row[:3] == ["1", "0", "10"]
     assert lines[-1] == "repaired holes: maxAngle=25.0"
     assert len(list(files["record"].glob("rosdemo-session-seed0-iter1*.jsonl"))) == 1
 

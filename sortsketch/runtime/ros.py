@@ -34,7 +34,7 @@ from sortsketch.engine.interpreter import Value
 from sortsketch.language import Program
 from sortsketch.runtime.main import Main, TickOutput, make_main
 from sortsketch.runtime.run import Driver, make_time_driver, run
-from sortsketch.runtime.session import Interaction, max_ticks_of
+from sortsketch.runtime.session import Interaction, OnItsOwnLoop, max_ticks_of
 
 ROS_DRIVER = "ros"
 """The name of the ROS driver (and of the sink :func:`with_ros_sink` adds)."""
@@ -168,7 +168,7 @@ async def run_on_ros(
 
 
 @dataclass
-class RosInteraction:
+class RosInteraction(OnItsOwnLoop):
     """One interaction of the repair loop on a ROS 2 robot, as an
     :class:`~sortsketch.runtime.session.Interact`.
 
@@ -192,19 +192,6 @@ class RosInteraction:
     screen: tuple[str, int, bool] | None = None
     on_start: Callable[[str], None] | None = None
     token: str | None = None
-
-    def __call__(
-        self,
-        program: Program,
-        holes: Mapping[str, Value],
-        seed: int,
-        record_path: Path | None,
-        *,
-        header_extra: Mapping[str, Any] | None = None,
-    ) -> Interaction:
-        """Run one interaction to its end, in real time."""
-        return asyncio.run(self.interact(program, holes, seed, record_path,
-                                         header_extra=header_extra))
 
     async def interact(
         self,

@@ -166,8 +166,38 @@ def interact(
     return Interaction(record_path, states, user.user.truth(), user.user.taps, len(states))
 
 
+class OnItsOwnLoop:
+    """An :class:`Interact` whose interaction is a coroutine, :meth:`interact`: each
+    call runs it to its end on a fresh asyncio loop (blocking for as long as it takes
+    in real time), so the loop can call it like :func:`interact`."""
+
+    async def interact(
+        self,
+        program: Program,
+        holes: Mapping[str, Value],
+        seed: int,
+        record_path: Path | None,
+        *,
+        header_extra: Mapping[str, Any] | None = None,
+    ) -> Interaction:
+        raise NotImplementedError
+
+    def __call__(
+        self,
+        program: Program,
+        holes: Mapping[str, Value],
+        seed: int,
+        record_path: Path | None,
+        *,
+        header_extra: Mapping[str, Any] | None = None,
+    ) -> Interaction:
+        return asyncio.run(
+            self.interact(program, holes, seed, record_path, header_extra=header_extra)
+        )
+
+
 @dataclass
-class RealtimeInteraction:
+class RealtimeInteraction(OnItsOwnLoop):
     """Interactions on real time with the face page served, as an :class:`Interact`.
 
     Each call runs one interaction on a fresh asyncio loop: the
@@ -193,20 +223,6 @@ class RealtimeInteraction:
     max_ms: float | None = None
     on_start: Callable[[str], None] | None = None
     scenario: Scenario | None = None
-
-    def __call__(
-        self,
-        program: Program,
-        holes: Mapping[str, Value],
-        seed: int,
-        record_path: Path | None,
-        *,
-        header_extra: Mapping[str, Any] | None = None,
-    ) -> Interaction:
-        """Run one interaction to its end; blocks for as long as it takes in real time."""
-        return asyncio.run(
-            self.interact(program, holes, seed, record_path, header_extra=header_extra)
-        )
 
     async def interact(
         self,
@@ -262,7 +278,7 @@ DONE_LABEL = "Done"
 
 
 @dataclass
-class RobotInteraction:
+class RobotInteraction(OnItsOwnLoop):
     """Interactions on the robot, as an :class:`Interact`: the paper's loop on hardware.
 
     Each call runs one interaction on a fresh asyncio loop with the real drivers
@@ -297,20 +313,6 @@ class RobotInteraction:
         robot_drivers(self.camera, self.mic, self.arm, HistoricalScheduler(VIRTUAL_EPOCH))
         make_touchscreen_driver([], self.host, self.port, allow_remote=self.allow_remote,
                                 token=self.token)
-
-    def __call__(
-        self,
-        program: Program,
-        holes: Mapping[str, Value],
-        seed: int,
-        record_path: Path | None,
-        *,
-        header_extra: Mapping[str, Any] | None = None,
-    ) -> Interaction:
-        """Run one interaction to its end; blocks for as long as it takes in real time."""
-        return asyncio.run(
-            self.interact(program, holes, seed, record_path, header_extra=header_extra)
-        )
 
     async def interact(
         self,
