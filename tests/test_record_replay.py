@@ -24,7 +24,7 @@ from sortsketch.runtime.run import make_time_driver, run
 from sortsketch.runtime.session import VIRTUAL_EPOCH, interact, recorded_outputs, replay
 from sortsketch.traces import read_recording
 from sortsketch.traces.recording import END_STREAM, Record
-from sortsketch.traces.sampling import load_trace, sample_states
+from sortsketch.traces.sampling import NoInputsWarning, load_trace, sample_states
 
 RECORDINGS = Path(__file__).parent.parent / "recordings"
 BUNDLED = sorted(RECORDINGS.glob("*-sim-seed*.jsonl"))
@@ -322,8 +322,8 @@ transition {
 """
 
 
-def run_quiet(tmp_path: Path, n_ticks: int) -> tuple[Path, Path]:
-    """Run QUIET for ``n_ticks`` ticks on virtual time, fed by a replay driver that sends a
+def run_quiet(tmp_path: Path, n_ticks: float) -> tuple[Path, Path]:
+    """Run QUIET for ``n_ticks`` ticks (stopped in the middle of one if not whole) on virtual time, fed by a replay driver that sends a
     level at 0 ms and a tap at 150 ms and then nothing; return (sketch, its recording).
 
     ===== ====== ====== ====== ... ======
@@ -513,3 +513,17 @@ def test_a_real_time_run_stopped_by_ctrl_c_ends_its_recording_and_replays_exactl
     assert status == 0
     assert printed == [f"{n} ticks; overlap with the recorded states 1.000",
                        "reproduces the recording exactly"]
+
+
+def test_a_run_disposed_before_its_first_tick_is_a_one_line_error_to_replay(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    sketch, path = run_quiet(tmp_path, 0.5)  # disposed at 50 ms
+    recording = read_recording(path)
+    assert recording.records == [Record(0.0, "say", "Hi")]  # init's output
+    assert recording.end == Record(0.0, END_STREAM, 0)
+    with pytest.warns(NoInputsWarning):  # it has init's say, none of the inputs
+        assert load_trace(path, load(str(sketch)).inputs, 100).n_ticks == 0
+    assert replay_error(path, capsys, str(sketch)) == (
+        f"sortsketch: error: {path}: its end record says no tick ran: nothing to replay"
+    )
