@@ -371,13 +371,14 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
     from sortsketch import experiments
 
-    out = Path(args.out)
+    out = Path(args.out or ("out/users" if args.which == "users" else "out/experiment"))
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a folder")
     if args.which == "adaptation":
         rows = experiments.adaptation(seed=args.seed)
         out.mkdir(parents=True, exist_ok=True)
-        table = experiments.adaptation_table(rows)
+        table = (experiments.adaptation_table(rows) + "\nBeside the paper's Table I:\n\n"
+                 + experiments.adaptation_paper_table(rows))
         from sortsketch.atomic import write_text_atomic
 
         write_text_atomic(out / "adaptation.json", json.dumps(rows, indent=2) + "\n")
@@ -385,12 +386,27 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         sys.stdout.write(table)
         print(f"wrote {out / 'adaptation.json'}, {out / 'adaptation.md'}")
         return 0
-    tasks = experiments.check_tasks(args.tasks)
-    if args.quick:
-        config = experiments.quick_config(tasks)
-    else:
-        config = experiments.Config(tasks, args.runs, args.iterations, args.test_traces, args.seed)
     progress = sys.stderr.isatty()
+    run: Callable[..., dict[str, Any]]
+    if args.which == "users":
+        tasks = experiments.check_user_tasks(args.tasks or experiments.USER_TASKS)
+        if args.quick:
+            config: Any = experiments.quick_users(tasks, args.seed)
+        else:
+            config = experiments.UsersConfig(
+                tasks, args.people, args.iterations or 4, args.seed
+            )
+        run, write, table = experiments.run_users, experiments.write_users, experiments.users_table
+    else:
+        tasks = experiments.check_tasks(args.tasks or ["storytelling", "neck", "qa"])
+        if args.quick:
+            config = experiments.quick_config(tasks)
+        else:
+            config = experiments.Config(
+                tasks, args.runs, args.iterations or 5, args.test_traces, args.seed
+            )
+        run = experiments.run_experiment
+        write, table = experiments.write_results, experiments.markdown_table
     if args.dask:
         try:
             from distributed import Client
@@ -401,11 +417,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         except OSError as e:
             raise UsageError(f"cannot reach the Dask scheduler at {args.dask}: {e}") from None
         with client:
-            results = experiments.run_experiment(config, client.get_executor(), progress)
+            results = run(config, client.get_executor(), progress)
     else:
-        results = experiments.run_experiment(config, None, progress)
-    paths = experiments.write_results(results, out)
-    sys.stdout.write(experiments.markdown_table(results))
+        results = run(config, None, progress)
+    paths = write(results, out)
+    sys.stdout.write(table(results))
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
 
@@ -493,13 +509,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=cmd_simulate)
 
     p = sub.add_parser("experiment", help="the paper's experiments")
-    p.add_argument("which", choices=("simulation", "adaptation"))
+    p.add_argument("which", choices=("simulation", "adaptation", "users"))
     p.add_argument("--runs", type=COUNT, default=64)
-    p.add_argument("--iterations", type=COUNT, default=5)
+    p.add_argument("--iterations", type=COUNT, help="simulation: 5; users: 4")
     p.add_argument("--test-traces", type=COUNT, default=100)
-    p.add_argument("--tasks", nargs="+", default=["storytelling", "neck", "qa"])
+    p.add_argument("--people", type=COUNT, default=10, help="users: simulated people per task")
+    p.add_argument("--tasks", nargs="+", help="simulation: storytelling neck qa; users: neck qa")
     p.add_argument("--seed", type=SEED, default=0)
-    p.add_argument("--out", default="out/experiment", metavar="DIR")
+    p.add_argument("--out", metavar="DIR", help="default out/experiment (users: out/users)")
     p.add_argument("--quick", action="store_true", help="a small run (CI)")
     p.add_argument("--dask", metavar="ADDRESS", help="run on a Dask cluster")
     p.set_defaults(run=cmd_experiment)

@@ -83,3 +83,122 @@ def test_an_unreachable_dask_scheduler_is_a_usage_error(capsys):
     argv = ["experiment", "simulation", "--quick", "--dask", "tcp://127.0.0.1:9"]
     assert main(argv) == 2
     assert "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in capsys.readouterr().err
+
+
+def test_the_adaptation_table_puts_the_papers_table_i_beside_ours():
+    rows = [
+        {"iteration": i + 1, "room": "quiet" if i < 3 else "noisy", "taps": 1,
+         "overlap_before": 0.5, "overlap_after": 0.9}
+        for i in range(7)
+    ]
+    lines = experiments.adaptation_paper_table(rows).splitlines()
+    assert lines[0] == (
+        "| iteration | room | overlap before [paper] | overlap after [paper] | taps [paper] |"
+    )
+    assert lines[2] == "| 1 | quiet | 0.5000 [0.3312] | 0.9000 [0.9456] | 1 [5] |"
+    assert lines[5] == "| 4 | noisy | 0.5000 [0.1790] | 0.9000 [0.9997] | 1 [5] |"
+    assert lines[7] == "| 6 | noisy | 0.5000 [0.7542] | 0.9000 [0.9993] | 1 [2] |"
+    assert lines[8] == "| 7 | noisy | 0.5000 | 0.9000 | 1 |"  # past the paper's six
+
+
+def test_experiment_adaptation_prints_and_writes_the_paper_columns(tmp_path, capsys):
+    out = tmp_path / "adapt"
+    assert main(["experiment", "adaptation", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "| 1 | quiet |" in printed and "[0.3312]" in printed and "[0.1790]" in printed
+    assert "[0.3312]" in (out / "adaptation.md").read_text()
+    rows = json.loads((out / "adaptation.json").read_text())
+    assert [r["room"] for r in rows] == ["quiet"] * 3 + ["noisy"] * 3
+
+
+def test_a_person_drawn_from_a_scenario_has_their_own_delays_and_levels_inside_its_ranges():
+    import numpy as np
+
+    from sortsketch.simulation.humans import sketch_for
+    from sortsketch.simulation.scenario import bundled_scenario
+
+    base = bundled_scenario("neck", sketch_for("neck"))
+    a = experiments.person_scenario(base, np.random.default_rng(1))
+    b = experiments.person_scenario(base, np.random.default_rng(2))
+    assert a.reaction.low == a.reaction.high
+    assert base.reaction.low <= a.reaction.low <= base.reaction.high
+    assert a.reaction != b.reaction
+    wide = base.intentions["left"].inputs["headTiltAngle"]
+    own = a.intentions["left"].inputs["headTiltAngle"]
+    assert wide.a <= own.a < own.b <= wide.b
+    assert own.b - own.a == pytest.approx((wide.b - wide.a) / 2)
+
+
+def test_users_results_have_a_mean_and_sd_per_iteration_and_are_deterministic_for_a_seed():
+    config = experiments.UsersConfig(("neck", "qa"), people=2, iterations=3, seed=5)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        first = experiments.run_users(config, pool, progress=False)
+        again = experiments.run_users(config, pool, progress=False)
+    other = experiments.run_users(
+        experiments.UsersConfig(("neck",), people=2, iterations=3, seed=6),
+        ThreadPoolExecutor(max_workers=2), progress=False,
+    )
+    def timeless(results):  # repair seconds are the one measurement a seed does not fix
+        people = {t: [[{k: v for k, v in it.items() if k != "seconds"} for it in person]
+                      for person in per["people"]] for t, per in results["tasks"].items()}
+        return json.dumps(results["config"]), people
+
+    assert timeless(first) == timeless(again)
+    assert first["tasks"]["neck"]["taps"] == again["tasks"]["neck"]["taps"]
+    assert first["tasks"]["neck"]["people"] != other["tasks"]["neck"]["people"]
+    for task in ("neck", "qa"):
+        per = first["tasks"][task]
+        assert len(per["people"]) == 2
+        for measure in ("overlap_before", "overlap_after", "taps"):
+            assert len(per[measure]["mean"]) == len(per[measure]["sd"]) == 3
+        # the initial holes never move on their own: every first interaction needs taps
+        assert per["taps"]["mean"][0] > 0
+        assert per["overlap_after"]["mean"][0] > per["overlap_before"]["mean"][0]
+
+
+def test_the_users_table_has_the_papers_first_and_last_iterations_in_brackets():
+    config = experiments.UsersConfig(("neck", "qa"), people=1, iterations=4, seed=0)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        results = experiments.run_users(config, pool, progress=False)
+    lines = experiments.users_table(results).splitlines()
+    assert lines[0] == "| task | measure | iter 1 | iter 2 | iter 3 | iter 4 |"
+    rows = {tuple(c.strip() for c in line.split("|")[1:3]): line for line in lines[2:8]}
+    assert set(rows) == {(t, m) for t in ("neck", "qa")
+                         for m in ("overlap before", "overlap after", "taps")}
+    before = rows[("neck", "overlap before")].split("|")[3:7]
+    assert "[0.33 ± 0.08]" in before[0] and "[0.80 ± 0.30]" in before[3]
+    assert "[" not in before[1] and "[" not in before[2]  # not in the paper's text
+    taps = rows[("qa", "taps")].split("|")[3:7]
+    assert "[5.00]" in taps[0] and "[2.88 ± 2.88]" in taps[3]
+    assert "[" not in rows[("qa", "overlap after")]
+    assert "subjective ratings" in lines[-1]
+
+
+def test_experiment_users_quick_writes_results_table_and_figure(tmp_path, capsys):
+    out = tmp_path / "users"
+    assert main(["experiment", "users", "--quick", "--seed", "3", "--out", str(out)]) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["config"]["people"] == experiments.quick_users(["neck"]).people
+    assert results["config"]["seed"] == 3
+    assert set(results["tasks"]) == {"neck", "qa"}
+    assert "| neck | taps |" in (out / "results.md").read_text()
+    assert (out / "fig6.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "| qa | overlap before |" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["experiment", "users", "--tasks", "storytelling", "--quick"],
+         "sortsketch: error: unknown task 'storytelling' for experiment users (tasks: neck, qa)"),
+        (["experiment", "users", "--people", "0"], None),
+        (["experiment", "crowd"], None),
+    ],
+)
+def test_bad_users_flags_are_one_line_and_exit_2(argv, message, capsys, tmp_path):
+    assert main([*argv, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "error" in err
+    if message is not None:
+        assert err == message
+    assert not (tmp_path / "o").exists()
