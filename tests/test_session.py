@@ -4,8 +4,9 @@
 import asyncio
 import json
 import socket
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 import aiohttp
 import pytest
@@ -458,3 +459,53 @@ def test_a_repair_no_setting_can_explain_keeps_the_holes_and_the_loop_going(
     assert [it.verdict for it in its] == ["unexplained", "unexplained"]
     assert its[1].holes == its[0].repaired == program.initial_holes()
     assert not (tmp_path / "p.npz").exists()
+
+
+def test_a_session_turn_whose_robot_sends_nothing_is_repaired_on_all_its_ticks(
+    tmp_path: Path,
+) -> None:
+    # A turn of ten ticks in which no sensor speaks (a robot not there, a ROS topic
+    # gone quiet): the recording holds init's outputs and tick 0's state, then its
+    # end record; the loop reads it back, and repairs it, as the ten ticks it ran.
+    from datetime import timedelta
+
+    from reactivex.scheduler import HistoricalScheduler
+
+    from sortsketch.drivers.record import make_record_driver, recording_header
+    from sortsketch.language import Program
+    from sortsketch.runtime.main import make_main
+    from sortsketch.runtime.run import make_time_driver, run
+    from sortsketch.runtime.session import VIRTUAL_EPOCH, Interaction
+    from sortsketch.traces.sampling import NoInputsWarning
+
+    def silent_turn(
+        program: Program, holes: Mapping[str, Any], seed: int, record_path: Path | None,
+        *, header_extra: Mapping[str, Any] | None = None,
+    ) -> Interaction:
+        assert record_path is not None
+        scheduler = HistoricalScheduler(VIRTUAL_EPOCH)
+        states: list[str] = []
+        main_ = make_main(program, holes)
+
+        def probed(sources: dict[str, Any]) -> dict[str, Any]:
+            sinks = main_(sources)
+            sinks["ticks"].subscribe(lambda r: states.append(r.state))
+            return sinks
+
+        header = recording_header(program, holes, user="robot", **(header_extra or {}))
+        running = run(probed, {"time": make_time_driver(scheduler),
+                               "record": make_record_driver(record_path, header)})
+        try:
+            scheduler.advance_to(VIRTUAL_EPOCH + timedelta(milliseconds=10 * program.tick_ms))
+        finally:
+            running.dispose()
+        return Interaction(record_path, states, [], 0, len(states))
+
+    program = load("qa")
+    with pytest.warns(NoInputsWarning):  # no sensor spoke: a warning, not an error
+        [it] = list(repair_loop(program, 1, 0, tmp_path, interaction=silent_turn))
+    assert it.n_ticks == 10 and it.taps == 0 and it.verdict == "nothing to repair"
+    recording = read_recording(it.recording)
+    assert {r.stream for r in recording.records} <= {"say", "show", "buttons", "state"}
+    assert recording.end is not None and recording.end.value == 10
+    assert replay(program, it.recording, it.holes).n_ticks == 10
