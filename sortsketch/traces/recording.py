@@ -1,11 +1,11 @@
 """JSONL recordings of interactions: the writer a live run appends to, and the reader.
 
-A recording is one header line, then one line per observed value::
+A recording is one header line, then one line per observed value, then (if
+the run ended cleanly) its end record::
 
     {"sortsketch":"recording","version":1,"program":"neck","tick_ms":100,"holes":{},"started":"..."}
     {"t":0,"stream":"state","value":"S1"}
     {"t":12.5,"stream":"nextTapped","value":true}
-
     {"t":1000,"stream":"#end","value":10}
 
 ``t`` is in milliseconds since the program started and never decreases from one
