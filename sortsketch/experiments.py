@@ -584,18 +584,19 @@ def plot_users(results: dict[str, Any], out: Path) -> Path:
     import matplotlib.pyplot as plt
 
     fig, (left, middle) = plt.subplots(1, 2, figsize=(9, 3.4))
-    for task, per in results["tasks"].items():
+    for k, (task, per) in enumerate(results["tasks"].items()):
+        colour = f"C{k}"
         its = np.arange(1, len(per["taps"]["mean"]) + 1)
         for measure, style in (("overlap_before", "-o"), ("overlap_after", "--s")):
             left.errorbar(its, per[measure]["mean"], yerr=per[measure]["sd"], fmt=style,
-                          capsize=3, label=f"{task} {measure.split('_')[1]}")
-        middle.errorbar(its, per["taps"]["mean"], yerr=per["taps"]["sd"], fmt="-o", capsize=3,
-                        label=task)
+                          color=colour, capsize=3, label=f"{task} {measure.split('_')[1]}")
+        middle.errorbar(its, per["taps"]["mean"], yerr=per["taps"]["sd"], fmt="-o",
+                        color=colour, capsize=3, label=task)
         for ax, measure in ((left, "overlap_before"), (middle, "taps")):
             paper = PAPER_FIG6.get(task, {}).get(measure, {})
-            if paper:
-                ax.plot(list(paper), [m for m, _ in paper.values()], "x", markersize=9,
-                        label=f"{task} paper")
+            if paper:  # the paper's text: first and last iterations only
+                ax.plot(list(paper), [m for m, _ in paper.values()], "x", color=colour,
+                        markersize=10, mew=2, label=f"{task} paper")
     left.set_ylabel("overlap")
     left.set_ylim(0, 1.05)
     middle.set_ylabel("corrective taps")

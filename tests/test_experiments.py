@@ -202,3 +202,17 @@ def test_bad_users_flags_are_one_line_and_exit_2(argv, message, capsys, tmp_path
     if message is not None:
         assert err == message
     assert not (tmp_path / "o").exists()
+
+
+def test_experiment_users_runs_on_a_dask_cluster_and_matches_the_local_run(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    argv = ["experiment", "users", "--tasks", "neck", "--people", "2", "--iterations", "2"]
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
+    ) as cluster:
+        assert main([*argv, "--out", str(tmp_path / "d"), "--dask", cluster.scheduler_address]) == 0
+    assert main([*argv, "--out", str(tmp_path / "l")]) == 0
+    on_dask = json.loads((tmp_path / "d" / "results.json").read_text())["tasks"]["neck"]
+    local = json.loads((tmp_path / "l" / "results.json").read_text())["tasks"]["neck"]
+    assert on_dask["taps"] == local["taps"]
+    assert on_dask["overlap_before"] == local["overlap_before"]
