@@ -396,7 +396,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             config = experiments.UsersConfig(
                 tasks, args.people, args.iterations or 4, args.seed
             )
-        run, write, table = experiments.run_users, experiments.write_users, experiments.users_table
+        run, write, render = experiments.run_users, experiments.write_users, experiments.users_table
     else:
         tasks = experiments.check_tasks(args.tasks or ["storytelling", "neck", "qa"])
         if args.quick:
@@ -406,7 +406,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                 tasks, args.runs, args.iterations or 5, args.test_traces, args.seed
             )
         run = experiments.run_experiment
-        write, table = experiments.write_results, experiments.markdown_table
+        write, render = experiments.write_results, experiments.markdown_table
     if args.dask:
         try:
             from distributed import Client
@@ -421,7 +421,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     else:
         results = run(config, None, progress)
     paths = write(results, out)
-    sys.stdout.write(table(results))
+    sys.stdout.write(render(results))
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
 

@@ -11,6 +11,12 @@ Alg. 2 does, so its time grows with the iterations; Bayes sees one trace.
 
 The runs are independent and go through a ``concurrent.futures`` executor
 (processes by default; a Dask cluster's executor with ``--dask``).
+
+Also here: the behaviour-adaptation experiment (Table I, :func:`adaptation`,
+printed beside the paper's numbers by :func:`adaptation_paper_table`) and the
+user study with simulated people (Fig. 6, :func:`run_users`: each person drawn
+from the task's scenario by :func:`person_scenario`, interacting in the closed
+loop and Bayes-repaired between interactions, as :func:`adaptation` does).
 """
 
 from __future__ import annotations
@@ -31,7 +37,7 @@ from sortsketch.errors import UsageError
 from sortsketch.language import load
 from sortsketch.repair import Example
 from sortsketch.repair.corrections import DEFAULT_WINDOW_MS
-from sortsketch.repair.pipeline import evidence_of, repair
+from sortsketch.repair.pipeline import Method, evidence_of, repair
 
 ALGORITHMS = ("search", "bayes", "bayes_noisy")
 
@@ -93,7 +99,7 @@ def one_run(task: str, iterations: int, seed: int) -> dict[str, Any]:
             ("bayes_noisy", [Example(sim.inputs, sim.n_ticks, noisy)], post["bayes_noisy"]),
         )
         for algo, examples, prior in runs:
-            method = "search" if algo == "search" else "bayes"
+            method: Method = "search" if algo == "search" else "bayes"
             outcome = repair(
                 program, examples, method=method, current=current[algo], prior=prior,
                 engine=engine,
