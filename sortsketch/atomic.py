@@ -133,7 +133,7 @@ def remove_stale_temporaries(path: str | os.PathLike[str]) -> list[Path]:
     """
     target = Path(os.fspath(path))
     prefix = f".{target.name}."
-    removed = []
+    removed: list[Path] = []
     try:
         names = os.listdir(target.parent)
     except OSError:
