@@ -199,3 +199,18 @@ def test_the_experiment_keeps_holes_that_already_reproduce_the_training_truth(
     start = VectorizedEngine(program).grid.index_of(program.initial_holes())
     out = experiments.one_run("neck", 3, 5)
     assert out["search"]["index"] == out["bayes"]["index"] == [start] * 3
+
+
+def test_a_recording_as_its_own_target_spans_its_quiet_last_ticks(tmp_path: Path) -> None:
+    from sortsketch.traces import load_target, load_trace
+
+    path = tmp_path / "quiet.jsonl"
+    with RecordingWriter(path, {"program": "tie", "tick_ms": 100, "holes": {}}) as w:
+        w.write(0.0, "x", 5.0)
+        w.write(0.0, "state", "hi")
+        w.write_end(1000.0, 10)  # ten ticks ran; nothing was recorded after the first
+    trace = load_trace(path, PROGRAM.inputs, PROGRAM.tick_ms)
+    assert trace.n_ticks == 10
+    assert load_target(path, PROGRAM.tick_ms) == ["hi"] * 10
+    ev = load_evidence(PROGRAM, path, target_path=path)
+    assert ev.example.n_ticks == 10

@@ -24,7 +24,12 @@ from pathlib import Path
 from sortsketch.errors import SortsketchError, TraceFormatError
 from sortsketch.limits import MAX_TICKS
 from sortsketch.traces.recording import read_json_array, read_recording
-from sortsketch.traces.sampling import STATE_STREAM, check_tick_count, sample_states, tick_count
+from sortsketch.traces.sampling import (
+    STATE_STREAM,
+    check_tick_count,
+    recording_ticks,
+    sample_states,
+)
 from sortsketch.traces.table import check_time_column, read_table, state_column
 
 
@@ -59,7 +64,7 @@ def load_target(
     elif suffix == ".jsonl":
         recording = read_recording(name)
         if n_ticks is None:
-            count = tick_count(recording.last_t, tick_ms, name)
+            count = recording_ticks(recording, tick_ms)
         else:
             check_tick_count(n_ticks, tick_ms, name)
             count = n_ticks
