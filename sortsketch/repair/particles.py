@@ -40,14 +40,9 @@ from sortsketch.engine.grid import HoleGrid
 from sortsketch.errors import SortsketchError
 from sortsketch.language import Program
 from sortsketch.limits import (
-    MAX_FILE_BYTES,
     MAX_GRID_POINTS,
-    MAX_META_BYTES,
-    JsonError,
-    parse_json,
-    read_input_bytes,
 )
-from sortsketch.repair.posterior import _bad, _field, _grid, _member
+from sortsketch.repair.posterior import _bad, _field, _file_bytes, _grid, _read_archive
 
 FORMAT = "sortsketch-factored-posterior"
 VERSION = 1
@@ -161,23 +156,12 @@ def load_factored(path: str | os.PathLike[str], data: bytes | None = None) -> Fa
         SortsketchError: missing, not a regular file, corrupt, truncated or invalid.
     """
     name = os.fspath(path)
-    if data is None:
-        if not os.path.lexists(name):
-            raise SortsketchError(f"{name}: no such posterior file")
-        data = read_input_bytes(name, "posterior file", MAX_FILE_BYTES)
-    try:
-        with zipfile.ZipFile(io.BytesIO(data)) as archive:
-            factors = _member(name, archive, "factors", "f", MAX_GRID_POINTS)
-            particles = _member(name, archive, "particles", "i", MAX_GRID_POINTS)
-            weights = _member(name, archive, "weights", "f", MAX_PARTICLES)
-            meta_bytes = _member(name, archive, "meta", "u", MAX_META_BYTES)
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, OSError, EOFError,
-            NotImplementedError, RuntimeError) as e:
-        raise _bad(name, f"corrupt or truncated: {e}") from None
-    try:
-        meta = parse_json(meta_bytes.astype(np.uint8).tobytes().decode("utf-8"))
-    except (UnicodeDecodeError, JsonError) as e:
-        raise _bad(name, f"its metadata is not valid JSON: {e}") from None
+    arrays, meta = _read_archive(name, _file_bytes(name, data), {
+        "factors": ("f", MAX_GRID_POINTS),
+        "particles": ("i", MAX_GRID_POINTS),
+        "weights": ("f", MAX_PARTICLES),
+    })
+    factors, particles, weights = arrays["factors"], arrays["particles"], arrays["weights"]
     if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("version") != VERSION:
         raise SortsketchError(f"{name}: not a sortsketch factored posterior (version {VERSION})")
     grid = _grid(name, meta)

@@ -150,6 +150,35 @@ def _bad(name: str, reason: str) -> SortsketchError:
     return SortsketchError(f"{name}: not a readable posterior file ({reason})")
 
 
+def _file_bytes(name: str, data: bytes | None) -> bytes:
+    """``data``, or the posterior file's bytes read within the limits."""
+    if data is not None:
+        return data
+    if not os.path.lexists(name):
+        raise SortsketchError(f"{name}: no such posterior file")
+    return read_input_bytes(name, "posterior file", MAX_FILE_BYTES)
+
+
+def _read_archive(
+    name: str, data: bytes, members: dict[str, tuple[str, int]]
+) -> tuple[dict[str, np.ndarray], Any]:
+    """The named array members of a posterior archive, each checked by :func:`_member`
+    (``{member: (dtype kind, size limit)}``), and its parsed ``meta`` record."""
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as archive:
+            arrays = {key: _member(name, archive, key, kind, limit)
+                      for key, (kind, limit) in members.items()}
+            meta_bytes = _member(name, archive, "meta", "u", MAX_META_BYTES)
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, OSError, EOFError,
+            NotImplementedError, RuntimeError) as e:
+        raise _bad(name, f"corrupt or truncated: {e}") from None
+    try:
+        meta = parse_json(meta_bytes.astype(np.uint8).tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, JsonError) as e:
+        raise _bad(name, f"its metadata is not valid JSON: {e}") from None
+    return arrays, meta
+
+
 def load_posterior(path: str | os.PathLike[str], data: bytes | None = None) -> Posterior:
     """Read a posterior file, validating everything before trusting it.
 
@@ -169,23 +198,11 @@ def load_posterior(path: str | os.PathLike[str], data: bytes | None = None) -> P
             invalid, with the reason.
     """
     name = os.fspath(path)
-    if data is None:
-        if not os.path.lexists(name):
-            raise SortsketchError(f"{name}: no such posterior file")
-        data = read_input_bytes(name, "posterior file", MAX_FILE_BYTES)
+    data = _file_bytes(name, data)
     if data.startswith(b"\x93NUMPY"):
         raise _bad(name, "a single .npy array, not an .npz archive: was a .npy file renamed?")
-    try:
-        with zipfile.ZipFile(io.BytesIO(data)) as archive:
-            probs = _member(name, archive, "probs", "f", MAX_GRID_POINTS)
-            meta_bytes = _member(name, archive, "meta", "u", MAX_META_BYTES)
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, OSError, EOFError,
-            NotImplementedError, RuntimeError) as e:
-        raise _bad(name, f"corrupt or truncated: {e}") from None
-    try:
-        meta = parse_json(meta_bytes.astype(np.uint8).tobytes().decode("utf-8"))
-    except (UnicodeDecodeError, JsonError) as e:
-        raise _bad(name, f"its metadata is not valid JSON: {e}") from None
+    arrays, meta = _read_archive(name, data, {"probs": ("f", MAX_GRID_POINTS)})
+    probs = arrays["probs"]
     if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("version") != VERSION:
         raise SortsketchError(f"{name}: not a sortsketch posterior (version {VERSION})")
     posterior = Posterior(
