@@ -51,6 +51,7 @@ from reactivex.disposable import CompositeDisposable
 
 from sortsketch.engine.interpreter import Interpreter, Value
 from sortsketch.language import Program
+from sortsketch.runtime.run import StreamSource
 from sortsketch.runtime.ticks import Tick, sample_ticks
 from sortsketch.traces.recording import END_STREAM, Record
 
@@ -84,10 +85,9 @@ def source_streams(sources: Sources) -> dict[str, list[Observable[Any]]]:
     """Stream name -> every source stream of that name (in source order)."""
     found: dict[str, list[Observable[Any]]] = {}
     for source in sources.values():
-        streams = getattr(source, "streams", None)
-        if streams is None:
+        if not isinstance(source, StreamSource):
             continue
-        for name, observable in streams().items():
+        for name, observable in source.streams().items():
             found.setdefault(name, []).append(observable)
     return found
 

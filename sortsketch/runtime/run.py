@@ -16,9 +16,19 @@ device is left open, and no worker thread is left inside a C library when the
 process exits (a daemon thread in OpenCV at exit aborts the process with
 "terminate called without an active exception").
 
-A driver is any callable taking its sink observable and returning its source.
-Time is a driver too (:func:`make_time_driver`): its source tells ``main``
+A driver is any callable taking its sink observable and returning its source
+(:class:`Driver`, typed by what its sink carries and what source it returns).
+A source is any object; what ``run`` and ``main`` rely on is named by
+protocols: a source with ``streams()`` (:class:`StreamSource`) feeds ``main``'s
+inputs, one with ``dispose()`` (:class:`DisposableSource`) is released at the
+end. Time is a driver too (:func:`make_time_driver`): its source tells ``main``
 the scheduler and the origin of tick 0.
+
+The sources reach ``main`` (and :attr:`Running.sources`) as one mapping keyed by
+driver name, whose values are ``Any``: each name has its own source type, and
+Python's type system cannot tie a key to a value type the way Cycle.js's
+TypeScript does. The code reading a source names the protocol it relies on
+(``time: TimeSource = sources["time"]``).
 """
 
 from __future__ import annotations
@@ -27,15 +37,48 @@ import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any
+from typing import Any, Protocol, TypeVar, runtime_checkable
 
 from reactivex import Observable, Subject
 from reactivex.abc import SchedulerBase
 from reactivex.disposable import CompositeDisposable
 
-Driver = Callable[[Observable[Any]], Any]
+SinkT_contra = TypeVar("SinkT_contra", contravariant=True)
+SourceT_co = TypeVar("SourceT_co", covariant=True)
 
 log = logging.getLogger(__name__)
+
+
+class Driver(Protocol[SinkT_contra, SourceT_co]):
+    """A device or service: called once with its sink, it opens and returns its source.
+
+    ``Driver[str, ArmSource]`` takes the observable of gesture names ``main``
+    sends it and returns an :class:`~sortsketch.drivers.arm.ArmSource`; a
+    driver that ignores its sink takes ``Observable[object]``. Any one-argument
+    function (or class) of that shape is a driver.
+    """
+
+    def __call__(self, sink: Observable[SinkT_contra], /) -> SourceT_co:
+        """Open the device, subscribe to ``sink`` and return the source."""
+        ...
+
+
+@runtime_checkable
+class StreamSource(Protocol):
+    """A source whose named streams feed ``main`` (camera, microphone, touchscreen...)."""
+
+    def streams(self) -> Mapping[str, Observable[Any]]:
+        """Stream name -> observable; names like the program's inputs feed them."""
+        ...
+
+
+@runtime_checkable
+class DisposableSource(Protocol):
+    """A source holding a device or a thread, released by ``dispose()`` when the run ends."""
+
+    def dispose(self) -> None:
+        """Release what the driver opened (ports, threads); called once, last driver first."""
+        ...
 
 
 @dataclass
@@ -46,25 +89,29 @@ class TimeSourceImpl:
     origin: datetime
 
 
-def make_time_driver(scheduler: SchedulerBase) -> Driver:
+def make_time_driver(scheduler: SchedulerBase) -> Driver[object, TimeSourceImpl]:
     """A driver whose source is the run's clock; the origin is *now* on ``scheduler``."""
 
-    def time_driver(_sink: Observable[Any]) -> TimeSourceImpl:
+    def time_driver(_sink: Observable[object]) -> TimeSourceImpl:
         return TimeSourceImpl(scheduler, scheduler.now)
 
     return time_driver
 
 
-def dispose_sources(sources: Mapping[str, Any]) -> BaseException | None:
-    """Dispose every source that has a ``dispose``, last first; one failing does not
-    stop the others. Returns the first error (logged), or None."""
+def dispose_sources(sources: Mapping[str, object]) -> BaseException | None:
+    """Dispose every source that has a ``dispose``, last first.
+
+    One failing does not stop the others.
+
+    Returns:
+        The first error (each is logged), or None.
+    """
     first: BaseException | None = None
     for name, source in reversed(list(sources.items())):
-        dispose = getattr(source, "dispose", None)
-        if not callable(dispose):
+        if not isinstance(source, DisposableSource):
             continue
         try:
-            dispose()
+            source.dispose()
         except Exception as error:  # noqa: BLE001 (the others must still be released)
             log.warning("disposing %s failed: %s", name, error)
             first = first or error
@@ -91,7 +138,7 @@ class Running:
 
 
 def run(main: Callable[[dict[str, Any]], Mapping[str, Observable[Any]]],
-        drivers: Mapping[str, Driver]) -> Running:
+        drivers: Mapping[str, Driver[Any, object]]) -> Running:
     """Run ``main`` against ``drivers``; see the module docstring for the steps.
 
     Raises:
