@@ -36,6 +36,11 @@ if [ "$want_test" = 1 ]; then
   # wins. Put lark 1.x's files back so the sketch parser always runs the lark it
   # was written for (rosidl-parser works with it).
   .venv/bin/python -m pip install -q --force-reinstall --no-deps "$(.venv/bin/python -c 'import importlib.metadata as m; print("lark==" + m.version("lark"))')"
+  # lark-parser also ships "lark-stubs", type stubs of its 0.12 API. mypy reads a
+  # "-stubs" package before a package's own inline types (PEP 561), so it would check
+  # the sketch parser against lark 0.12 (three false errors). Only mypy reads .pyi
+  # files; remove them so it checks against the lark that runs.
+  rm -rf "$(.venv/bin/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')/lark-stubs"
 else
   .venv/bin/python -m pip install -q -e .
 fi
