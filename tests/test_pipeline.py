@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sortsketch import experiments
+from sortsketch.experiments import simulation as experiments
 from sortsketch.cli import main
 from sortsketch.engine.interpreter import run_trace
 from sortsketch.engine.vectorized import VectorizedEngine
