@@ -42,17 +42,18 @@ POSTURE = {
 }
 
 
-def sims(task: str, seeds: range = SEEDS) -> list[Simulation]:
-    return [simulate(task, np.random.default_rng(seed)) for seed in seeds]
+def sims(task: str, seeds: range = SEEDS, sensors: str = "paper") -> list[Simulation]:
+    return [simulate(task, np.random.default_rng(seed), sensors=sensors) for seed in seeds]
 
 
-def mean_overlap(task: str, holes: dict[str, float | bool] | None, n: int = 20) -> float:
+def mean_overlap(task: str, holes: dict[str, float | bool] | None, n: int = 20,
+                 sensors: str = "paper") -> float:
     program = sketch_for(task)
     return float(
         np.mean(
             [
                 overlap(run_trace(program, s.inputs, s.n_ticks, holes).states, s.truth)
-                for s in sims(task, range(n))
+                for s in sims(task, range(n), sensors)
             ]
         )
     )
@@ -128,12 +129,13 @@ def test_durations_are_near_the_papers(task: str, paper_mean_s: float, paper_sd_
     assert paper_sd_s / 2 <= np.std(lengths, ddof=1) <= paper_sd_s * 1.5, np.std(lengths)
 
 
-def test_sensor_values_follow_the_documented_per_intention_distributions() -> None:
+@pytest.mark.parametrize("sensors", ["paper", "realistic"])
+def test_sensor_values_follow_the_documented_per_intention_distributions(sensors: str) -> None:
     # condition:        yaw range of |yaw|, voice range (or None if speech)
     expected_yaw = {True: (0, 10), False: (30, 80)}
     for task in ("storytelling", "qa"):
         voiced_fraction = []
-        for sim in sims(task, range(10)):
+        for sim in sims(task, range(10), sensors):
             per_tick = intention_per_tick(sim)
             yaw = np.abs(sim.inputs["faceYawAngle"])
             voice = sim.inputs["voiceLevel"]
@@ -150,7 +152,10 @@ def test_sensor_values_follow_the_documented_per_intention_distributions() -> No
             assert not voiced[~speaking].any()
             voiced_fraction += voiced[speaking].tolist()
             assert longest_run(~voiced & speaking) <= 4  # pauses of at most 400 ms
-        assert 0.6 < np.mean(voiced_fraction) < 0.97  # speech mostly voiced, with pauses
+        if sensors == "paper":  # values drawn per intention: speech is voiced throughout
+            assert np.mean(voiced_fraction) == 1.0
+        else:
+            assert 0.6 < np.mean(voiced_fraction) < 0.97  # speech mostly voiced, with pauses
 
 
 def test_neck_tilts_match_the_intention_and_the_truth_advances_after_a_one_second_hold() -> None:
@@ -177,8 +182,9 @@ def test_storytelling_ends_the_story_on_the_sixth_sentence_the_speaker_finishes(
         assert gaps.min() >= 1
 
 
-def test_open_loop_sentences_last_the_papers_two_and_a_half_to_three_and_a_half_seconds() -> None:
-    # [open_loop] speech: U(2.5, 3.5) s whatever the sentence's length; while the story
+def test_open_loop_sentences_last_two_point_two_to_three_point_two_seconds() -> None:
+    # [open_loop] speech: U(2.2, 3.2) s whatever the sentence's length (our choice: the
+    # paper gives only the traces' mean length, 27.02 s); while the story
     # is read undisturbed, one sayFinished follows another that far apart
     gaps = []
     for sim in sims("storytelling", range(10)):
@@ -187,7 +193,7 @@ def test_open_loop_sentences_last_the_papers_two_and_a_half_to_three_and_a_half_
         for a, b in zip(ends, ends[1:], strict=False):
             if set(per_tick[a:b + 1]) == {"engaged"}:
                 gaps.append(b - a)
-    assert len(gaps) > 10 and min(gaps) >= 25 and max(gaps) <= 36
+    assert len(gaps) > 10 and min(gaps) >= 22 and max(gaps) <= 33
 
 
 def test_qa_answers_start_a_reaction_delay_after_the_question_was_spoken() -> None:
@@ -221,7 +227,6 @@ def test_good_holes_reproduce_the_truth_and_the_initial_holes_do_not(task: str) 
         ("storytelling", "engagedWindow", 2000),
         ("neck", "minTiltAngle", 20),
         ("neck", "tiltWindow", 0),
-        ("qa", "silenceTimeout", 0),
         ("qa", "silenceTimeout", 3000),
         ("qa", "minVoiceLevel", -55),
         ("qa", "maxEngagedAngle", 5),
@@ -230,6 +235,21 @@ def test_good_holes_reproduce_the_truth_and_the_initial_holes_do_not(task: str) 
 def test_leaving_a_holes_best_region_costs_overlap(task: str, hole: str, bad: float) -> None:
     good = mean_overlap(task, GOOD_HOLES[task], n=10)
     assert mean_overlap(task, {**GOOD_HOLES[task], hole: bad}, n=10) < good - 0.05
+
+
+def test_only_the_realistic_sensors_pause_speech_so_only_they_punish_no_silence_timeout() -> None:
+    # the paper's sensor model has no speech pauses: a silence timeout of 0 costs
+    # nothing there; with pauses (our harder benchmark) it ends answers in a pause
+    bad = {**GOOD_HOLES["qa"], "silenceTimeout": 0}
+    good = mean_overlap("qa", GOOD_HOLES["qa"], n=10, sensors="realistic")
+    assert mean_overlap("qa", bad, n=10, sensors="realistic") < good - 0.05
+    assert mean_overlap("qa", bad, n=10) > mean_overlap("qa", GOOD_HOLES["qa"], n=10) - 0.01
+
+
+def test_a_sensor_model_the_simulator_does_not_have_is_a_usage_error() -> None:
+    with pytest.raises(UsageError, match=r"^unknown sensor model 'exact' \(models: paper, "
+                                         r"realistic\)$"):
+        simulate("qa", np.random.default_rng(0), sensors="exact")
 
 
 def test_noisy_truth_moves_each_change_by_at_most_the_noise_and_keeps_the_states() -> None:

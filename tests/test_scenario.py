@@ -93,7 +93,7 @@ BAD = [
     (("format = \"sortsketch-scenario\"", "format = \"other\""),
      "s.toml:1: error: not a scenario: format must be \"sortsketch-scenario\""),
     (("version = 1", "version = 7"),
-     "s.toml:2: error: scenario version 7 is not supported (this sortsketch reads versions 1, 2)"),
+     "s.toml:2: error: scenario version 7 is not supported (this sortsketch reads versions 1, 2, 3)"),
     (("[inputs.distance]", "[inputs.distanse]"),
      "s.toml:8: error: unknown input 'distanse': sketch lamp has distance, pressed "
      "(did you mean distance?)"),

@@ -15,6 +15,11 @@ U(1.5, 2.5) s), without changing the closed-loop sessions. Nothing here is
 specific to a task: the three bundled tasks are their bundled scenarios
 (``sortsketch/scenarios/*.toml``).
 
+The open-loop simulator draws sensor values as the paper's does by default
+(``sensors="paper"``: per intention, no speech pauses or dropouts, which the
+paper does not describe); ``sensors="realistic"`` keeps the scenario's pauses,
+dropouts, room and leaving the camera's view, our own harder benchmark.
+
 No taps are generated: in open loop the corrections come from the ground
 truth (exactly, or jittered with :func:`noisy_truth`, the paper's noisy
 corrections). All randomness comes from the ``np.random.Generator`` passed in,
@@ -23,8 +28,8 @@ so a seed fixes the whole simulation.
 The bundled scenarios' sensor model (degrees and the microphone driver's dB
 scale, about SPL - 120): yaw ``U(-10, 10)`` while looking, ``±U(30, 80)`` while
 looking away (the side fixed per episode); voice ``U(-90, -75)`` when quiet,
-``U(-65, -45)`` when speaking, with pauses of ``U(100, 400)`` ms started with
-probability 0.1 per voiced tick; tilt ``U(-5, 5)`` upright, ``U(-40, -15)`` /
+``U(-65, -45)`` when speaking, with (``sensors="realistic"`` only) pauses of
+``U(100, 400)`` ms started with probability 0.1 per voiced tick; tilt ``U(-5, 5)`` upright, ``U(-40, -15)`` /
 ``U(15, 40)`` to the left / right. The gaps between the conditions make the
 holes identifiable: an angle threshold between 10 and 30 degrees, a voice
 threshold between -75 and -65 dB, a tilt threshold between 5 and 15 degrees.
@@ -101,14 +106,21 @@ def _bundled(task: str) -> object:
 
 
 def simulate_scenario(
-    program: Program, scenario: object, rng: np.random.Generator, tick_ms: float | None = None
+    program: Program, scenario: object, rng: np.random.Generator, tick_ms: float | None = None,
+    sensors: str = "paper",
 ) -> Simulation:
     """Simulate one open-loop interaction of ``scenario``'s person with ``program``
     running the scenario's reference holes (taps off), with its ``[open_loop]``
     settings (:attr:`~sortsketch.simulation.scenario.Scenario.open_loop`) if it has any.
 
+    ``sensors``: ``"paper"`` (the default: values drawn per intention as the
+    paper's simulator does, Sec. IV-B) or ``"realistic"`` (the scenario's
+    speech pauses, missing readings, room and leaving the camera's view too);
+    see :func:`~sortsketch.simulation.scenario.with_sensor_model`.
+
     Raises:
-        UsageError: a non-positive tick, or a scenario for another sketch.
+        UsageError: a non-positive tick, an unknown sensor model, or a scenario for
+            another sketch.
     """
     from sortsketch.simulation.scenario import Scenario
     from sortsketch.simulation.user import SimulatedUser, run_closed_loop
@@ -118,20 +130,24 @@ def simulate_scenario(
     if not tick > 0 or not math.isfinite(tick):
         raise UsageError(f"the tick must be a positive number of ms, got {tick}")
     person = scenario.open_loop or scenario
-    user = SimulatedUser(person, rng, tick, program=program, taps=False)
+    user = SimulatedUser(person, rng, tick, program=program, taps=False, sensors=sensors)
     run = run_closed_loop(program, user, program.bind(scenario.reference))
     return Simulation(program.name, float(tick), run.n_ticks, run.inputs, run.truth,
                       run.intentions)
 
 
-def simulate(task: str, rng: np.random.Generator, tick_ms: float = 100) -> Simulation:
-    """Simulate one open-loop interaction of a bundled task from its bundled scenario.
+def simulate(
+    task: str, rng: np.random.Generator, tick_ms: float = 100, sensors: str = "paper"
+) -> Simulation:
+    """Simulate one open-loop interaction of a bundled task from its bundled scenario,
+    with the sensor model ``sensors`` (``"paper"`` or ``"realistic"``, see
+    :func:`simulate_scenario`).
 
     Raises:
-        UsageError: an unknown task or a non-positive tick.
+        UsageError: an unknown task or sensor model, or a non-positive tick.
     """
     program = sketch_for(task)
-    return simulate_scenario(program, _bundled(task), rng, tick_ms)
+    return simulate_scenario(program, _bundled(task), rng, tick_ms, sensors)
 
 
 def _per_tick(changes: Sequence[tuple[int, str]], n_ticks: int) -> list[str]:

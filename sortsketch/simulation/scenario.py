@@ -9,7 +9,7 @@ bundled scenario files (``sortsketch/scenarios/*.toml``). The format is
 documented in ``docs/scenarios.md``; in short::
 
     format = "sortsketch-scenario"
-    version = 2                  # 1 is read too (no [open_loop], no utterance_ms)
+    version = 3                  # 1 and 2 are read too (no [person], no [open_loop], ...)
     start = "engaged"            # the first intention
     max_s = 120                  # the interaction's cap
     final = ["stop"]             # over this long after the robot reaches one:
@@ -19,8 +19,15 @@ documented in ``docs/scenarios.md``; in short::
     [feedback]
     reaction_ms = [700, 1500]    # noticing the robot is wrong (uniform bounds)
     patience_ms = [1500, 3000]   # waiting for the robot to move on before Next
-    miss = 0.0                   # probability of missing a tap
+    miss = 0.0                   # probability of missing a tap (or { back = P, next = P })
     wrong = 0.0                  # probability of tapping the other button
+    go_along = 0.0               # robot skipped ahead: follow it instead of tapping Go back
+    late = { probability = 0.0, ms = [1000, 3000] }   # a tap this much later (version 3)
+    early = { probability = 0.0, ms = [0, 300] }      # Next this soon, not after patience
+
+    [person]                     # version 3: who the person is beyond their intentions
+    out_of_view = { per_min = 0.0, ms = [1000, 4000] }   # leaves the camera: face inputs NaN
+    background_db = { voiceLevel = [-78, -62] }          # a noisier room on an input
 
     [reference]                  # a well-behaved robot's holes (open-loop runs)
     maxEngagedAngle = 20
@@ -71,26 +78,41 @@ from sortsketch.errors import SortsketchError, TraceFormatError
 from sortsketch.language import Program
 
 __all__ = [
+    "FACE_INPUTS",
     "FORMAT",
+    "SENSOR_MODELS",
     "SPEAKER_INPUT",
     "VERSION",
     "Distribution",
     "Duration",
     "Intention",
+    "OutOfView",
     "Scenario",
+    "Sometimes",
     "bundled_scenario",
     "bundled_scenario_names",
     "bundled_scenario_text",
     "scenario_for",
     "load_scenario",
+    "with_sensor_model",
     "parse_scenario",
     "scenario_template",
 ]
 
 FORMAT = "sortsketch-scenario"
-VERSION = 2
-READS = (1, 2)
-"""The versions read: 2 added ``[open_loop]`` and ``[speech] utterance_ms``."""
+VERSION = 3
+READS = (1, 2, 3)
+"""The versions read: 2 added ``[open_loop]`` and ``[speech] utterance_ms``; 3 added
+``[person]`` and ``[feedback]``'s ``go_along``, ``late``, ``early`` and per-button ``miss``."""
+SENSOR_MODELS = ("paper", "realistic")
+"""How sensor values are drawn (:func:`with_sensor_model`): ``paper``, per intention as the
+paper describes (Sec. IV-B: no pauses, no dropouts, no room, no leaving the camera's view);
+``realistic``, everything the scenario says."""
+FACE_INPUTS: dict[str, float | bool] = {
+    "faceYawAngle": math.nan, "headTiltAngle": math.nan, "facePresent": False,
+}
+"""What the camera driver reports without a face (``drivers/camera.py`` ``STREAM_NAMES``):
+the inputs that leaving the camera's view blanks, and their value then."""
 SPEAKER_INPUT = "sayFinished"
 """The event the simulated speaker fires when an utterance ends; never in a scenario."""
 MAX_MS = 24 * 3600 * 1000.0
@@ -98,8 +120,12 @@ MAX_MS = 24 * 3600 * 1000.0
 _TOP_KEYS = {
     "format", "version", "description", "start", "max_s", "final", "final_s",
     "accept_final", "feedback", "speech", "reference", "inputs", "intentions", "open_loop",
+    "person",
 }
-_FEEDBACK_KEYS = {"reaction_ms", "patience_ms", "miss", "wrong"}
+_FEEDBACK_KEYS = {"reaction_ms", "patience_ms", "miss", "wrong", "go_along", "late", "early"}
+_FEEDBACK_V3 = ("go_along", "late", "early")
+_PERSON_KEYS = {"out_of_view", "background_db"}
+_BUTTONS = ("back", "next")
 _SPEECH_KEYS = {"ms_per_char", "min_ms", "utterance_ms"}
 _OPEN_LOOP_KEYS = {"changes", "tail_ms", "start", "max_s", "speech", "intentions"}
 _INTENTION_KEYS = {
@@ -129,6 +155,7 @@ class Duration:
     high: float
 
     def draw_ms(self, rng: np.random.Generator) -> float:
+        """One draw in ms (no draw from ``rng`` for a constant)."""
         return self.low if self.low == self.high else float(rng.uniform(self.low, self.high))
 
 
@@ -140,6 +167,27 @@ class Pauses:
     probability: float
     ms: Duration
     value: Distribution
+
+
+@dataclass(frozen=True)
+class Sometimes:
+    """A delay that happens to some taps: with ``probability``, ``ms`` (``late``, ``early``)."""
+
+    probability: float
+    ms: Duration
+
+
+@dataclass(frozen=True)
+class OutOfView:
+    """Leaving the camera's view: on average ``per_min`` times a minute in view, for ``ms``.
+
+    While away, each of ``inputs`` reads what the camera driver reports without
+    a face (:data:`FACE_INPUTS`: NaN angles, ``facePresent`` false).
+    """
+
+    per_min: float
+    ms: Duration
+    inputs: tuple[str, ...]
 
 
 @dataclass(frozen=True)
@@ -336,6 +384,51 @@ class Scenario:
     open_loop: Scenario | None = None
     """The person of the open-loop runs: this scenario with ``[open_loop]`` applied
     (None: the file has no ``[open_loop]``; the open loop uses the scenario itself)."""
+    miss_by: Mapping[str, float] = field(default_factory=dict)
+    """Per button kind (``back``, ``next``): the probability of missing a due tap, for
+    ``miss = { back = P }``; a kind not listed uses :attr:`miss`."""
+    go_along: float = 0.0
+    """When the robot's own transition goes wrong: the probability that the person follows
+    it (wants the robot's state) instead of tapping Go back (paper Sec. IV-C)."""
+    late: Sometimes | None = None
+    """Taps made this much later than the reaction delay or the patience, sometimes."""
+    early: Sometimes | None = None
+    """A Next tapped this soon after the wish changed instead of after the patience, sometimes."""
+    out_of_view: OutOfView | None = None
+    background_db: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    """Input → bounds of a uniform room level (dB) heard with that input's own (powers add)."""
+
+    def miss_of(self, kind: str) -> float:
+        """The probability of missing a due tap of button ``kind`` (``back``, ``next``)."""
+        return self.miss_by.get(kind, self.miss)
+
+
+def with_sensor_model(scenario: Scenario, model: str) -> Scenario:
+    """``scenario`` with its sensors drawn as ``model`` says (one of :data:`SENSOR_MODELS`).
+
+    ``paper``: every input drawn per intention from its distribution, as the
+    paper's simulator does (Sec. IV-B): no speech pauses, no missing readings,
+    no leaving the camera's view and no room level of ``[person]`` (a room the
+    caller gives :class:`~sortsketch.simulation.user.SimulatedUser` still
+    applies). ``realistic``: the scenario unchanged.
+
+    Raises:
+        UsageError: an unknown model.
+    """
+    from sortsketch.errors import UsageError
+
+    if model not in SENSOR_MODELS:
+        raise UsageError(f"unknown sensor model '{model[:40]}' (models: {', '.join(SENSOR_MODELS)})")
+    if model == "realistic":
+        return scenario
+    plain = {
+        name: replace(it, inputs={k: replace(d, pauses=None, missing=0.0)
+                                  for k, d in it.inputs.items()})
+        for name, it in scenario.intentions.items()
+    }
+    open_loop = None if scenario.open_loop is None else with_sensor_model(scenario.open_loop, model)
+    return replace(scenario, intentions=plain, out_of_view=None, background_db={},
+                   open_loop=open_loop)
 
 
 def _shown(value: Any) -> str:
@@ -472,9 +565,81 @@ def _feedback(table: Any) -> tuple[Duration, Duration, float, float]:
     _check_keys(("feedback",), table, _FEEDBACK_KEYS)
     reaction = _duration(("feedback", "reaction_ms"), table.get("reaction_ms", [700, 1500]))
     patience = _duration(("feedback", "patience_ms"), table.get("patience_ms", [1500, 3000]))
-    miss = _probability(("feedback", "miss"), table.get("miss", 0.0), "miss")
+    miss, _ = _miss(table.get("miss", 0.0))
     wrong = _probability(("feedback", "wrong"), table.get("wrong", 0.0), "wrong")
     return reaction, patience, miss, wrong
+
+
+def _miss(value: Any) -> tuple[float, dict[str, float]]:
+    """``miss = P`` (every button) or ``miss = { back = P, next = P }`` (per button)."""
+    at = ("feedback", "miss")
+    if not isinstance(value, dict):
+        return _probability(at, value, "miss"), {}
+    unknown = sorted(set(value) - set(_BUTTONS))
+    if unknown or not value:
+        raise _BadKeyError(at, "miss must be a probability or a table of buttons "
+                               f"{{ back = P, next = P }}, not {_shown(value)}")
+    return 0.0, {k: _probability((*at, k), v, f"miss.{k}") for k, v in value.items()}
+
+
+def _sometimes(path: Sequence[str], value: Any) -> Sometimes:
+    """``{ probability = P, ms = [LOW, HIGH] }``."""
+    what = path[-1]
+    if not isinstance(value, dict) or set(value) != {"probability", "ms"}:
+        raise _BadKeyError(path, f"{what} must be a table {{ probability = P, ms = [LOW, HIGH] }}, "
+                                 f"not {_shown(value)}")
+    return Sometimes(_probability((*path, "probability"), value["probability"], "probability"),
+                     _duration((*path, "ms"), value["ms"], f"{what}'s ms"))
+
+
+def _person(table: Any, program: Program) -> tuple[OutOfView | None, dict[str, tuple[float, float]]]:
+    """``[person]``: leaving the camera's view and a room level per input."""
+    table = _table(("person",), table)
+    _check_keys(("person",), table, _PERSON_KEYS)
+    away = None
+    if "out_of_view" in table:
+        at = ("person", "out_of_view")
+        raw = table["out_of_view"]
+        if not isinstance(raw, dict) or not {"per_min", "ms"} <= set(raw) <= {"per_min", "ms", "inputs"}:
+            raise _BadKeyError(at, "out_of_view must be a table { per_min = N, ms = [LOW, HIGH] } "
+                                   f"(and optionally inputs = [...]), not {_shown(raw)}")
+        per_min = _finite((*at, "per_min"), raw["per_min"], "per_min")
+        if not 0 <= per_min <= 600:
+            raise _BadKeyError((*at, "per_min"), f"per_min must be in [0, 600], not {per_min:g}")
+        camera = [n for n in FACE_INPUTS if n in sensor_inputs(program)]
+        names = raw.get("inputs", camera)
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise _BadKeyError((*at, "inputs"), "out_of_view's inputs must be a list of input names")
+        for name in names:
+            if name not in FACE_INPUTS or name not in program.inputs:
+                have = [n for n in FACE_INPUTS if n in program.inputs]
+                raise _BadKeyError((*at, "inputs"), f"out_of_view blanks camera inputs; '{name}' "
+                                                    f"is not one of sketch {program.name}'s "
+                                                    f"({_name_list(have)})")
+        if not names:
+            raise _BadKeyError(at, f"out_of_view: sketch {program.name} has no camera input "
+                                   f"({_name_list(list(FACE_INPUTS))})")
+        away = OutOfView(per_min, _duration((*at, "ms"), raw["ms"], "out_of_view's ms"),
+                         tuple(names))
+    rooms: dict[str, tuple[float, float]] = {}
+    if "background_db" in table:
+        at = ("person", "background_db")
+        raw = _table(at, table["background_db"])
+        for name, bounds in raw.items():
+            if program.inputs.get(name) != "number" or name not in sensor_inputs(program):
+                numbers = [n for n in sensor_inputs(program) if program.inputs[n] == "number"]
+                raise _BadKeyError((*at, name), f"background_db is for number inputs; '{name}' "
+                                                f"is not one of sketch {program.name}'s "
+                                                f"({_name_list(numbers)})")
+            if not isinstance(bounds, list) or len(bounds) != 2:
+                raise _BadKeyError((*at, name), f"a room level must be [LOW, HIGH] in dB, not "
+                                                f"{_shown(bounds)}")
+            low, high = (_finite((*at, name), v, "a room level") for v in bounds)
+            if not low <= high:
+                raise _BadKeyError((*at, name), f"a room level needs LOW <= HIGH, not "
+                                                f"[{low:g}, {high:g}]")
+            rooms[name] = (low, high)
+    return away, rooms
 
 
 def _reference(table: Any, program: Program, strict: bool) -> dict[str, Any]:
@@ -506,6 +671,15 @@ def _build(data: dict[str, Any], program: Program, path: str, strict: bool) -> S
         for newer in (("open_loop",), ("speech", "utterance_ms")):
             if _holds(data, newer):
                 raise _BadKeyError(newer, f"{'.'.join(newer)} needs version = 2")
+    if version < 3:
+        feedback = data.get("feedback")
+        newer3: list[tuple[str, ...]] = [("person",), *(("feedback", k) for k in _FEEDBACK_V3)]
+        if isinstance(feedback, dict) and isinstance(feedback.get("miss"), dict):
+            newer3.append(("feedback", "miss"))
+        for at in newer3:
+            if _holds(data, at):
+                what = "a per-button miss" if at == ("feedback", "miss") else ".".join(at)
+                raise _BadKeyError(at, f"{what} needs version = 3")
     defaults = _inputs(("inputs",), data.get("inputs", {}), program)
     raw = _table(("intentions",), data.get("intentions", {}))
     if not raw:
@@ -545,10 +719,21 @@ def _build(data: dict[str, Any], program: Program, path: str, strict: bool) -> S
     if "utterance_ms" in speech:
         utterance = _duration(("speech", "utterance_ms"), speech["utterance_ms"],
                               "an utterance's length")
+    feedback = _table(("feedback",), data.get("feedback", {}))
+    _, miss_by = _miss(feedback.get("miss", 0.0))
+    go_along = _probability(("feedback", "go_along"), feedback.get("go_along", 0.0), "go_along")
+    late = early = None
+    if "late" in feedback:
+        late = _sometimes(("feedback", "late"), feedback["late"])
+    if "early" in feedback:
+        early = _sometimes(("feedback", "early"), feedback["early"])
+    away, rooms = _person(data.get("person", {}), program)
     scenario = Scenario(
         path, program.name, start, intentions, max_s * 1000, final, final_s * 1000, accept,
         reaction, patience, miss, wrong, per_char, min_ms,
         _reference(data.get("reference", {}), program, strict), utterance,
+        miss_by=miss_by, go_along=go_along, late=late, early=early, out_of_view=away,
+        background_db=rooms,
     )
     if "open_loop" in data:
         scenario = replace(scenario, open_loop=_open_loop(data, program, path, strict))

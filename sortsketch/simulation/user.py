@@ -38,8 +38,21 @@ their :class:`~sortsketch.simulation.scenario.Scenario`:
   failed to follow them; Next waits the patience delay, Go back the reaction
   delay. A tap needs its button shown: the robot's last ``buttons`` output
   lists a label that the touchscreen turns into that input ("Go back" →
-  ``goBackTapped``). With probability ``miss`` a due tap is not made (the
-  person tries again later), with ``wrong`` the other button is tapped. A tap
+  ``goBackTapped``). With probability ``miss`` (per button if the scenario
+  says) a due tap is not made (the person tries again later), with ``wrong``
+  the other button is tapped.
+- **People as the paper saw them** (Sec. IV-C, V; scenario version 3, all off
+  by default): with ``go_along`` the person does not tap Go back when the robot
+  skips ahead but follows it (wants the state it went to); ``late`` adds a
+  delay to some taps; ``early`` makes some Next taps come that soon after the
+  wish changed instead of after the patience; ``[person] out_of_view`` sends
+  them out of the camera's view now and then (the face inputs read what the
+  camera driver reports without a face, NaN, for the whole episode);
+  ``[person] background_db`` is a noisier room.
+- **Sensor model.** ``sensors="paper"`` draws every input per intention as
+  the paper does (no pauses, no missing readings, nobody leaves the view, no
+  scenario room; see :func:`~sortsketch.simulation.scenario.with_sensor_model`);
+  ``"realistic"`` (the default) uses all the scenario says. A tap
   decided after tick ``t`` fires on tick ``t + 1``, where the sketch reacts to
   it, so the tap and the robot's transition share a tick as
   :func:`~sortsketch.repair.corrections.implicit_correction` expects.
@@ -53,7 +66,9 @@ their :class:`~sortsketch.simulation.scenario.Scenario`:
   often.
 
 Everything random is drawn from the ``np.random.Generator`` given, in tick
-order, so a seed and the robot's behaviour fix the whole run.
+order, so a seed and the robot's behaviour fix the whole run. A behaviour
+switched off draws nothing, so the runs of a scenario without them do not
+change when they are added.
 """
 
 from __future__ import annotations
@@ -70,6 +85,7 @@ from sortsketch.errors import UsageError
 from sortsketch.language import Program
 from sortsketch.language.ast import Value
 from sortsketch.simulation.scenario import (
+    FACE_INPUTS,
     SPEAKER_INPUT,
     Distribution,
     Duration,
@@ -77,6 +93,7 @@ from sortsketch.simulation.scenario import (
     Scenario,
     bundled_scenario,
     sensor_inputs,
+    with_sensor_model,
 )
 
 __all__ = [
@@ -193,11 +210,13 @@ class SimulatedUser:
         max_ms: a cap on the duration instead of the scenario's.
         background_db: input name → bounds of a uniform room level (dB) heard
             with that input's own (powers add), e.g. a noisy room on
-            ``voiceLevel``.
+            ``voiceLevel``; over the scenario's ``[person] background_db``.
         taps: whether the person taps at all (False: an open-loop run).
+        sensors: the sensor model, ``"paper"`` or ``"realistic"`` (see
+            :func:`~sortsketch.simulation.scenario.with_sensor_model`).
 
     Raises:
-        UsageError: a bad tick, or a scenario written for another sketch.
+        UsageError: a bad tick or sensor model, or a scenario written for another sketch.
     """
 
     def __init__(
@@ -210,18 +229,21 @@ class SimulatedUser:
         max_ms: float | None = None,
         background_db: Mapping[str, tuple[float, float]] | None = None,
         taps: bool = True,
+        sensors: str = "realistic",
     ):
         if not (math.isfinite(tick_ms) and tick_ms > 0):
             raise UsageError(f"the tick must be a positive number of ms, got {tick_ms}")
         if scenario.program != program.name:
             raise UsageError(f"{scenario.path}: written for sketch {scenario.program}, "
                              f"not {program.name}")
+        scenario = with_sensor_model(scenario, sensors)
         self.scenario = scenario
+        self.sensors = sensors
         self.program = program
         self.rng = rng
         self.tick_ms = float(tick_ms)
         self.max_ms = scenario.max_ms if max_ms is None else float(max_ms)
-        self.background_db = dict(background_db or {})
+        self.background_db = {**scenario.background_db, **(background_db or {})}
         self.tapping = taps
         self.states = program.states
         self._sensor_names = sensor_inputs(program)
@@ -254,6 +276,13 @@ class SimulatedUser:
         self._complaint_due = 0
         self._tap: str | None = None
         self._taps = 0
+        self._tap_ticks: list[int] = []
+        self._away_until = -1
+        self._away_ticks = 0
+        away = scenario.out_of_view
+        self._away_inputs = () if away is None else tuple(
+            n for n in away.inputs if n in self._sensor_names)
+        self._away_p = 0.0 if away is None else min(1.0, away.per_min * self.tick_ms / 60_000)
 
     # intentions -------------------------------------------------------------------
 
@@ -317,12 +346,31 @@ class SimulatedUser:
                 level = float(self.rng.uniform(room[0], room[1]))
                 value = 10.0 * math.log10(10.0 ** (value / 10.0) + 10.0 ** (level / 10.0))
             inputs[name] = value
+        if self._away(t):
+            for name in self._away_inputs:
+                inputs[name] = FACE_INPUTS[name]
         for name, _ in self.program.feedback:
             inputs[name] = tap == name
         if SPEAKER_INPUT in self.program.inputs:
             inputs[SPEAKER_INPUT] = said
-        self._taps += tap is not None
+        if tap is not None:
+            self._taps += 1
+            self._tap_ticks.append(t)
         return {name: inputs[name] for name in self.program.inputs}
+
+    def _away(self, t: int) -> bool:
+        """Whether the person is out of the camera's view on tick ``t`` (episodes start with
+        the scenario's rate while in view and last a drawn duration)."""
+        if t < self._away_until:
+            self._away_ticks += 1
+            return True
+        if self._away_p and self.rng.random() < self._away_p:
+            away = self.scenario.out_of_view
+            assert away is not None
+            self._away_until = t + self.draw_ticks(away.ms)
+            self._away_ticks += 1
+            return True
+        return False
 
     def observe(self, t: int, state: str, outputs: Outputs) -> None:
         """What the robot did on tick ``t``: its state after the tick and the outputs emitted.
@@ -356,6 +404,9 @@ class SimulatedUser:
         self._update_goal(t, robot)
         self._schedule_until(t, robot, changed)
         complaint = self._judge(robot, changed)
+        if (complaint == "back" and self._complaint != "back" and self.tapping
+                and self.scenario.go_along and self.rng.random() < self.scenario.go_along):
+            self._goal, self._went_wrong, complaint = robot, False, None  # follows the robot
         wish = self.states[self._goal]
         if self._truth and wish != self._truth[-1]:
             self._changes += 1
@@ -431,8 +482,7 @@ class SimulatedUser:
         if complaint != self._complaint:
             self._complaint = complaint
             if complaint is not None:
-                delay = self.scenario.patience if complaint == "next" else self.scenario.reaction
-                self._complaint_due = t + self.draw_ticks(delay)
+                self._complaint_due = t + self._delay_ticks(complaint)
         if complaint is None or t + 1 < self._complaint_due:
             return
         kind = complaint
@@ -442,9 +492,26 @@ class SimulatedUser:
         if tap is None or tap not in self._shown:
             return  # no such button on the screen: nothing to tap
         self._complaint = None  # a lasting disagreement is complained about again, later
-        if self.scenario.miss and self.rng.random() < self.scenario.miss:
+        miss = self.scenario.miss_of(kind)
+        if miss and self.rng.random() < miss:
             return
         self._tap = tap
+
+    def _delay_ticks(self, complaint: str) -> int:
+        """How long the person takes to tap for ``complaint``: the reaction delay (Go back)
+        or the patience (Next), an ``early`` Next instead, plus a ``late`` extra."""
+        scenario = self.scenario
+        early = scenario.early
+        if complaint == "next" and early and early.probability and \
+                self.rng.random() < early.probability:
+            ticks = round(early.ms.draw_ms(self.rng) / self.tick_ms)
+        else:
+            delay = scenario.patience if complaint == "next" else scenario.reaction
+            ticks = self.draw_ticks(delay)
+        late = scenario.late
+        if late and late.probability and self.rng.random() < late.probability:
+            ticks += round(late.ms.draw_ms(self.rng) / self.tick_ms)
+        return ticks
 
     # what the run looked like -----------------------------------------------------
 
@@ -456,6 +523,16 @@ class SimulatedUser:
     def taps(self) -> int:
         """Feedback taps made so far."""
         return self._taps
+
+    @property
+    def tap_ticks(self) -> list[int]:
+        """The ticks on which the taps so far fired."""
+        return list(self._tap_ticks)
+
+    @property
+    def away_ticks(self) -> int:
+        """Ticks so far on which the person was out of the camera's view."""
+        return self._away_ticks
 
     @property
     def intentions(self) -> list[tuple[float, str]]:
