@@ -46,34 +46,36 @@ PAPER = {
 @dataclass(frozen=True)
 class Config:
     """Fig. 5's setup: per task, ``runs`` runs of ``iterations`` repairs, scored on
-    ``test_traces`` test traces."""
+    ``test_traces`` test traces; ``sensors``: the simulator's sensor model, ``paper``
+    (values drawn per intention, Sec. IV-B) or ``realistic`` (our harder benchmark)."""
 
     tasks: tuple[str, ...] = ("storytelling", "neck", "qa")
     runs: int = 64
     iterations: int = 5
     test_traces: int = 100
     seed: int = 0
+    sensors: str = "paper"
 
 
-def _sim(task: str, seed: int) -> Any:
-    """One open-loop simulated trace of ``task`` for ``seed``."""
+def _sim(task: str, seed: int, sensors: str = "paper") -> Any:
+    """One open-loop simulated trace of ``task`` for ``seed`` with the ``sensors`` model."""
     from sortsketch.simulation.humans import simulate
 
-    return simulate(task, np.random.default_rng(seed))
+    return simulate(task, np.random.default_rng(seed), sensors=sensors)
 
 
-def _test_overlap(task: str, seeds: Sequence[int]) -> np.ndarray:
+def _test_overlap(task: str, seeds: Sequence[int], sensors: str = "paper") -> np.ndarray:
     """Mean overlap of every grid point over the test traces, shape ``(N,)``."""
     program = load(task)
     engine = VectorizedEngine(program)
     total = np.zeros(engine.grid.size)
     for seed in seeds:
-        sim = _sim(task, seed)
+        sim = _sim(task, seed, sensors)
         total += engine.run(sim.inputs, sim.n_ticks).overlap(sim.truth)
     return total / len(seeds)
 
 
-def one_run(task: str, iterations: int, seed: int) -> dict[str, Any]:
+def one_run(task: str, iterations: int, seed: int, sensors: str = "paper") -> dict[str, Any]:
     """One run of all three algorithms from the sketch's initial holes; the grid index
     each iteration repairs to and the seconds it took (see :mod:`sortsketch.repair.pipeline`:
     a trace the current holes already reproduce changes nothing)."""
@@ -87,7 +89,7 @@ def one_run(task: str, iterations: int, seed: int) -> dict[str, Any]:
     kept: list[Example] = []
     out: dict[str, Any] = {a: {"index": [], "seconds": []} for a in ALGORITHMS}
     for _ in range(iterations):
-        sim = _sim(task, int(rng.integers(2**31)))
+        sim = _sim(task, int(rng.integers(2**31)), sensors)
         noisy = noisy_truth(sim, rng)
         kept.append(Example(sim.inputs, sim.n_ticks, sim.truth))
         runs = (
@@ -127,9 +129,10 @@ def run_experiment(
         t: [config.seed * 1_000_003 + 10_000 + i for i in range(config.test_traces)]
         for t in config.tasks
     }
-    jobs: list[Any] = [partial(_test_overlap, t, test_seeds[t]) for t in config.tasks]
+    jobs: list[Any] = [partial(_test_overlap, t, test_seeds[t], config.sensors)
+                       for t in config.tasks]
     jobs += [
-        partial(one_run, t, config.iterations, config.seed * 7919 + r)
+        partial(one_run, t, config.iterations, config.seed * 7919 + r, config.sensors)
         for t in config.tasks
         for r in range(config.runs)
     ]
