@@ -317,9 +317,10 @@ def test_a_growing_recording_is_explained_anew_and_an_unchanged_one_from_memory(
     session = ReviewSession([path])
     session.setup()
     first = session.explain_tick("live.jsonl", 39)
-    cached = session._explained["live.jsonl"][1]
+    cached = session.explained.cached("live.jsonl")
+    assert cached is not None
     assert session.explain_tick("live.jsonl", 39) == first
-    assert session._explained["live.jsonl"][1] is cached
+    assert session.explained.cached("live.jsonl") is cached
     with pytest.raises(ReviewRequestError, match="outside 0..39"):
         session.explain_tick("live.jsonl", 45)
     path.unlink()

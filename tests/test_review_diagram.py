@@ -126,7 +126,7 @@ async def test_the_diagram_route_serves_the_svg_with_the_ids_the_page_highlights
     assert "minTiltAngle" in text  # the holes, with the values the recording ran with
     # one sketch, the same holes: one rendering for both recordings
     assert (await (await client.get("/api/diagram?recording=b.jsonl")).text()) == text
-    assert len(session._diagrams) == 1
+    assert len(session.diagrams) == 1
 
 
 @needs_dot
@@ -145,7 +145,7 @@ async def test_the_diagram_shows_the_holes_the_recording_ran_with(
     shown = await (await client.get("/api/diagram?recording=c.jsonl")).text()
     default = await (await client.get("/api/diagram?recording=a.jsonl")).text()
     assert ">55<" in shown and ">55<" not in default
-    assert len(session._diagrams) == 2
+    assert len(session.diagrams) == 2
 
 
 async def test_without_graphviz_the_diagram_route_answers_503_with_one_line(

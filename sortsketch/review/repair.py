@@ -1,0 +1,167 @@
+"""Repair from the review page, and Save: what was shown is what is written.
+
+:func:`repair_recordings` runs the one repair pipeline
+(:mod:`sortsketch.repair.pipeline`) over the recordings the page names, their
+targets being their corrected bands, and keeps the outcome as a
+:class:`RepairResult`; :func:`save_repair` writes exactly that result.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sortsketch.behaviour.folder import Behaviour, write_holes
+from sortsketch.jsonvalues import json_value
+from sortsketch.language import Program
+from sortsketch.review.errors import ReviewRequestError
+from sortsketch.review.plots import segments
+from sortsketch.review.recordings import Entry, Recordings, evidence
+
+REPLACED_POSTERIOR = "posterior.replaced.npz"
+"""Where a behaviour folder's posterior goes when Save writes holes without one
+(after a search repair): kept, but no longer what ``run``/``session`` start from."""
+
+
+@dataclass
+class RepairResult:
+    """The last repair run, kept so that "Save" writes exactly what was shown."""
+
+    program: Program
+    holes: dict[str, Any]
+    posterior: Any  # Posterior | None (search keeps none)
+    summary: dict[str, Any]
+
+
+def selected_entries(recordings: Recordings, names: Any) -> list[Entry]:
+    """The recordings a repair request names, checked.
+
+    Raises:
+        ReviewRequestError: not a non-empty list of names.
+        NotFoundError: a name the session does not know.
+    """
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+        raise ReviewRequestError("recordings must be a non-empty array of recording names")
+    return [recordings.entry(n) for n in names]
+
+
+def repair_recordings(
+    recordings: Recordings, names: Any, method: Any, window_ms: float
+) -> RepairResult:
+    """Repair the holes over the named recordings, targets being their corrected bands.
+
+    The current holes are those of the last recording named (the newest
+    when the page lists a session's iterations in order); they stay when
+    nothing asks for a change or they tie with the best. The summary gives the
+    holes before and after, the verdict, overlap before/after per recording,
+    each hole's marginal (posterior for Bayes, normalized summed overlap for
+    search) and the state band the repaired program produces on each.
+
+    Raises:
+        ReviewRequestError: an unknown method, a bad list of names, or
+            recordings of different sketches.
+    """
+    from sortsketch.engine.interpreter import run_trace
+    from sortsketch.repair.pipeline import METHODS
+    from sortsketch.repair.pipeline import repair as repair_holes
+
+    if method not in METHODS:
+        raise ReviewRequestError(f"method must be 'bayes' or 'search', not {method!r}")
+    entries = selected_entries(recordings, names)
+    programs = {recordings.program_for(e).content_hash: recordings.program_for(e)
+                for e in entries}
+    if len(programs) != 1:
+        raise ReviewRequestError("the selected recordings are for different sketches")
+    program = next(iter(programs.values()))
+    found = [evidence(e, program, window_ms) for e in entries]
+    outcome = repair_holes(
+        program,
+        [ev.example for ev in found],
+        method=method,
+        current=found[-1].holes,
+        history={"inputs": [e.name for e in entries], "method": method},
+    )
+    per_recording = []
+    for ev, before, after in zip(found, outcome.overlap_before, outcome.overlap_after,
+                                 strict=True):
+        ex = ev.example
+        new = run_trace(
+            program.admitting(outcome.holes), ex.inputs, ex.n_ticks, outcome.holes
+        ).states
+        per_recording.append(
+            {
+                "name": ev.label,
+                "overlap_before": before,
+                "overlap_after": after,
+                "repaired": segments(new),
+            }
+        )
+    summary = {
+        "program": program.name,
+        "method": method,
+        "verdict": outcome.verdict,
+        "holes": [
+            {
+                "name": h.name,
+                "old": json_value(outcome.old[h.name]),
+                "new": json_value(outcome.holes[h.name]),
+                "changed": h.name in outcome.changed_names,
+            }
+            for h in program.holes
+        ],
+        "marginals": outcome.marginals(program),
+        "recordings": per_recording,
+        "grid_size": outcome.grid_size,
+        "seconds": outcome.seconds,
+    }
+    posterior = outcome.posterior if outcome.verdict != "nothing to repair" else None
+    return RepairResult(program, dict(outcome.holes), posterior, summary)
+
+
+def save_repair(
+    result: RepairResult, out_dir: Path, behaviour: Behaviour | None = None
+) -> dict[str, Any]:
+    """Write a repair's holes and, after Bayes, its posterior, atomically.
+
+    In a behaviour folder: its ``holes.json`` (the folder's ``{"holes": {...}}``)
+    and ``posterior.npz``; a repair without a posterior (search) moves an older
+    ``posterior.npz`` aside to :data:`REPLACED_POSTERIOR`, since the folder's
+    latest holes are the posterior's when there is one. Else
+    ``PROGRAM.holes.json`` (``{NAME: VALUE}``) and ``PROGRAM.posterior.npz`` in
+    ``out_dir``.
+
+    Returns:
+        ``{"holes": path, "posterior": path or None}``, and
+        ``"replaced_posterior"`` when one was moved aside.
+    """
+    from sortsketch.atomic import write_text_atomic
+    from sortsketch.repair.posterior import save_posterior
+
+    saved: dict[str, Any] = {"holes": None, "posterior": None}
+    b = behaviour
+    if b is not None:
+        write_holes(b.holes, result.holes)
+        saved["holes"] = str(b.holes)
+        if result.posterior is not None:
+            save_posterior(b.posterior, result.posterior)
+            saved["posterior"] = str(b.posterior)
+        elif b.posterior.exists():
+            os.replace(b.posterior, b.folder / REPLACED_POSTERIOR)
+            saved["replaced_posterior"] = str(b.folder / REPLACED_POSTERIOR)
+        return saved
+    holes_path = out_dir / f"{result.program.name}.holes.json"
+    text = json.dumps({k: json_value(v) for k, v in result.holes.items()}, indent=2) + "\n"
+    write_text_atomic(holes_path, text)
+    saved["holes"] = str(holes_path)
+    if result.posterior is not None:
+        post_path = out_dir / f"{result.program.name}.posterior.npz"
+        save_posterior(post_path, result.posterior)
+        saved["posterior"] = str(post_path)
+    return saved
+
+
+__all__ = ["REPLACED_POSTERIOR", "RepairResult", "repair_recordings", "save_repair",
+           "selected_entries"]
