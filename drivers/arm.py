@@ -15,13 +15,14 @@ Structure, from the stream side to the wire:
   and after a lost port schedules reconnect attempts with exponential backoff
   on the scheduler. A servo that answers again after a silence (it missed its
   setup, or lost power and with it its torque) is set up again. Stream logic never blocks and never raises into the stream.
-* :class:`_BusWorker` is the one thread that talks to the hardware: the SDK
-  blocks and busy-waits, and its PortHandler is not thread-safe.
-* :class:`ServoBus` is the small hardware interface the worker calls;
-  :class:`DynamixelBus` implements it with the real ``dynamixel_sdk`` and
-  :class:`ExclusivePortHandler`, a PortHandler that opens the port with
-  pyserial's ``exclusive=True`` (an ``flock``), so a second driver on the same
-  port fails with :class:`ArmPortError` instead of interleaving packets.
+* :class:`~sortsketch.drivers.arm_worker.BusWorker` is the one thread that talks
+  to the hardware: the SDK blocks and busy-waits, and its PortHandler is not
+  thread-safe.
+* :class:`~sortsketch.drivers.arm_bus.ServoBus` (:mod:`sortsketch.drivers.arm_bus`) is
+  the small hardware interface the worker calls; ``DynamixelBus`` implements it with
+  the real ``dynamixel_sdk`` and a PortHandler that opens the port exclusively, so
+  a second driver on the same port fails with ``ArmPortError``.
+* :mod:`sortsketch.drivers.arm_config` validates the settings eagerly.
 
 Torque off, always: :meth:`ArmDriver.dispose` (idempotent) sends torque-off to
 every servo and closes the port. The app should call it in a ``finally``; as a
@@ -36,370 +37,59 @@ should turn it into ``SystemExit`` (``signal.signal(SIGTERM, lambda *_: sys.exit
 A driver does not install signal handlers itself.
 """
 
+
 from __future__ import annotations
 
 import atexit
 import contextlib
-import errno
 import logging
-import math
-import os
-import queue
-import termios
 import threading
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future
 from dataclasses import dataclass
 from functools import partial
-from typing import Any, Protocol, TypeVar
+from typing import Any, Protocol
 
-import serial
-from dynamixel_sdk import (
-    COMM_RX_TIMEOUT,
-    COMM_SUCCESS,
-    GroupSyncRead,
-    GroupSyncWrite,
-    PacketHandler,
-    PortHandler,
-)
 from reactivex import Observable, abc
 from reactivex.disposable import SerialDisposable
 from reactivex.scheduler import EventLoopScheduler
 from reactivex.subject import Subject
 
+from sortsketch.drivers.arm_bus import (
+    ADDR_GOAL_POSITION,
+    ADDR_PRESENT_POSITION,
+    ADDR_PROFILE_ACCELERATION,
+    ADDR_PROFILE_VELOCITY,
+    ADDR_TORQUE_ENABLE,
+    CENTER_TICKS,
+    DEFAULT_LATENCY_MS,
+    MAX_SERVO_VELOCITY,
+    MECHANICAL_RANGE,
+    PROFILE_ACCELERATION,
+    RAD_PER_TICK,
+    ArmPortError,
+    DynamixelBus,
+    ExclusivePortHandler,
+    PortLostError,
+    ServoBus,
+    ServoNoReplyError,
+    ServoRefusedError,
+    rad_to_ticks,
+    ticks_to_rad,
+    velocity_units,
+)
+from sortsketch.drivers.arm_config import (
+    DEFAULT_IDS,
+    DEFAULT_LIMIT,
+    SUPPORTED_BAUDRATES,
+    ArmConfig,
+    validate,
+    validate_latency,
+)
 from sortsketch.drivers.arm_trajectory import GESTURES, TrajectoryPlanner, gesture_commands
-from sortsketch.errors import SortsketchError, UsageError
+from sortsketch.drivers.arm_worker import BusWorker
 
 log = logging.getLogger(__name__)
-
-T = TypeVar("T")
-
-# XM430 control table (Protocol 2.0).
-ADDR_TORQUE_ENABLE = 64
-ADDR_PROFILE_ACCELERATION = 108
-ADDR_PROFILE_VELOCITY = 112
-ADDR_GOAL_POSITION = 116
-ADDR_PRESENT_POSITION = 132
-
-TICKS_PER_REV = 4096
-CENTER_TICKS = 2048
-RAD_PER_TICK = 2 * math.pi / TICKS_PER_REV
-RPM_PER_VELOCITY_UNIT = 0.229
-#: The XM430's position-mode range: ticks 0..4095 around 2048 = 0 rad.
-MECHANICAL_RANGE = ((0 - CENTER_TICKS) * RAD_PER_TICK, (4095 - CENTER_TICKS) * RAD_PER_TICK)
-#: XM430-W350 no-load speed at 12 V (46 rpm), the fastest a joint can be asked to move.
-MAX_SERVO_VELOCITY = 46 * 2 * math.pi / 60
-#: Profile acceleration written at setup, in units of 214.577 rev/min^2 (20: about 7.5 rad/s^2).
-PROFILE_ACCELERATION = 20
-SUPPORTED_BAUDRATES = (57_600, 115_200, 1_000_000, 2_000_000, 3_000_000, 4_000_000)
-DEFAULT_IDS = (11, 12, 13, 14, 15)
-DEFAULT_LIMIT = 0.6
-#: The U2D2's default USB latency timer, which the SDK assumes too.
-DEFAULT_LATENCY_MS = 16.0
-
-
-def rad_to_ticks(angle: float) -> int:
-    """Goal position ticks for a joint angle in radians (2048 = 0 rad)."""
-    return CENTER_TICKS + round(angle / RAD_PER_TICK)
-
-
-def ticks_to_rad(ticks: int) -> float:
-    """Joint angle in radians for a position in ticks."""
-    return (ticks - CENTER_TICKS) * RAD_PER_TICK
-
-
-def velocity_units(rad_per_s: float) -> int:
-    """Profile velocity units (0.229 rev/min each) for a speed in rad/s, rounded up."""
-    return math.ceil(rad_per_s * 60 / (2 * math.pi) / RPM_PER_VELOCITY_UNIT)
-
-
-class ArmPortError(SortsketchError):
-    """The arm's serial port cannot be opened (missing, or held by another process).
-
-    ``port`` and ``reason`` say which and why, so a command can name its own flag.
-    """
-
-    def __init__(self, port: str, reason: str) -> None:
-        self.port = port
-        self.reason = reason
-        super().__init__(f"arm {port}: {reason}")
-
-
-def _open_failure(error: BaseException) -> str:
-    """A short reason for a failed ``serial.Serial`` open (pyserial's text repeats the path)."""
-    text = str(error)
-    code = getattr(error, "errno", None)
-    if "exclusively lock" in text or code in (errno.EAGAIN, errno.EWOULDBLOCK):
-        return "the port is held by another process (it could not be locked)"
-    if "Could not configure port" in text or isinstance(error, termios.error):
-        return "not a serial port (it cannot be configured as one)"
-    if isinstance(code, int):
-        return f"cannot open the port ({os.strerror(code)})"
-    return f"cannot open the port ({text})"
-
-
-class PortLostError(Exception):
-    """The serial port failed during I/O (adapter unplugged, device gone)."""
-
-
-class ServoNoReplyError(Exception):
-    """A servo sent no (valid) status packet before the timeout."""
-
-
-class ServoRefusedError(Exception):
-    """A servo answered with an error in its status packet."""
-
-    def __init__(self, servo_id: int, error: int, text: str):
-        super().__init__(f"servo {servo_id} refused (error 0x{error:02x}): {text}")
-        self.servo_id = servo_id
-        self.error = error
-
-
-class ExclusivePortHandler(PortHandler):
-    """The SDK's PortHandler, opening the port exclusively and with a configurable latency.
-
-    The SDK opens the port itself in ``setupPort``; this override is the same
-    open with ``exclusive=True`` so the kernel refuses a second opener. The SDK
-    also hard-codes a 16 ms USB latency in its status timeout; adapters set to
-    1 ms (and the emulator) can use a shorter timeout, which matters because a
-    servo that does not answer costs one full timeout per request.
-    """
-
-    def __init__(self, port_name: str, latency_ms: float = 16.0):
-        super().__init__(port_name)
-        self.latency_ms = latency_ms
-
-    def setupPort(self, cflag_baud: int) -> bool:  # noqa: N802 (SDK override)
-        """Open the port exclusively (SDK hook called by ``openPort`` / ``setBaudRate``)."""
-        if self.is_open:
-            self.closePort()
-        self.ser = serial.Serial(
-            port=self.port_name,
-            baudrate=self.baudrate,
-            bytesize=serial.EIGHTBITS,
-            timeout=0,
-            exclusive=True,
-        )
-        self.is_open: bool = True
-        self.ser.reset_input_buffer()
-        self.tx_time_per_byte = (1000.0 / self.baudrate) * 10.0
-        return True
-
-    def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 (SDK override)
-        """Status timeout for ``packet_length`` bytes: transfer time plus twice the latency."""
-        self.packet_start_time = self.getCurrentTime()
-        self.packet_timeout = self.tx_time_per_byte * packet_length + self.latency_ms * 2.0 + 2.0
-
-
-class ServoBus(Protocol):
-    """The hardware edge: blocking servo-bus operations, called from one thread only.
-
-    Raises :class:`PortLostError` when the port fails, :class:`ServoNoReplyError` /
-    :class:`ServoRefusedError` for a single servo, :class:`ArmPortError` from ``open``.
-    """
-
-    @property
-    def is_open(self) -> bool:
-        """Whether the port is open."""
-
-    def open(self) -> None:
-        """Open the port (exclusively)."""
-
-    def close(self) -> None:
-        """Close the port if open; never raises."""
-
-    def ping(self, servo_id: int) -> int:
-        """The model number of a servo."""
-
-    def write(self, servo_id: int, address: int, size: int, value: int) -> None:
-        """Write one item of ``size`` bytes and wait for the servo's status."""
-
-    def sync_write(self, address: int, size: int, values: Mapping[int, int]) -> None:
-        """SYNC_WRITE one item to several servos (broadcast, no status)."""
-
-    def sync_read(self, address: int, size: int, ids: Sequence[int]) -> dict[int, tuple[int, int]]:
-        """SYNC_READ one item: ``{servo_id: (signed value, error byte)}`` of those answering."""
-
-
-_IO_ERRORS = (serial.SerialException, OSError, termios.error)
-
-
-class DynamixelBus:
-    """:class:`ServoBus` over the real ``dynamixel_sdk`` (Protocol 2.0).
-
-    Args:
-        port: serial device path.
-        baudrate: bus speed.
-        latency_ms: USB latency assumed in status timeouts (see :class:`ExclusivePortHandler`).
-    """
-
-    def __init__(self, port: str, baudrate: int, *, latency_ms: float = DEFAULT_LATENCY_MS):
-        self.port = port
-        self.baudrate = baudrate
-        self.latency_ms = latency_ms
-        self._handler: ExclusivePortHandler | None = None
-        self._packets = PacketHandler(2.0)
-
-    @property
-    def is_open(self) -> bool:
-        """Whether the port is open."""
-        return self._handler is not None
-
-    def open(self) -> None:
-        """Open the port exclusively; :class:`ArmPortError` if missing or busy."""
-        self.close()
-        handler = ExclusivePortHandler(self.port, self.latency_ms)
-        try:
-            opened = handler.setBaudRate(self.baudrate)
-        except _IO_ERRORS as error:
-            raise ArmPortError(self.port, _open_failure(error)) from error
-        if not opened:
-            raise ArmPortError(self.port, f"unsupported baud rate {self.baudrate}")
-        self._handler = handler
-
-    def close(self) -> None:
-        """Close the port; errors of an already-dead device are ignored."""
-        handler, self._handler = self._handler, None
-        if handler is not None and handler.ser is not None:
-            with contextlib.suppress(*_IO_ERRORS):
-                handler.closePort()
-
-    def _port(self) -> ExclusivePortHandler:
-        if self._handler is None:
-            raise PortLostError(f"arm port {self.port} is not open")
-        return self._handler
-
-    def _call(self, function: Callable[..., T], *args: Any) -> T:
-        try:
-            return function(*args)
-        except _IO_ERRORS as error:
-            raise PortLostError(f"{self.port}: {error}") from error
-
-    def _check(self, servo_id: int, result: int, error: int) -> None:
-        if result == COMM_RX_TIMEOUT:
-            raise ServoNoReplyError(f"servo {servo_id}: no status packet")
-        if result != COMM_SUCCESS:
-            text = self._packets.getTxRxResult(result)
-            if result in (-1001, -2000):  # COMM_TX_FAIL, COMM_TX_ERROR: the port itself failed.
-                raise PortLostError(f"{self.port}: {text}")
-            raise ServoNoReplyError(f"servo {servo_id}: {text}")
-        if error & 0x7F:
-            raise ServoRefusedError(servo_id, error, self._packets.getRxPacketError(error))
-
-    def ping(self, servo_id: int) -> int:
-        """PING one servo; its model number."""
-        model, result, error = self._call(self._packets.ping, self._port(), servo_id)
-        self._check(servo_id, result, error)
-        return int(model)
-
-    def write(self, servo_id: int, address: int, size: int, value: int) -> None:
-        """WRITE one item and check the status packet."""
-        function = {
-            1: self._packets.write1ByteTxRx,
-            2: self._packets.write2ByteTxRx,
-            4: self._packets.write4ByteTxRx,
-        }[size]
-        unsigned = value & ((1 << (8 * size)) - 1)
-        result, error = self._call(function, self._port(), servo_id, address, unsigned)
-        self._check(servo_id, result, error)
-
-    def sync_write(self, address: int, size: int, values: Mapping[int, int]) -> None:
-        """SYNC_WRITE ``values`` (broadcast: no status packets to check)."""
-        group = GroupSyncWrite(self._port(), self._packets, address, size)
-        for servo_id, value in values.items():
-            group.addParam(servo_id, list(value.to_bytes(size, "little", signed=value < 0)))
-        result = self._call(group.txPacket)
-        if result != COMM_SUCCESS:
-            raise PortLostError(f"{self.port}: {self._packets.getTxRxResult(result)}")
-
-    def sync_read(self, address: int, size: int, ids: Sequence[int]) -> dict[int, tuple[int, int]]:
-        """SYNC_READ, collecting every status packet that arrives before the timeout.
-
-        The SDK's ``GroupSyncRead.rxPacket`` stops at the first servo that does
-        not answer and discards the packets after it; collecting by ID instead
-        keeps the other servos' data when one is mute.
-        """
-        port = self._port()
-        group = GroupSyncRead(port, self._packets, address, size)
-        for servo_id in ids:
-            group.addParam(servo_id)
-        result = self._call(group.txPacket)
-        if result != COMM_SUCCESS:
-            raise PortLostError(f"{self.port}: {self._packets.getTxRxResult(result)}")
-        replies: dict[int, tuple[int, int]] = {}
-        wanted = set(ids)
-        while len(replies) < len(wanted):
-            packet, result = self._call(self._packets.rxPacket, port, False)
-            if result != COMM_SUCCESS:
-                break
-            servo_id = packet[4]
-            if servo_id in wanted:
-                value = int.from_bytes(bytes(packet[9 : 9 + size]), "little", signed=True)
-                replies[servo_id] = (value, packet[8])
-        return replies
-
-
-class _BusWorker:
-    """One daemon thread running bus jobs in order; jobs report through futures."""
-
-    def __init__(self, name: str):
-        self._name = name
-        self._jobs: queue.SimpleQueue[tuple[Future[Any], Callable[[], Any]] | None] = (
-            queue.SimpleQueue()
-        )
-        self._thread: threading.Thread | None = None
-
-    @property
-    def alive(self) -> bool:
-        """Whether the thread runs."""
-        return self._thread is not None and self._thread.is_alive()
-
-    def start(self) -> None:
-        """Start the thread."""
-        self._thread = threading.Thread(target=self._run, name=self._name, daemon=True)
-        self._thread.start()
-
-    def submit(self, job: Callable[[], T]) -> Future[T]:
-        """Queue ``job``; its result or exception arrives in the returned future."""
-        future: Future[T] = Future()
-        self._jobs.put((future, job))
-        return future
-
-    def stop(self, timeout: float) -> None:
-        """Finish queued jobs, then end the thread (waits up to ``timeout`` seconds)."""
-        if self._thread is None:
-            return
-        self._jobs.put(None)
-        self._thread.join(timeout)
-        self._thread = None
-
-    def _run(self) -> None:
-        while (item := self._jobs.get()) is not None:
-            future, job = item
-            if not future.set_running_or_notify_cancel():
-                continue
-            try:
-                future.set_result(job())
-            except BaseException as error:  # noqa: BLE001 (delivered to the future's reader)
-                future.set_exception(error)
-
-
-@dataclass(frozen=True)
-class ArmConfig:
-    """Validated configuration of the arm driver (see :func:`make_arm_driver`)."""
-
-    port: str
-    ids: tuple[int, ...]
-    baudrate: int
-    lower: tuple[float, ...]
-    upper: tuple[float, ...]
-    max_velocity: float
-    control_hz: float
-    read_hz: float
-    scheduler: abc.SchedulerBase | None
-    port_factory: Callable[[str, int], ServoBus]
-    backoff_initial: float
-    backoff_max: float
 
 
 @dataclass(frozen=True)
@@ -439,6 +129,7 @@ class ArmDriver:
     """
 
     def __init__(self, config: ArmConfig, gestures: Observable[str]):
+        """Store the configuration and the gesture stream; nothing runs until :meth:`setup`."""
         self.config = config
         self._gestures = gestures
         self._planner = TrajectoryPlanner(
@@ -447,7 +138,7 @@ class ArmDriver:
         self._positions: Subject[dict[int, float]] = Subject()
         self._errors: Subject[str] = Subject()
         self._lock = threading.RLock()
-        self._worker = _BusWorker(f"arm-bus {config.port}")
+        self._worker = BusWorker(f"arm-bus {config.port}")
         self._bus: ServoBus = config.port_factory(config.port, config.baudrate)
         self._inflight: dict[str, Future[Any]] = {}
         self._state = "new"
@@ -758,62 +449,6 @@ class ArmDriver:
             self._positions.on_next(positions)
 
 
-def _validate(
-    port: str,
-    ids: Sequence[int],
-    baudrate: int,
-    joint_limits: Mapping[int, tuple[float, float]] | None,
-    max_velocity: float,
-    control_hz: float,
-    read_hz: float,
-    backoff: tuple[float, float],
-) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """Check every setting; the (lower, upper) limits per joint. Raises UsageError."""
-    if not isinstance(port, str) or not port:
-        raise UsageError(f"arm: port must be a device path, got {port!r}")
-    ids = tuple(ids)
-    if len(ids) != 5 or len(set(ids)) != 5:
-        raise UsageError(
-            f"arm: need 5 distinct servo ids (yaw, shoulder, elbow, wrist, gripper), got {ids}"
-        )
-    for servo_id in ids:
-        if not isinstance(servo_id, int) or isinstance(servo_id, bool) or not 0 <= servo_id <= 252:
-            raise UsageError(f"arm: servo id {servo_id!r} is not an integer in 0..252")
-    if baudrate not in SUPPORTED_BAUDRATES:
-        raise UsageError(f"arm: baudrate {baudrate} is not one of {SUPPORTED_BAUDRATES}")
-    if joint_limits is None:
-        joint_limits = {servo_id: (-DEFAULT_LIMIT, DEFAULT_LIMIT) for servo_id in ids}
-    if set(joint_limits) != set(ids):
-        raise UsageError(
-            f"arm: joint_limits must give limits for ids {sorted(ids)}, got {sorted(joint_limits)}"
-        )
-    low_mech, high_mech = MECHANICAL_RANGE
-    for servo_id, (low, high) in joint_limits.items():
-        if not (math.isfinite(low) and math.isfinite(high) and low < high):
-            raise UsageError(
-                f"arm: joint limits of servo {servo_id} ({low}, {high}) are not an interval"
-            )
-        if low < low_mech or high > high_mech:
-            raise UsageError(
-                f"arm: joint limits of servo {servo_id} ({low:g}, {high:g}) rad exceed the "
-                f"mechanical range ({low_mech:.4f}, {high_mech:.4f})"
-            )
-    if not (math.isfinite(max_velocity) and 0 < max_velocity <= MAX_SERVO_VELOCITY):
-        raise UsageError(
-            f"arm: max_velocity {max_velocity} rad/s must be in (0, {MAX_SERVO_VELOCITY:.2f}]"
-        )
-    if not (math.isfinite(control_hz) and 1 <= control_hz <= 200):
-        raise UsageError(f"arm: control_hz {control_hz} must be in 1..200")
-    if not (math.isfinite(read_hz) and 0 < read_hz <= control_hz):
-        raise UsageError(f"arm: read_hz {read_hz} must be in (0, control_hz]")
-    initial, maximum = backoff
-    if not (0 < initial <= maximum):
-        raise UsageError(f"arm: reconnect backoff {backoff} must satisfy 0 < initial <= maximum")
-    lower = tuple(float(joint_limits[i][0]) for i in ids)
-    upper = tuple(float(joint_limits[i][1]) for i in ids)
-    return lower, upper
-
-
 def make_arm_driver(
     port: str,
     *,
@@ -853,14 +488,10 @@ def make_arm_driver(
             slow link or an emulator on a busy machine; a mute servo costs one
             timeout per request.
     """
-    lower, upper = _validate(
+    lower, upper = validate(
         port, ids, baudrate, joint_limits, max_velocity, control_hz, read_hz, backoff
     )
-    if isinstance(latency_ms, bool) or not (
-        isinstance(latency_ms, int | float) and math.isfinite(latency_ms) and 0 < latency_ms <= 1000
-    ):
-        raise UsageError(f"arm: latency_ms {latency_ms!r} must be in (0, 1000]")
-    latency = float(latency_ms)
+    latency = validate_latency(latency_ms)
     config = ArmConfig(
         port=port,
         ids=tuple(ids),
@@ -886,11 +517,31 @@ def make_arm_driver(
 
 
 __all__ = [
+    "ADDR_GOAL_POSITION",
+    "ADDR_PRESENT_POSITION",
+    "ADDR_PROFILE_ACCELERATION",
+    "ADDR_PROFILE_VELOCITY",
+    "ADDR_TORQUE_ENABLE",
+    "CENTER_TICKS",
+    "DEFAULT_IDS",
+    "DEFAULT_LATENCY_MS",
+    "DEFAULT_LIMIT",
+    "MAX_SERVO_VELOCITY",
+    "MECHANICAL_RANGE",
+    "RAD_PER_TICK",
+    "SUPPORTED_BAUDRATES",
+    "ArmConfig",
     "ArmDriver",
     "ArmPortError",
     "ArmSource",
     "DynamixelBus",
     "ExclusivePortHandler",
+    "PortLostError",
     "ServoBus",
+    "ServoNoReplyError",
+    "ServoRefusedError",
     "make_arm_driver",
+    "rad_to_ticks",
+    "ticks_to_rad",
+    "velocity_units",
 ]
