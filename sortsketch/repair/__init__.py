@@ -18,11 +18,11 @@ instead (:mod:`sortsketch.repair.scalable`) and the posterior is factored
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from sortsketch.engine.vectorized import HoleGrid, VectorizedEngine
+from sortsketch.engine.vectorized import GridRun, HoleGrid, VectorizedEngine
 from sortsketch.errors import SortsketchError
 from sortsketch.language import Program
 from sortsketch.language.ast import Value
@@ -34,11 +34,36 @@ class RepairError(SortsketchError):
 
 @dataclass(frozen=True)
 class Example:
-    """One input trace and the state trace the user wanted on it."""
+    """One input trace and the state trace the user wanted on it.
+
+    ``soft``, when given, is the desired trace as a distribution per tick,
+    shape ``(n_ticks, n_states)`` (credit assignment,
+    :mod:`sortsketch.repair.credit`): a point is scored by its expected overlap,
+    and ``target`` is the most probable state per tick (for display).
+    """
 
     inputs: dict[str, np.ndarray]
     n_ticks: int
     target: Sequence[str]
+    soft: np.ndarray | None = field(default=None, compare=False)
+
+    def score(self, run: GridRun) -> np.ndarray:
+        """Every grid point's overlap (or expected overlap) with this example, shape ``(N,)``."""
+        if self.soft is None:
+            return run.overlap(self.target)
+        from sortsketch.repair.credit import expected_overlap
+
+        return expected_overlap(run, self.soft)
+
+    def score_trace(self, program: Program, states: Sequence[str]) -> float:
+        """One state trace's overlap (or expected overlap) with this example."""
+        from sortsketch.repair.corrections import overlap
+
+        if self.soft is None:
+            return overlap(states, self.target)
+        from sortsketch.repair.credit import expected_overlap_of_states
+
+        return expected_overlap_of_states(program.states, states, self.soft)
 
 
 def without_feedback(program: Program, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -81,7 +106,7 @@ def joint_prior(program: Program, grid: HoleGrid | None = None) -> np.ndarray:
 
 def overlaps(engine: VectorizedEngine, examples: Sequence[Example]) -> np.ndarray:
     """Overlap of every grid point on every example, shape ``(len(examples), N)``."""
-    rows = [engine.run(ex.inputs, ex.n_ticks).overlap(ex.target) for ex in examples]
+    rows = [ex.score(engine.run(ex.inputs, ex.n_ticks)) for ex in examples]
     return np.stack(rows) if rows else np.zeros((0, engine.grid.size))
 
 

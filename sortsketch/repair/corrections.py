@@ -5,6 +5,8 @@
 - :func:`implicit_correction` is the paper's Alg. 1: the user's feedback taps
   ("Go back", "Next") say where the recorded program was wrong, and the
   recorded trace is rewritten into the trace the user wanted.
+- :mod:`sortsketch.repair.credit` replaces Alg. 1's fixed window with a
+  distribution over the person's delay (``--feedback-model credit``).
 - Programmer corrections are explicit intervals ``[from_ms, to_ms) -> state``
   kept in a JSON file (:func:`load_corrections`, :func:`save_corrections`,
   :func:`apply_corrections`).
@@ -62,6 +64,29 @@ def window_ticks(window_ms: float, tick_ms: float) -> int:
     return math.floor(window_ms / tick_ms + 0.5)
 
 
+def fired_rows(
+    states: Sequence[str], feedback: Sequence[tuple[FeedbackKind, np.ndarray]]
+) -> list[np.ndarray]:
+    """Each feedback input's taps as a bool array of shape ``(T,)``, checked.
+
+    Raises:
+        ValueError: a kind other than ``back`` or ``next``.
+        LengthMismatchError: a row whose length is not the state trace's.
+    """
+    n_ticks = len(states)
+    rows = []
+    for k, (kind, fired) in enumerate(feedback):
+        if kind not in ("back", "next"):
+            raise ValueError(f"feedback {k}: unknown kind {kind!r} (expected 'back' or 'next')")
+        row = np.asarray(fired, dtype=bool)
+        if row.shape != (n_ticks,):
+            raise LengthMismatchError(
+                f"feedback {k} ({kind}) has shape {row.shape}, the state trace {n_ticks} ticks"
+            )
+        rows.append(row)
+    return rows
+
+
 def implicit_correction(
     states: Sequence[str],
     feedback: Sequence[tuple[FeedbackKind, np.ndarray]],
@@ -92,24 +117,15 @@ def implicit_correction(
     n_ticks = len(states)
     if window < 0:
         raise ValueError(f"window must be >= 0 ticks, got {window}")
-    fired_rows = []
-    for k, (kind, fired) in enumerate(feedback):
-        if kind not in ("back", "next"):
-            raise ValueError(f"feedback {k}: unknown kind {kind!r} (expected 'back' or 'next')")
-        row = np.asarray(fired, dtype=bool)
-        if row.shape != (n_ticks,):
-            raise LengthMismatchError(
-                f"feedback {k} ({kind}) has shape {row.shape}, the state trace {n_ticks} ticks"
-            )
-        fired_rows.append(row)
+    rows = fired_rows(states, feedback)
     corrected = list(states)
-    if not fired_rows or n_ticks < 2:
+    if not rows or n_ticks < 2:
         return corrected
-    fired_any = np.logical_or.reduce(fired_rows)
+    fired_any = np.logical_or.reduce(rows)
     changed = np.array([states[i] != states[i - 1] for i in range(1, n_ticks)], dtype=bool)
     # Ticks i >= 1 where the state changes and some feedback input fires.
     for i in (np.flatnonzero(changed & fired_any[1:]) + 1).tolist():
-        kind = next(feedback[k][0] for k, row in enumerate(fired_rows) if row[i])
+        kind = next(feedback[k][0] for k, row in enumerate(rows) if row[i])
         if kind == "back":
             start = i - 1
             while start > 0 and states[start - 1] == states[i - 1]:

@@ -66,19 +66,27 @@ from sortsketch.repair import (
 from sortsketch.repair.corrections import (
     DEFAULT_WINDOW_MS,
     Correction,
+    FeedbackKind,
     apply_corrections,
     implicit_correction,
     load_corrections,
-    overlap,
     window_ticks,
 )
+from sortsketch.repair.credit import DelayPrior, credit_correction
 from sortsketch.repair.particles import (
     FactorPosterior,
     is_factored,
     load_factored,
     save_factored,
 )
-from sortsketch.repair.posterior import Posterior, load_posterior, save_posterior
+from sortsketch.repair.posterior import (
+    FORGET_DEFAULT,
+    Posterior,
+    check_forget,
+    forgotten,
+    load_posterior,
+    save_posterior,
+)
 
 Method = Literal["bayes", "search"]
 METHODS: tuple[Method, ...] = ("bayes", "search")
@@ -116,6 +124,9 @@ class Evidence:
         holes: the holes the trace was recorded with (a recording header's),
             or ``None`` when the file does not say.
         taps: feedback taps in the trace.
+        feedback: ``(kind, fired)`` per feedback input, ``fired`` of shape
+            ``(n_ticks,)``: what credit assignment reads the delays from
+            (:func:`~sortsketch.repair.credit.observed_delays`).
     """
 
     label: str
@@ -123,6 +134,13 @@ class Evidence:
     recorded: list[str]
     holes: dict[str, Value] | None = None
     taps: int = 0
+    feedback: list[tuple[FeedbackKind, np.ndarray]] = field(default_factory=list, compare=False)
+
+
+FeedbackModel = Literal["window", "credit"]
+FEEDBACK_MODELS: tuple[FeedbackModel, ...] = ("window", "credit")
+"""How taps become a desired trace: Alg. 1's fixed window, or credit assignment over the
+person's delay (:mod:`sortsketch.repair.credit`)."""
 
 
 def correct(
@@ -134,11 +152,47 @@ def correct(
 ) -> tuple[list[str], list[str]]:
     """``(implicit, corrected)``: the trace the feedback taps ask for (Alg. 1), and that
     trace with the programmer's corrections applied on top (later corrections win)."""
-    feedback = [(kind, inputs[name]) for name, kind in program.feedback]
+    feedback = feedback_of(program, inputs)
     implicit = implicit_correction(states, feedback, window_ticks(window_ms, program.tick_ms))
     if not corrections:
         return implicit, list(implicit)
     return implicit, apply_corrections(implicit, corrections, program.tick_ms, program.states)
+
+
+def feedback_of(
+    program: Program, inputs: Mapping[str, np.ndarray]
+) -> list[tuple[FeedbackKind, np.ndarray]]:
+    """``(kind, fired)`` per feedback input of ``program``, in declaration order."""
+    return [(kind, np.asarray(inputs[name], dtype=bool)) for name, kind in program.feedback]
+
+
+def correct_credit(
+    program: Program,
+    states: Sequence[str],
+    inputs: Mapping[str, np.ndarray],
+    delays: DelayPrior | None = None,
+    corrections: Sequence[Correction] = (),
+) -> np.ndarray:
+    """The soft desired trace, shape ``(T, S)``: the taps read by credit assignment
+    (:func:`~sortsketch.repair.credit.credit_correction`, ``delays`` defaulting to the
+    broad prior), the programmer's corrections on top as certain states."""
+    prior = delays or DelayPrior.broad(program.tick_ms)
+    if prior.tick_ms != program.tick_ms:
+        raise UsageError(
+            f"the delay prior counts ticks of {prior.tick_ms:g} ms, {program.name} ticks "
+            f"every {program.tick_ms:g} ms"
+        )
+    soft = credit_correction(program.states, states, feedback_of(program, inputs), prior.probs)
+    if corrections:
+        fixed = apply_corrections(states, corrections, program.tick_ms, program.states)
+        marked = apply_corrections(
+            ["" for _ in states], corrections, program.tick_ms, None
+        )
+        for t, state in enumerate(fixed):
+            if marked[t]:
+                soft[t] = 0.0
+                soft[t, program.states.index(state)] = 1.0
+    return soft
 
 
 def check_states(program: Program, states: Sequence[str], label: str, what: str) -> None:
@@ -164,6 +218,8 @@ def evidence_of(
     window_ms: float = DEFAULT_WINDOW_MS,
     corrections: Sequence[Correction] = (),
     keep_feedback: bool = False,
+    feedback_model: FeedbackModel = "window",
+    delays: DelayPrior | None = None,
 ) -> Evidence:
     """One trace's evidence.
 
@@ -177,7 +233,13 @@ def evidence_of(
             inputs as they are (taps included, as the target came from elsewhere).
         keep_feedback: score implicit-correction candidates with the taps left
             in (see :func:`~sortsketch.repair.without_feedback` for why not).
+        feedback_model: ``"window"`` (Alg. 1 with ``window_ms``) or
+            ``"credit"`` (a soft desired trace marginalising each Next tap's
+            delay over ``delays``, default the broad prior; ``window_ms`` unused).
+        delays: the delay prior for ``"credit"``.
     """
+    if feedback_model not in FEEDBACK_MODELS:
+        raise UsageError(f"the feedback model must be window or credit, not {feedback_model!r}")
     if n_ticks < 1:
         raise SortsketchError(f"{label}: the trace has no ticks; there is nothing to repair on")
     bound = dict(holes) if holes is not None else None
@@ -197,11 +259,16 @@ def evidence_of(
         if len(target) != n_ticks:
             raise SortsketchError(f"{label}: the target has {len(target)} ticks, the trace {n_ticks}")
         example = Example(dict(inputs), n_ticks, list(target))
+    elif feedback_model == "credit":
+        soft = correct_credit(program, recorded, inputs, delays, corrections)
+        likely = [program.states[k] for k in np.argmax(soft, axis=1).tolist()]
+        scored = dict(inputs) if keep_feedback else without_feedback(program, dict(inputs))
+        example = Example(scored, n_ticks, likely, soft)
     else:
         _, corrected = correct(program, recorded, inputs, window_ms, corrections)
         scored = dict(inputs) if keep_feedback else without_feedback(program, dict(inputs))
         example = Example(scored, n_ticks, corrected)
-    return Evidence(label, example, recorded, bound, taps)
+    return Evidence(label, example, recorded, bound, taps, feedback_of(program, inputs))
 
 
 def load_evidence(
@@ -214,6 +281,8 @@ def load_evidence(
     without: Collection[str] = (),
     keep_feedback: bool = False,
     holes: Mapping[str, Value] | None = None,
+    feedback_model: FeedbackModel = "window",
+    delays: DelayPrior | None = None,
 ) -> Evidence:
     """:func:`evidence_of` a ``.csv`` tick table or ``.jsonl`` recording on disk.
 
@@ -246,6 +315,8 @@ def load_evidence(
         window_ms=window_ms,
         corrections=corrections,
         keep_feedback=keep_feedback,
+        feedback_model=feedback_model,
+        delays=delays,
     )
 
 
@@ -343,9 +414,15 @@ def _trace_overlaps(
 
     runnable = program.admitting(holes)
     return [
-        overlap(run_trace(runnable, ex.inputs, ex.n_ticks, dict(holes)).states, ex.target)
+        ex.score_trace(program, run_trace(runnable, ex.inputs, ex.n_ticks, dict(holes)).states)
         for ex in examples
     ]
+
+
+def _settings(forget: float) -> dict[str, float]:
+    """The settings a new posterior records: those that differ from the defaults
+    (so the paper's updates write what they always wrote)."""
+    return {} if forget == FORGET_DEFAULT else {"forget": forget}
 
 
 def _prior_probs(
@@ -430,6 +507,7 @@ def repair(
     max_grid: int | None = None,
     seed: int = 0,
     restarts: int = scalable.DEFAULT_RESTARTS,
+    forget: float = FORGET_DEFAULT,
 ) -> Outcome:
     """Repair the holes on ``examples``: search or a Bayes update from ``prior``.
 
@@ -443,6 +521,12 @@ def repair(
         history: an entry appended to the posterior's history (bayes).
         algorithm, max_grid: see :func:`choose_algorithm`.
         seed, restarts: the searched grid's restarts (deterministic per seed).
+        forget: the forgetting factor λ in [0, 1] (bayes): before the update the
+            prior is flattened towards the sketch's own prior,
+            ``prior^λ · base^(1-λ)`` (:func:`~sortsketch.repair.posterior.forgotten`;
+            on a searched grid, per hole factor), so old traces fade. 1 (the
+            default) is the paper's Alg. 3; nothing is forgotten when there is
+            nothing to repair. The new posterior records λ in its settings.
 
     Raises:
         RepairError: no examples, every grid point has zero posterior mass, or
@@ -453,10 +537,11 @@ def repair(
     if not examples:
         raise RepairError("repair needs at least one trace")
     chosen = choose_algorithm(program, algorithm, max_grid)
+    forget = check_forget(forget)
     if chosen == "coordinate":
         return _repair_searched(
             program, examples, method=method, current=current, prior=prior,
-            history=history, seed=seed, restarts=restarts,
+            history=history, seed=seed, restarts=restarts, forget=forget,
         )
     old = program.bind_recorded(current) if current is not None else program.initial_holes()
     engine = engine or engine_for(program)
@@ -488,11 +573,14 @@ def repair(
     else:
         assert prior_post is not None
         scores = _prior_probs(program, prior_post, grid.size)
+        if forget != FORGET_DEFAULT:
+            scores = forgotten(scores, joint_prior(program), forget)
         for row in per:
             scores = bayes_update(scores, row)
         posterior = Posterior(
             program.name, program.content_hash, grid, scores,
-            [*prior_post.history, dict(history or {})],
+            [*prior_post.history, {**dict(history or {}), **_settings(forget)}],
+            _settings(forget),
         )
     best = int(np.argmax(scores))
     top = float(scores[best])
@@ -572,6 +660,7 @@ def _repair_searched(
     history: Mapping[str, Any] | None,
     seed: int,
     restarts: int,
+    forget: float = FORGET_DEFAULT,
 ) -> Outcome:
     """:func:`repair` past the exhaustive budget (see :mod:`sortsketch.repair.scalable`)."""
     old = program.bind_recorded(current) if current is not None else program.initial_holes()
@@ -596,6 +685,11 @@ def _repair_searched(
         prior_factors = [np.asarray(h.prior, dtype=np.float64) for h in program.holes]
     if [len(f) for f in prior_factors] != list(shape):
         raise RepairError("the prior's hole grid differs from the sketch's")
+    if method == "bayes" and forget != FORGET_DEFAULT:
+        prior_factors = [
+            forgotten(f, np.asarray(h.prior, dtype=np.float64), forget)
+            for f, h in zip(prior_factors, program.holes, strict=True)
+        ]
     with np.errstate(divide="ignore"):
         log_prior = [np.log(f) for f in prior_factors]
     scorer = scalable.Scorer(program, examples, method, log_prior)
@@ -648,12 +742,12 @@ def _repair_searched(
         points = [x, *(a.x for a in optima if a.x != x)][:KEPT_PARTICLES]
         scores = np.array([scorer.score(p) for p in points])
         w = np.exp(scores - scores.max())
-        entry = {**dict(history or {}), "algorithm": scalable.NAME,
+        entry = {**dict(history or {}), **_settings(forget), "algorithm": scalable.NAME,
                  "holes": {k: json_value(v) for k, v in holes.items()}}
         posterior = FactorPosterior(
             program.name, program.content_hash, HoleGrid.of(program), factors,
             np.array(points, dtype=np.int64).reshape(len(points), len(shape)), w / w.sum(),
-            [*prior_history, entry],
+            [*prior_history, entry], _settings(forget),
         )
     changed = [n for n in holes if holes[n] != old[n]]
     return Outcome(

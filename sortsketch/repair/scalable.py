@@ -148,7 +148,7 @@ class Scorer:
         )
         engine = self._engine.regrid(HoleGrid(self.grid.names, values))
         per = np.stack([
-            engine.run(ex.inputs, ex.n_ticks, memo).overlap(ex.target)
+            ex.score(engine.run(ex.inputs, ex.n_ticks, memo))
             for ex, memo in zip(self.examples, self._memos, strict=True)
         ])
         self.calls += len(self.examples)
@@ -180,7 +180,7 @@ class Scorer:
         engine = self._engine.regrid(HoleGrid(self.grid.names, values))
         self.calls += len(self.examples)
         return [
-            float(engine.run(ex.inputs, ex.n_ticks, memo).overlap(ex.target)[0])
+            float(ex.score(engine.run(ex.inputs, ex.n_ticks, memo))[0])
             for ex, memo in zip(self.examples, self._memos, strict=True)
         ]
 
