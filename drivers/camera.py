@@ -63,6 +63,7 @@ class CameraOpenError(SortsketchError):
     """The camera spec cannot be opened at start: ``spec`` and ``reason`` say which and why."""
 
     def __init__(self, spec: int | str, reason: str) -> None:
+        """``camera SPEC: REASON``."""
         self.spec = spec
         self.reason = reason
         super().__init__(f"camera {spec}: {reason}")
@@ -118,6 +119,7 @@ class CameraHealth:
     """
 
     def __init__(self, failure_limit: int) -> None:
+        """Count from zero; ``failure_limit`` failed reads in a row lose the camera."""
         self.failure_limit = failure_limit
         self.failures = 0
         self.lost = False
@@ -313,6 +315,7 @@ class LiveCameraSource:
         failure_limit: int,
         reopen_allowed: bool,
     ) -> None:
+        """Store the worker and settings; :meth:`setup` opens the camera, no I/O here."""
         self._worker = worker
         self._period = period
         self._scheduler = scheduler

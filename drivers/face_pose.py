@@ -90,6 +90,11 @@ class FacePoseEstimator:
         search_rolls: Sequence[float] = (0.0, -25.0, 25.0),
         min_face_fraction: float = 0.12,
     ) -> None:
+        """Check and store the configuration (see the class docstring).
+
+        Raises:
+            ValueError: ``detect_width`` below 64 or ``min_face_fraction`` not in (0, 1).
+        """
         if detect_width < 64:
             raise ValueError(f"detect_width must be at least 64 pixels, got {detect_width}")
         if not 0.0 < min_face_fraction < 1.0:

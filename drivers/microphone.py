@@ -97,6 +97,7 @@ class MicrophoneOpenError(SortsketchError):
     """The input device cannot be opened or started; ``reason`` says why (and what exists)."""
 
     def __init__(self, reason: str) -> None:
+        """``microphone: REASON``."""
         self.reason = reason
         super().__init__(f"microphone: {reason}")
 
@@ -282,6 +283,7 @@ class WavBlockSource:
     """
 
     def __init__(self, path: str | Path, block_ms: int, scheduler: SchedulerBase | None = None):
+        """Blocks of ``block_ms`` from ``path`` on ``scheduler``; :meth:`setup` reads the file."""
         self.path = Path(path)
         self.block_ms = block_ms
         self._scheduler = scheduler
@@ -366,6 +368,7 @@ class SoundDeviceBlockSource:
         block_size: int,
         scheduler: SchedulerBase | None = None,
     ):
+        """Store the device and block settings; :meth:`setup` opens the device."""
         self.device = device
         self.samplerate = samplerate
         self.block_size = block_size
@@ -467,6 +470,7 @@ class MicrophoneSource:
     """What the microphone driver gives ``main``: the ``voiceLevel`` stream."""
 
     def __init__(self, blocks: AudioBlockSource, calibration_db: float):
+        """``voiceLevel``: the level in dB of each of ``blocks``, plus ``calibration_db``."""
         self._blocks = blocks
 
         def level(block: FloatArray) -> float:

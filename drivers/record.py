@@ -125,6 +125,7 @@ class RecordSource:
     ticks run so far (``n_ticks``, ending at ``end_ms``; None before ``init``)."""
 
     def __init__(self, writer: RecordingWriter):
+        """Write through ``writer`` (not yet open: :meth:`setup` opens it)."""
         self.writer = writer
         self.path = writer.path
         self.count = 0
@@ -135,6 +136,7 @@ class RecordSource:
         self._subscription: DisposableBase | None = None
 
     def setup(self, sink: Observable[Record]) -> None:
+        """Create the file, write its header and write every record of ``sink`` as it comes."""
         self.writer.open()
         self._subscription = sink.subscribe(self._write)
 

@@ -33,6 +33,7 @@ class ReplaySource:
         self, recording: Recording, names: Collection[str], scheduler: SchedulerBase,
         origin: datetime, tick_ms: float,
     ):
+        """Replay the streams ``names`` of ``recording`` on ``scheduler``, time 0 at ``origin``."""
         self.recording = recording
         self.names = list(names)
         self.scheduler = scheduler
@@ -58,6 +59,7 @@ class ReplaySource:
         return reactivex.create(subscribe)
 
     def streams(self) -> dict[str, Observable[Any]]:
+        """One cold stream per replayed name: each subscription schedules its records."""
         return {name: self._stream(name) for name in self.names}
 
 

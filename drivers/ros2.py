@@ -139,6 +139,7 @@ class RosUnavailableError(SortsketchError):
     """``--ros`` on a machine where rclpy cannot be imported; says how to install it."""
 
     def __init__(self, reason: str) -> None:
+        """``--ros needs rclpy (REASON): HOW TO INSTALL IT``."""
         self.reason = reason
         super().__init__(f"--ros needs rclpy ({reason}): {INSTALL_HINT}")
 
@@ -148,6 +149,7 @@ class RosMappingError(SortsketchError):
     line is known, else ``FILE: MESSAGE``."""
 
     def __init__(self, filename: str, line: int | None, message: str) -> None:
+        """The error ``message`` about ``filename``, at ``line`` when known."""
         self.filename = filename
         self.line = line
         self.message = message
@@ -580,6 +582,7 @@ class RosSource:
 
     def __init__(self, mapping: RosMapping, classes: Mapping[str, Any],
                  scheduler: SchedulerBase, post: Post) -> None:
+        """Store the mapping, message ``classes``, ``scheduler`` and ``post``; no node yet."""
         self.mapping = mapping
         self.received: dict[str, int] = {spec.name: 0 for spec in mapping.inputs}
         self.stale: set[str] = set()

@@ -140,6 +140,7 @@ class FakeRobot:
     """The node of a scenario: call :meth:`spin` to run it to its end."""
 
     def __init__(self, scenario: Scenario) -> None:
+        """Store ``scenario``; :meth:`spin` makes the node."""
         self.scenario = scenario
         self.exit_status = 0
         self._started_ns: int | None = None
@@ -267,6 +268,7 @@ class FakeRobotProcess:
     """
 
     def __init__(self, scenario: Mapping[str, Any] | Path, folder: Path | None = None) -> None:
+        """Run ``scenario`` (a file, or a mapping :meth:`start` writes into ``folder``)."""
         self.scenario = scenario
         self.folder = folder
         self.events: list[dict[str, Any]] = []
@@ -305,6 +307,7 @@ class FakeRobotProcess:
         return [e["value"] for e in self.events if e["event"] == "heard" and e["name"] == name]
 
     def has(self, event: str) -> bool:
+        """Whether an event named ``event`` was printed so far."""
         return any(e["event"] == event for e in self.events)
 
     async def until(self, event: str, timeout_s: float) -> dict[str, Any]:

@@ -32,6 +32,7 @@ class SimulatedUserSource:
     """Streams named like the sketch's inputs, and how the interaction is going."""
 
     def __init__(self, user: SimulatedUser):
+        """One stream per input of ``user``'s program; :meth:`setup` starts the dialogue."""
         self.user = user
         self.last_tick = -1
         self._subjects: dict[str, Subject[Any]] = {
@@ -40,6 +41,7 @@ class SimulatedUserSource:
         self._subscription: DisposableBase | None = None
 
     def streams(self) -> dict[str, Observable[Any]]:
+        """Input name -> what the user does on it (hot: emitted as ticks arrive)."""
         return dict(self._subjects)
 
     @property
@@ -48,6 +50,7 @@ class SimulatedUserSource:
         return self.last_tick >= 0 and self.user.done(self.last_tick)
 
     def setup(self, sink: Observable[Any]) -> None:
+        """Watch every tick of ``sink`` and answer it with the user's inputs of the next."""
         self._subscription = sink.subscribe(self._on_tick)
 
     def _on_tick(self, r: Any) -> None:
@@ -61,6 +64,7 @@ class SimulatedUserSource:
                 self._subjects[name].on_next(value)
 
     def dispose(self) -> None:
+        """Stop watching the ticks (idempotent)."""
         if self._subscription is not None:
             self._subscription.dispose()
             self._subscription = None

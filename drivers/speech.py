@@ -147,6 +147,7 @@ class EspeakRunner:
     """
 
     def __init__(self, executable: str = "espeak-ng"):
+        """Store ``executable``; :meth:`setup` finds it and the player."""
         self.executable = executable
         self._config: SpeechConfig | None = None
         self._espeak: str | None = None
@@ -364,6 +365,7 @@ class SpeechSource:
     """
 
     def __init__(self, runner: SpeechRunner, scheduler: SchedulerBase, *, player: bool):
+        """Store the runner and scheduler (see the class docstring); nothing is spoken yet."""
         self._runner = runner
         self._scheduler = scheduler
         self._play_audio = player

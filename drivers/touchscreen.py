@@ -72,6 +72,7 @@ def tap_input(label: str) -> str:
 
 
 def default_web_dir() -> Path:
+    """The page's files shipped in the package (``sortsketch.web``)."""
     return Path(str(resources.files("sortsketch.web")))
 
 
@@ -81,6 +82,8 @@ class TouchscreenSource:
     def __init__(
         self, host: str, port: int, token: str | None, tap_names: Collection[str], web_dir: Path
     ):
+        """A page for ``host:port`` serving ``web_dir`` with one stream per tap; :meth:`start`
+        binds the port."""
         self.host = host
         self.port = port
         self.token = token
@@ -94,13 +97,16 @@ class TouchscreenSource:
 
     @property
     def url(self) -> str:
+        """The page's address, with its token if it has one."""
         query = f"?token={self.token}" if self.token else ""
         return f"http://{self.host}:{self.port}/{query}"
 
     def streams(self) -> dict[str, Observable[bool]]:
+        """Tap input name (``nextTapped``, ...) -> its taps on the page (hot)."""
         return dict(self._taps)
 
     def setup(self, sink: Observable[dict[str, Any]]) -> None:
+        """Show every screen of ``sink`` (``{"show", "buttons", "state"}``) on the open pages."""
         self._subscription = sink.subscribe(self._show)
 
     def _make_app(self) -> web.Application:
@@ -196,6 +202,7 @@ class TouchscreenSource:
             self._runner = None
 
     def dispose(self) -> None:
+        """Stop showing screens (idempotent); :meth:`stop` closes the server."""
         if self._subscription is not None:
             self._subscription.dispose()
             self._subscription = None

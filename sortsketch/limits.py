@@ -76,6 +76,8 @@ class JsonError(ValueError):
     def __init__(
         self, msg: str, line: int | None = None, column: int | None = None, literal: str = ""
     ):
+        """``msg`` at ``line``/``column`` if known; ``literal`` is the offending number or
+        constant, by which a caller can find the line when the parser does not say it."""
         self.msg = msg
         self.line = line
         self.column = column

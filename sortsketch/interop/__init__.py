@@ -1,0 +1,1 @@
+"""Reading other implementations' files: the paper authors' JavaScript recordings."""

@@ -117,6 +117,7 @@ class Recording:
     _by_stream: dict[str, list[int]] = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self) -> None:
+        """Index the records by stream (for :meth:`stream`)."""
         for k, record in enumerate(self.records):
             self._by_stream.setdefault(record.stream, []).append(k)
 
@@ -390,6 +391,7 @@ class RecordingWriter:
     def __init__(
         self, path: str | os.PathLike[str], header: Mapping[str, Any], reserved: bool = False
     ):
+        """A writer of ``path`` with ``header`` (see :meth:`open` for ``reserved``); no I/O yet."""
         self.path = os.fspath(path)
         self.header = dict(header)
         self.reserved = reserved
@@ -526,6 +528,7 @@ class RecordingWriter:
             self._file = None
 
     def __enter__(self) -> RecordingWriter:
+        """Open the file (:meth:`open`) and return the writer."""
         self.open()
         return self
 
@@ -535,6 +538,7 @@ class RecordingWriter:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
+        """Close the file (:meth:`close`), also when the block raised."""
         self.close()
 
 
