@@ -31,6 +31,10 @@ class SketchError(SortsketchError):
     """
 
     def __init__(self, message: str, span: Span, filename: str = "<sketch>", source: str = ""):
+        """An error saying ``message`` at ``span`` of ``source`` (the text of ``filename``).
+
+        Without ``source`` (the default) the message has no source line and caret.
+        """
         self.message = message
         self.span = span
         self.filename = filename
@@ -42,6 +46,7 @@ class SketchError(SortsketchError):
         return type(self)(self.message, self.span, filename, source)
 
     def render(self) -> str:
+        """``FILE:LINE:COL: error: MESSAGE``, the source line and a caret (if it is known)."""
         head = f"{self.filename}:{self.span.line}:{self.span.column}: error: {self.message}"
         lines = self.source.splitlines()
         if not 1 <= self.span.line <= len(lines):
@@ -55,6 +60,7 @@ class SketchErrors(SortsketchError):  # noqa: N818 (several errors, named for wh
     """Several sketch errors found in one pass of the checker, in source order."""
 
     def __init__(self, errors: list[SketchError]):
+        """Hold ``errors``; ``str()`` joins their messages, one per line."""
         self.errors = errors
         super().__init__("\n".join(str(e) for e in errors))
 
@@ -67,6 +73,7 @@ class TraceFormatError(SortsketchError):
     """A malformed trace, recording, target or corrections file, located by file and line."""
 
     def __init__(self, filename: str, line: int | None, message: str):
+        """``FILE:LINE: error: MESSAGE``, or ``FILE: error: MESSAGE`` when ``line`` is None."""
         self.filename = filename
         self.line = line
         self.message = message

@@ -58,22 +58,27 @@ class Behaviour:
 
     @property
     def name(self) -> str:
+        """The behaviour's name: its sketch's file name without ``.sks``."""
         return self.sketch.stem
 
     @property
     def scenario(self) -> Path:
+        """The folder's ``scenario.toml`` (the simulated person for ``--user sim``)."""
         return self.folder / SCENARIO_FILE
 
     @property
     def recordings(self) -> Path:
+        """The folder's ``recordings/`` (every run and session interaction)."""
         return self.folder / RECORDINGS
 
     @property
     def holes(self) -> Path:
+        """The folder's ``holes.json`` (the latest repaired holes)."""
         return self.folder / HOLES_FILE
 
     @property
     def posterior(self) -> Path:
+        """The folder's ``posterior.npz`` (the posterior over the holes)."""
         return self.folder / POSTERIOR_FILE
 
     def latest_holes_source(self) -> Path | None:
