@@ -57,6 +57,7 @@ __all__ = [
     "PRIOR_WEIGHT",
     "DelayPrior",
     "credit_correction",
+    "delay_posterior",
     "delay_path",
     "expected_overlap",
     "expected_overlap_of_states",
@@ -210,6 +211,65 @@ def credit_correction(
         for j, s in enumerate(survival.tolist(), start=1):
             soft[i - j] = s * b + (1.0 - s) * soft[i - j]
     return soft
+
+
+def delay_posterior(
+    run: GridRun,
+    states: Sequence[str],
+    feedback: Sequence[tuple[FeedbackKind, np.ndarray]],
+    prior: np.ndarray,
+) -> np.ndarray:
+    """The session's delay, inferred from how well the sketch can explain the taps under it.
+
+    The delay is not identified by the taps alone (a late program and a quick
+    person explain a Next tap as well as a timely program and a slow person),
+    but the sketch cannot make any transition at any time: its transitions
+    follow its inputs. So each delay ``delta`` (shared by the session's Next
+    taps) is scored by the best fit any grid point reaches against the desired
+    trace it implies, ``F(delta) = max_theta overlap(theta, o(delta))``, read
+    as a per-tick agreement probability: ``p(delta | taps) ∝ prior(delta) *
+    F(delta) ** T``. One engine run serves every delay: the desired traces
+    differ only inside the taps' windows (disjoint: each lies in the recorded
+    run the tap ended), where matches are cumulative sums over ``(U, L)``.
+
+    Args:
+        run: the grid's traces on the session's scoring (tap-free) inputs.
+        states: the recorded state per tick, length ``T``.
+        feedback: ``(kind, fired)`` per feedback input.
+        prior: the delay prior over ``0 .. D`` ticks, shape ``(D + 1,)``.
+
+    Returns:
+        The posterior over ``0 .. D`` ticks, shape ``(D + 1,)``; the prior
+        itself when there is no Next tap.
+    """
+    p = np.asarray(prior, dtype=np.float64)
+    taps = [(i, k) for i, k in _tap_changes(states, feedback) if k == "next"]
+    n_keys, n_ticks = run.states.shape
+    if not taps or not n_ticks or not n_keys:
+        return p / p.sum()
+    names = run.program.states
+    base_soft = credit_correction(names, states, feedback, np.array([1.0]))
+    base = np.argmax(base_soft, axis=1)  # o(0): every tap's window empty
+    codes = run.states.astype(np.int64)
+    matches = np.count_nonzero(codes == base, axis=1).astype(np.float64)  # (U,)
+    gain = np.zeros((n_keys, len(p)))  # (U, D + 1): extra matches at each delay
+    for i, _ in taps:
+        reach = min(i - _run_start(states, i), len(p) - 1)
+        if reach < 1:
+            continue
+        b = names.index(states[i])
+        window = codes[:, i - reach : i][:, ::-1]  # (U, reach): ticks i-1, i-2, ...
+        delta = (window == b).astype(np.int64) - (window == base[i - reach : i][::-1])
+        cum = np.cumsum(delta, axis=1)  # (U, reach): the change at delays 1 .. reach
+        gain[:, 1 : reach + 1] += cum
+        gain[:, reach + 1 :] += cum[:, -1:]
+    best = (matches[:, None] + gain).max(axis=0) / n_ticks  # (D + 1,)
+    with np.errstate(divide="ignore"):
+        log_post = np.log(p) + n_ticks * np.log(best)
+    if not np.isfinite(log_post).any():
+        return p / p.sum()
+    w = np.exp(log_post - log_post.max())
+    return w / w.sum()
 
 
 def expected_overlap(run: GridRun, soft: np.ndarray) -> np.ndarray:

@@ -72,7 +72,7 @@ from sortsketch.repair.corrections import (
     load_corrections,
     window_ticks,
 )
-from sortsketch.repair.credit import DelayPrior, credit_correction
+from sortsketch.repair.credit import DelayPrior, credit_correction, delay_posterior
 from sortsketch.repair.particles import (
     FactorPosterior,
     is_factored,
@@ -127,6 +127,8 @@ class Evidence:
         feedback: ``(kind, fired)`` per feedback input, ``fired`` of shape
             ``(n_ticks,)``: what credit assignment reads the delays from
             (:func:`~sortsketch.repair.credit.observed_delays`).
+        delays: with credit assignment, the delay distribution the taps were
+            read with (:func:`session_delays`), shape ``(D + 1,)``.
     """
 
     label: str
@@ -135,6 +137,7 @@ class Evidence:
     holes: dict[str, Value] | None = None
     taps: int = 0
     feedback: list[tuple[FeedbackKind, np.ndarray]] = field(default_factory=list, compare=False)
+    delays: np.ndarray | None = field(default=None, compare=False)
 
 
 FeedbackModel = Literal["window", "credit"]
@@ -170,19 +173,14 @@ def correct_credit(
     program: Program,
     states: Sequence[str],
     inputs: Mapping[str, np.ndarray],
-    delays: DelayPrior | None = None,
+    delays: np.ndarray,
     corrections: Sequence[Correction] = (),
 ) -> np.ndarray:
     """The soft desired trace, shape ``(T, S)``: the taps read by credit assignment
-    (:func:`~sortsketch.repair.credit.credit_correction`, ``delays`` defaulting to the
-    broad prior), the programmer's corrections on top as certain states."""
-    prior = delays or DelayPrior.broad(program.tick_ms)
-    if prior.tick_ms != program.tick_ms:
-        raise UsageError(
-            f"the delay prior counts ticks of {prior.tick_ms:g} ms, {program.name} ticks "
-            f"every {program.tick_ms:g} ms"
-        )
-    soft = credit_correction(program.states, states, feedback_of(program, inputs), prior.probs)
+    (:func:`~sortsketch.repair.credit.credit_correction`) with the delay distribution
+    ``delays`` (shape ``(D + 1,)``), the programmer's corrections on top as certain
+    states."""
+    soft = credit_correction(program.states, states, feedback_of(program, inputs), delays)
     if corrections:
         fixed = apply_corrections(states, corrections, program.tick_ms, program.states)
         marked = apply_corrections(
@@ -260,15 +258,48 @@ def evidence_of(
             raise SortsketchError(f"{label}: the target has {len(target)} ticks, the trace {n_ticks}")
         example = Example(dict(inputs), n_ticks, list(target))
     elif feedback_model == "credit":
-        soft = correct_credit(program, recorded, inputs, delays, corrections)
-        likely = [program.states[k] for k in np.argmax(soft, axis=1).tolist()]
         scored = dict(inputs) if keep_feedback else without_feedback(program, dict(inputs))
+        probs = session_delays(program, recorded, inputs, scored, delays)
+        soft = correct_credit(program, recorded, inputs, probs, corrections)
+        likely = [program.states[k] for k in np.argmax(soft, axis=1).tolist()]
         example = Example(scored, n_ticks, likely, soft)
+        return Evidence(label, example, recorded, bound, taps, feedback_of(program, inputs),
+                        probs)
     else:
         _, corrected = correct(program, recorded, inputs, window_ms, corrections)
         scored = dict(inputs) if keep_feedback else without_feedback(program, dict(inputs))
         example = Example(scored, n_ticks, corrected)
     return Evidence(label, example, recorded, bound, taps, feedback_of(program, inputs))
+
+
+def session_delays(
+    program: Program,
+    recorded: Sequence[str],
+    inputs: Mapping[str, np.ndarray],
+    scored: Mapping[str, np.ndarray],
+    delays: DelayPrior | None = None,
+) -> np.ndarray:
+    """This trace's delay distribution, shape ``(D + 1,)``: ``delays`` (default the broad
+    prior) updated by how well the grid explains the taps under each delay
+    (:func:`~sortsketch.repair.credit.delay_posterior`, one engine run on the ``scored``
+    inputs); the prior alone past the exhaustive budget, where the grid is not run whole.
+
+    Raises:
+        UsageError: the prior counts ticks of another length than the sketch's.
+    """
+    prior = delays or DelayPrior.broad(program.tick_ms)
+    if prior.tick_ms != program.tick_ms:
+        raise UsageError(
+            f"the delay prior counts ticks of {prior.tick_ms:g} ms, {program.name} ticks "
+            f"every {program.tick_ms:g} ms"
+        )
+    feedback = feedback_of(program, inputs)
+    if not any(np.any(row) for _, row in feedback):
+        return prior.probs
+    if choose_algorithm(program) != "exhaustive":
+        return prior.probs
+    run = engine_for(program).run(dict(scored), len(recorded))
+    return delay_posterior(run, recorded, feedback, prior.probs)
 
 
 def load_evidence(
