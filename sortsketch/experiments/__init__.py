@@ -1,67 +1,61 @@
-"""The paper's experiments, one module each, sharing :mod:`~sortsketch.experiments.common`.
+"""The paper's experiments, one module each, all of one shape (:class:`common.Experiment`).
 
 - :mod:`~sortsketch.experiments.simulation`: Fig. 5, repair on open-loop simulated traces;
 - :mod:`~sortsketch.experiments.adaptation`: Table I, behaviour adaptation to a noisy room;
 - :mod:`~sortsketch.experiments.users`: Fig. 6, simulated people in the closed loop.
 
-The names below are re-exported for the command line, the tests and the README.
+Each has ``Config``, ``quick``, ``run``, ``table`` and ``figures``;
+:func:`common.write` writes ``results.json``, ``results.md`` and the PNGs.
+``sortsketch.cli.experiment`` lists them by name.
 """
 
-from sortsketch.experiments.adaptation import (
-    NOISY_ROOM_DB,
-    PAPER_TABLE_I,
-    QUIET_ROOM_DB,
-    adaptation,
-    adaptation_paper_table,
-    adaptation_table,
-)
-from sortsketch.experiments.simulation import (
-    ALGORITHMS,
-    PAPER,
-    Config,
-    check_tasks,
-    markdown_table,
-    one_run,
-    plot,
-    quick_config,
-    run_experiment,
-    write_results,
-)
-from sortsketch.experiments.users import (
-    PAPER_FIG6,
+from sortsketch.experiments import common, simulation, users
+from sortsketch.experiments._compat import (  # until the CLI takes the table: see _compat
     USER_TASKS,
+    Config,
     UsersConfig,
+    adaptation,
+    adaptation_table,
+    check_tasks,
     check_user_tasks,
-    one_person,
-    person_scenario,
-    plot_users,
+    markdown_table,
+    quick_config,
     quick_users,
+    run_experiment,
     run_users,
     users_table,
+    write_results,
     write_users,
 )
+from sortsketch.experiments.adaptation import PAPER_TABLE_I, adaptation_paper_table
+from sortsketch.experiments.common import Experiment, run_jobs, timeless, write
+from sortsketch.experiments.simulation import ALGORITHMS, PAPER, one_run
+from sortsketch.experiments.users import PAPER_FIG6, one_person, person_scenario
 
-__all__ = [
+__all__ = [  # noqa: RUF022 (the old names, from _compat, last)
     "ALGORITHMS",
-    "NOISY_ROOM_DB",
     "PAPER",
     "PAPER_FIG6",
     "PAPER_TABLE_I",
-    "QUIET_ROOM_DB",
+    "Experiment",
+    "adaptation",
+    "adaptation_paper_table",
+    "common",
+    "one_person",
+    "one_run",
+    "person_scenario",
+    "run_jobs",
+    "simulation",
+    "timeless",
+    "users",
+    "write",
     "USER_TASKS",
     "Config",
     "UsersConfig",
-    "adaptation",
-    "adaptation_paper_table",
     "adaptation_table",
     "check_tasks",
     "check_user_tasks",
     "markdown_table",
-    "one_person",
-    "one_run",
-    "person_scenario",
-    "plot",
-    "plot_users",
     "quick_config",
     "quick_users",
     "run_experiment",

@@ -3,25 +3,81 @@
 The closed-loop simulated user answers the robot's questions, first in a quiet
 room, then in a loud, variable one; between interactions the holes are
 Bayes-repaired from the implicit correction of the interaction just recorded.
-:func:`adaptation` runs it, :func:`adaptation_table` and
-:func:`adaptation_paper_table` print it (the latter beside the paper's Table I).
+:func:`adaptation` is the chain of interactions (one job: each repair starts
+from the last), :func:`run` the experiment's shape around it; :func:`table`
+prints ours and ours beside the paper's Table I (:func:`adaptation_paper_table`),
+:func:`figures` draws both (``table1.png``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from concurrent.futures import Executor
+from dataclasses import dataclass, field
+from functools import partial
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from sortsketch.engine.vectorized import VectorizedEngine
+from sortsketch.errors import UsageError
+from sortsketch.experiments.common import config_json, pyplot, run_jobs
 from sortsketch.language import load
 from sortsketch.repair.corrections import DEFAULT_WINDOW_MS
 from sortsketch.repair.pipeline import repair
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
 QUIET_ROOM_DB = None
 NOISY_ROOM_DB = (-78.0, -62.0)
 """Background levels of the adaptation experiment: none, then a loud, variable room."""
+
+
+@dataclass(frozen=True)
+class Config:
+    """Table I's setup: ``iterations`` interactions, the room loud from ``noisy_from`` on."""
+
+    iterations: int = field(default=6, metadata={"help": "interactions"})
+    noisy_from: int = field(
+        default=3, metadata={"help": "quiet interactions before the room turns loud",
+                             "low": 0}
+    )
+    seed: int = 0
+    window_ms: float = field(
+        default=DEFAULT_WINDOW_MS,
+        metadata={"help": "correction window W (ms)", "low": 0.0, "high": 3_600_000.0},
+    )
+
+    def __post_init__(self) -> None:
+        if self.noisy_from > self.iterations:
+            raise UsageError(f"experiment adaptation: noisy_from {self.noisy_from} is past "
+                             f"the last of {self.iterations} iterations")
+
+
+def quick(config: Config) -> Config:
+    """The same run: six interactions take seconds."""
+    return config
+
+
+def run(
+    config: Config, executor: Executor | None = None, progress: bool = False
+) -> dict[str, Any]:
+    """The interactions of :func:`adaptation` as one job; the ``results.json`` structure
+    (``rows``: one per iteration)."""
+    (rows,) = run_jobs(
+        [partial(adaptation, config.iterations, config.noisy_from, config.seed,
+                 config.window_ms)],
+        executor, progress, desc="adaptation",
+    )
+    return {"experiment": "adaptation", "config": config_json(config), "rows": rows}
+
+
+def table(results: dict[str, Any]) -> str:
+    """Our measures (:func:`adaptation_table`), then ours beside the paper's Table I."""
+    rows = results["rows"]
+    return (adaptation_table(rows) + "\nBeside the paper's Table I:\n\n"
+            + adaptation_paper_table(rows))
 
 
 def adaptation(
@@ -139,3 +195,34 @@ def adaptation_paper_table(rows: Sequence[dict[str, Any]]) -> str:
         "holes on the tap-free inputs against the corrected trace; after: the repaired holes."
     )
     return "\n".join(lines) + "\n"
+
+
+def figures(results: dict[str, Any]) -> dict[str, Figure]:
+    """Table I as a figure (``table1``): overlap before and after each repair, and the
+    taps, per iteration, ours beside the paper's; the loud room shaded."""
+    plt = pyplot()
+    rows = results["rows"]
+    its = np.array([r["iteration"] for r in rows])
+    paper_its = np.arange(1, len(PAPER_TABLE_I["taps"]) + 1)
+    fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.4))
+    for ax in (left, right):
+        noisy = [r["iteration"] for r in rows if r["room"] == "noisy"]
+        if noisy:
+            ax.axvspan(min(noisy) - 0.5, max(noisy) + 0.5, color="0.9", label="noisy room")
+        ax.set_xlabel("iteration")
+        ax.set_xticks(its)
+    for measure, style, colour in (("overlap_before", "-o", "C0"), ("overlap_after", "-s", "C1")):
+        name = measure.split("_")[1]
+        left.plot(its, [r[measure] for r in rows], style, color=colour, label=f"ours {name}")
+        left.plot(paper_its, PAPER_TABLE_I[measure], "--x", color=colour, mew=2,
+                  label=f"paper {name}")
+    left.set_ylabel("overlap")
+    left.set_ylim(0, 1.05)
+    width = 0.38
+    right.bar(its - width / 2, [r["taps"] for r in rows], width, color="C0", label="ours")
+    right.bar(paper_its + width / 2, PAPER_TABLE_I["taps"], width, color="C7", label="paper")
+    right.set_ylabel("corrective taps")
+    for ax in (left, right):
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return {"table1": fig}

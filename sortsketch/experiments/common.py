@@ -1,11 +1,17 @@
-"""What every experiment shares: its jobs on an executor, a progress bar, its output files.
+"""What every experiment shares: its shape, its jobs on an executor, its output files.
+
+Every experiment is a module with one shape (:class:`Experiment`): a frozen
+``Config`` dataclass (its fields are the command line's flags), ``quick``
+(a CI-sized config), ``run(config, executor, progress)`` returning the
+``results.json`` structure, ``table`` (Markdown) and ``figures`` (PNGs);
+:func:`write` writes ``OUT/results.json``, ``OUT/results.md`` and
+``OUT/NAME.png`` per figure, each atomically.
 
 An experiment is a set of independent jobs (one run, one simulated person);
 :func:`run_jobs` sends them through a ``concurrent.futures`` executor (a
 process pool by default, a Dask cluster's executor with ``--dask``) and
 returns their results in the order they were given, whatever order they end
-in, so that a seed fixes the results. :func:`write_outputs` writes the
-experiment's ``results.json``, ``results.md`` and figures, each atomically.
+in, so that a seed fixes the results (:func:`timeless`: all but the timings).
 """
 
 from __future__ import annotations
@@ -16,14 +22,73 @@ import os
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 from sortsketch.atomic import write_bytes_atomic, write_text_atomic
+from sortsketch.errors import UsageError
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
 T = TypeVar("T")
+
+
+class Experiment(Protocol):
+    """What an experiment module provides (``sortsketch.cli.experiment`` lists them).
+
+    ``Config``'s fields become flags (``test_traces`` → ``--test-traces``); a
+    field's ``metadata`` may give ``help`` and, for numbers, ``low`` and ``high``
+    (ints default to 1-100000, ``seed`` to any 32-bit value). ``Config()`` is
+    the paper-scale run; its ``__post_init__`` rejects bad values with a
+    :class:`~sortsketch.errors.UsageError`.
+    """
+
+    Config: type[Any]
+
+    def quick(self, config: Any) -> Any:
+        """``config`` made small enough for CI (same code, fewer runs)."""
+
+    def run(
+        self, config: Any, executor: Executor | None = None, progress: bool = False
+    ) -> dict[str, Any]:
+        """Run the experiment; the ``results.json`` structure (with a ``config`` key)."""
+
+    def table(self, results: dict[str, Any]) -> str:
+        """The results as Markdown (``results.md``, and what the command prints)."""
+
+    def figures(self, results: dict[str, Any]) -> dict[str, Figure]:
+        """The results' figures by file stem (``OUT/STEM.png``)."""
+
+
+def write(experiment: Experiment, results: dict[str, Any], out: Path) -> list[Path]:
+    """``experiment``'s ``results.json``, ``results.md`` and PNGs in ``out`` (atomically)."""
+    return write_outputs(out, results, experiment.table(results), experiment.figures(results))
+
+
+def config_json(config: Any) -> dict[str, Any]:
+    """A config dataclass as ``results.json``'s ``config`` (tuples as lists)."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in config.__dict__.items()}
+
+
+def check_tasks(experiment: str, tasks: Sequence[str], allowed: Sequence[str]) -> tuple[str, ...]:
+    """``tasks`` as a tuple if each is one of ``allowed``; else a one-line UsageError."""
+    bad = [t for t in tasks if t not in allowed]
+    if bad:
+        raise UsageError(
+            f"unknown task '{bad[0]}' for experiment {experiment} (tasks: {', '.join(allowed)})"
+        )
+    if not tasks:
+        raise UsageError(f"experiment {experiment}: no task (tasks: {', '.join(allowed)})")
+    return tuple(tasks)
+
+
+def timeless(results: Any) -> Any:
+    """``results`` without its timings (every key starting ``seconds``): what a seed fixes."""
+    if isinstance(results, dict):
+        return {k: timeless(v) for k, v in results.items() if not str(k).startswith("seconds")}
+    if isinstance(results, list):
+        return [timeless(v) for v in results]
+    return results
 
 
 def run_jobs(

@@ -18,20 +18,24 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from concurrent.futures import Executor
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from functools import partial
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from sortsketch.engine.vectorized import VectorizedEngine
 from sortsketch.errors import UsageError
-from sortsketch.experiments.common import pyplot, run_jobs, save_png, write_outputs
+from sortsketch.experiments import common
+from sortsketch.experiments.common import config_json, pyplot, run_jobs
 from sortsketch.language import load
 from sortsketch.repair import Example
 from sortsketch.repair.pipeline import Method, repair
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+TASKS = ("storytelling", "neck", "qa")
 ALGORITHMS = ("search", "bayes", "bayes_noisy")
 
 PAPER = {
@@ -49,12 +53,24 @@ class Config:
     ``test_traces`` test traces; ``sensors``: the simulator's sensor model, ``paper``
     (values drawn per intention, Sec. IV-B) or ``realistic`` (our harder benchmark)."""
 
-    tasks: tuple[str, ...] = ("storytelling", "neck", "qa")
-    runs: int = 64
-    iterations: int = 5
-    test_traces: int = 100
+    tasks: tuple[str, ...] = field(default=TASKS, metadata={"help": "storytelling neck qa"})
+    runs: int = field(default=64, metadata={"help": "runs per task"})
+    iterations: int = field(default=5, metadata={"help": "repairs per run"})
+    test_traces: int = field(default=100, metadata={"help": "test traces per task"})
     seed: int = 0
-    sensors: str = "paper"
+    sensors: str = field(default="paper", metadata={
+        "help": "the simulator's sensor model", "choices": ("paper", "realistic")})
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "tasks", common.check_tasks("simulation", self.tasks, TASKS))
+        if self.sensors not in ("paper", "realistic"):
+            raise UsageError(f"experiment simulation: unknown sensor model '{self.sensors}' "
+                             "(paper, realistic)")
+
+
+def quick(config: Config) -> Config:
+    """A run small enough for CI: the same code, fewer runs and test traces."""
+    return replace(config, runs=4, iterations=3, test_traces=8)
 
 
 def _sim(task: str, seed: int, sensors: str = "paper") -> Any:
@@ -121,7 +137,7 @@ def _initial_index(task: str) -> int:
     return index
 
 
-def run_experiment(
+def run(
     config: Config, executor: Executor | None = None, progress: bool = False
 ) -> dict[str, Any]:
     """Run the whole experiment; returns the ``results.json`` structure."""
@@ -142,10 +158,8 @@ def run_experiment(
         t: done[len(config.tasks) + k * config.runs : len(config.tasks) + (k + 1) * config.runs]
         for k, t in enumerate(config.tasks)
     }
-    results: dict[str, Any] = {
-        "config": config.__dict__ | {"tasks": list(config.tasks)},
-        "tasks": {},
-    }
+    results: dict[str, Any] = {"experiment": "simulation", "config": config_json(config),
+                               "tasks": {}}
     for t in config.tasks:
         start = float(test[t][_initial_index(t)])
         per_task: dict[str, Any] = {"initial_overlap": start}
@@ -162,7 +176,7 @@ def run_experiment(
     return results
 
 
-def markdown_table(results: dict[str, Any]) -> str:
+def table(results: dict[str, Any]) -> str:
     """Mean and SD of test overlap and seconds per task, algorithm and iteration."""
     lines = [
         "| task | algorithm | "
@@ -216,7 +230,7 @@ def _iterations(results: dict[str, Any]) -> int:
     return len(first["bayes"]["overlap_mean"])
 
 
-def figures(results: dict[str, Any]) -> dict[str, Any]:
+def figures(results: dict[str, Any]) -> dict[str, Figure]:
     """Fig. 5's panels by file stem: overlap vs iteration, compute time vs iteration,
     clean vs noisy."""
     plt = pyplot()
@@ -247,27 +261,3 @@ def figures(results: dict[str, Any]) -> dict[str, Any]:
         fig.tight_layout()
         figs[f"fig5_{name}"] = fig
     return figs
-
-
-def plot(results: dict[str, Any], out: Path) -> list[Path]:
-    """Fig. 5's panels as ``out/fig5_{overlap,time,noise}.png``."""
-    out.mkdir(parents=True, exist_ok=True)
-    return [save_png(fig, out / f"{name}.png") for name, fig in figures(results).items()]
-
-
-def write_results(results: dict[str, Any], out: Path) -> list[Path]:
-    """``results.json``, ``results.md`` and the Fig. 5 PNGs in ``out``."""
-    return write_outputs(out, results, markdown_table(results), figures(results))
-
-
-def quick_config(tasks: Sequence[str]) -> Config:
-    """A run small enough for CI: the same code, fewer runs and test traces."""
-    return Config(tuple(tasks), runs=4, iterations=3, test_traces=8)
-
-
-def check_tasks(tasks: Sequence[str]) -> tuple[str, ...]:
-    """``tasks`` if every one is a bundled task of this experiment, else a UsageError."""
-    bad = [t for t in tasks if t not in ("storytelling", "neck", "qa")]
-    if bad:
-        raise UsageError(f"unknown task '{bad[0]}' (tasks: storytelling, neck, qa)")
-    return tuple(tasks)

@@ -10,21 +10,22 @@ the taps and of the paper's before/after overlaps per iteration.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from concurrent.futures import Executor
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from functools import partial
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from sortsketch.engine.vectorized import VectorizedEngine
-from sortsketch.errors import UsageError
-from sortsketch.experiments.common import pyplot, run_jobs, save_png, write_outputs
+from sortsketch.experiments import common
+from sortsketch.experiments.common import config_json, pyplot, run_jobs
 from sortsketch.repair.pipeline import evidence_of, repair
 
-USER_TASKS = ("neck", "qa")
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+TASKS = ("neck", "qa")
 
 PAPER_FIG6: dict[str, dict[str, dict[int, tuple[float, float | None]]]] = {
     "neck": {"overlap_before": {1: (0.33, 0.08), 4: (0.80, 0.30)},
@@ -40,13 +41,21 @@ iteration's taps (every initial program needed every tap)."""
 
 
 @dataclass(frozen=True)
-class UsersConfig:
+class Config:
     """Fig. 6's setup: ``people`` simulated people, each ``iterations`` interactions per task."""
 
-    tasks: tuple[str, ...] = USER_TASKS
-    people: int = 10
-    iterations: int = 4
+    tasks: tuple[str, ...] = field(default=TASKS, metadata={"help": "neck qa"})
+    people: int = field(default=10, metadata={"help": "simulated people per task"})
+    iterations: int = field(default=4, metadata={"help": "interactions per person"})
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "tasks", common.check_tasks("users", self.tasks, TASKS))
+
+
+def quick(config: Config) -> Config:
+    """A run small enough for CI: two people, two iterations."""
+    return replace(config, people=2, iterations=2)
 
 
 def _narrowed(dist: Any, rng: np.random.Generator) -> Any:
@@ -120,8 +129,8 @@ def one_person(task: str, iterations: int, seed: int) -> list[dict[str, Any]]:
     return rows
 
 
-def run_users(
-    config: UsersConfig, executor: Executor | None = None, progress: bool = False
+def run(
+    config: Config, executor: Executor | None = None, progress: bool = False
 ) -> dict[str, Any]:
     """Fig. 6 with simulated people; returns the ``results.json`` structure (per task and
     measure: mean and SD over the people per iteration, and every person's rows)."""
@@ -131,10 +140,8 @@ def run_users(
         for p in range(config.people)
     ]
     done = run_jobs(jobs, executor, progress, desc="users")
-    results: dict[str, Any] = {
-        "config": config.__dict__ | {"tasks": list(config.tasks)},
-        "tasks": {},
-    }
+    results: dict[str, Any] = {"experiment": "users", "config": config_json(config),
+                               "tasks": {}}
     for k, t in enumerate(config.tasks):
         rows = done[k * config.people : (k + 1) * config.people]
         per: dict[str, Any] = {"people": rows}
@@ -155,7 +162,7 @@ def _paper_cell(task: str, measure: str, iteration: int) -> str:
     return f" [{mean:.2f}]" if sd is None else f" [{mean:.2f} ± {sd:.2f}]"
 
 
-def users_table(results: dict[str, Any]) -> str:
+def table(results: dict[str, Any]) -> str:
     """Mean ± SD over the people per task, measure and iteration; the paper's in brackets."""
     its = len(next(iter(results["tasks"].values()))["taps"]["mean"])
     lines = [
@@ -184,8 +191,9 @@ def users_table(results: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def figure(results: dict[str, Any]) -> Any:
-    """Fig. 6's left and middle panels: overlaps before/after and taps per iteration."""
+def figures(results: dict[str, Any]) -> dict[str, Figure]:
+    """Fig. 6's left and middle panels (``fig6``): overlaps before/after and taps per
+    iteration, the paper's values marked."""
     plt = pyplot()
     fig, (left, middle) = plt.subplots(1, 2, figsize=(9, 3.4))
     for k, (task, per) in enumerate(results["tasks"].items()):
@@ -209,28 +217,4 @@ def figure(results: dict[str, Any]) -> Any:
         ax.set_xticks(np.arange(1, len(next(iter(results["tasks"].values()))["taps"]["mean"]) + 1))
         ax.legend(fontsize=7)
     fig.tight_layout()
-    return fig
-
-
-def plot_users(results: dict[str, Any], out: Path) -> Path:
-    """Fig. 6 as ``out/fig6.png``."""
-    out.mkdir(parents=True, exist_ok=True)
-    return save_png(figure(results), out / "fig6.png")
-
-
-def write_users(results: dict[str, Any], out: Path) -> list[Path]:
-    """results.json, results.md and fig6.png in ``out``."""
-    return write_outputs(out, results, users_table(results), {"fig6": figure(results)})
-
-
-def quick_users(tasks: Sequence[str], seed: int = 0) -> UsersConfig:
-    """A run small enough for CI: two people, two iterations."""
-    return UsersConfig(tuple(tasks), people=2, iterations=2, seed=seed)
-
-
-def check_user_tasks(tasks: Sequence[str]) -> tuple[str, ...]:
-    """``tasks`` if every one is a task of this experiment, else a UsageError."""
-    bad = [t for t in tasks if t not in USER_TASKS]
-    if bad:
-        raise UsageError(f"unknown task '{bad[0]}' for experiment users (tasks: neck, qa)")
-    return tuple(tasks)
+    return {"fig6": fig}
