@@ -36,7 +36,7 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import cv2
 import numpy as np
@@ -49,6 +49,9 @@ from reactivex.subject import Subject
 
 from sortsketch.drivers.face_pose import NO_FACE, FacePose, FacePoseEstimator
 from sortsketch.errors import SortsketchError, UsageError
+
+if TYPE_CHECKING:
+    from sortsketch.runtime.run import Driver
 
 log = logging.getLogger(__name__)
 
@@ -414,7 +417,7 @@ def make_camera_driver(
     fps: float = 10.0,
     failure_limit: int = 5,
     estimator: FacePoseEstimator | None = None,
-) -> Callable[[Observable[Any]], LiveCameraSource]:
+) -> Driver[object, LiveCameraSource]:
     """A camera driver reading ``spec`` (device index, video file or URL) at ``fps``.
 
     Args:

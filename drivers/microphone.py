@@ -49,11 +49,10 @@ from __future__ import annotations
 import logging
 import math
 import struct
-from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import timedelta
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import reactivex
@@ -65,6 +64,9 @@ from reactivex.disposable import Disposable, SerialDisposable
 from reactivex.scheduler import EventLoopScheduler, TimeoutScheduler
 
 from sortsketch.errors import SortsketchError, TraceFormatError, UsageError
+
+if TYPE_CHECKING:
+    from sortsketch.runtime.run import Driver
 
 __all__ = [
     "FLOOR_DB",
@@ -505,7 +507,7 @@ def make_microphone_driver(
     block_ms: int = 100,
     scheduler: SchedulerBase | None = None,
     calibration_db: float = 0.0,
-) -> Callable[[Observable[Any]], MicrophoneSource]:
+) -> Driver[object, MicrophoneSource]:
     """A microphone driver for a device or a WAV file; configuration is checked now.
 
     Args:

@@ -21,9 +21,9 @@ from __future__ import annotations
 import atexit
 import os
 import re
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from reactivex import Observable
 from reactivex.abc import DisposableBase
@@ -31,6 +31,9 @@ from reactivex.abc import DisposableBase
 from sortsketch.errors import SortsketchError
 from sortsketch.language import Program
 from sortsketch.traces.recording import END_STREAM, Record, RecordingWriter
+
+if TYPE_CHECKING:
+    from sortsketch.runtime.run import Driver
 
 
 def check_recording_dir(directory: str | os.PathLike[str]) -> Path:
@@ -173,7 +176,7 @@ class RecordSource:
 
 def make_record_driver(
     path: str | os.PathLike[str], header: Mapping[str, Any]
-) -> Callable[[Observable[Record]], RecordSource]:
+) -> Driver[Record, RecordSource]:
     """A driver writing the recording ``path`` (never overwriting one).
 
     ``path`` may be one :func:`free_path` reserved in this process (an empty

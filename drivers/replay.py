@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Collection, Mapping
 from datetime import datetime, timedelta
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import reactivex
 from reactivex import Observable
@@ -23,6 +23,9 @@ from reactivex.disposable import CompositeDisposable
 from sortsketch.errors import UsageError
 from sortsketch.traces.recording import Recording, read_recording
 from sortsketch.traces.sampling import InputKind, recording_ticks, trace_from_recording
+
+if TYPE_CHECKING:
+    from sortsketch.runtime.run import Driver
 
 
 class ReplaySource:
@@ -69,7 +72,7 @@ def make_replay_driver(
     scheduler: SchedulerBase,
     tick_ms: float,
     without: Collection[str] = (),
-) -> Callable[[Observable[Any]], ReplaySource]:
+) -> Driver[object, ReplaySource]:
     """A driver replaying the streams of ``inputs`` found in ``recording``.
 
     Every replayed value is checked now against its input's kind, as loading

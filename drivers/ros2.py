@@ -78,7 +78,7 @@ import threading
 import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from reactivex import Observable, Subject
 from reactivex.abc import DisposableBase, SchedulerBase
@@ -86,6 +86,9 @@ from reactivex.disposable import SerialDisposable
 
 from sortsketch.errors import SortsketchError
 from sortsketch.limits import read_input_bytes
+
+if TYPE_CHECKING:
+    from sortsketch.runtime.run import Driver
 
 log = logging.getLogger(__name__)
 
@@ -795,8 +798,7 @@ def check_domain_id(value: str | None) -> None:
                               f"{MAX_DOMAIN_ID} (0-101 are safe on Linux)")
 
 
-def make_ros_driver(mapping: RosMapping, scheduler: SchedulerBase, post: Post) -> Callable[
-        [Observable[Any]], RosSource]:
+def make_ros_driver(mapping: RosMapping, scheduler: SchedulerBase, post: Post) -> Driver[Any, RosSource]:
     """The ROS 2 driver of ``mapping``: rclpy and the message classes are checked now;
     calling the driver opens the node (module docstring).
 

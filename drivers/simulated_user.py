@@ -15,8 +15,7 @@ the same name.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from reactivex import Observable, Subject
@@ -26,6 +25,9 @@ from sortsketch.errors import UsageError
 from sortsketch.language import Program
 from sortsketch.simulation.scenario import Scenario, scenario_for
 from sortsketch.simulation.user import SimulatedUser, user_for_task
+
+if TYPE_CHECKING:
+    from sortsketch.runtime.run import Driver
 
 
 class SimulatedUserSource:
@@ -77,7 +79,7 @@ def make_simulated_user_driver(
     *,
     program: Program | None = None,
     scenario: Scenario | None = None,
-) -> Callable[[Observable[Any]], SimulatedUserSource]:
+) -> Driver[Any, SimulatedUserSource]:
     """A driver for a simulated user: ``scenario``'s person for ``program``; without a
     scenario, the bundled scenario named like ``program`` (or, without a program, the
     bundled sketch and scenario of ``task``).

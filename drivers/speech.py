@@ -41,7 +41,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import reactivex
 from reactivex import Observable, Subject
@@ -51,6 +51,9 @@ from reactivex.disposable import Disposable
 from reactivex.scheduler import TimeoutScheduler
 
 from sortsketch.errors import SortsketchError, UsageError
+
+if TYPE_CHECKING:
+    from sortsketch.runtime.run import Driver
 
 __all__ = [
     "PLAYERS",
@@ -497,7 +500,7 @@ def make_speech_driver(
     player: str | None = None,
     scheduler: SchedulerBase | None = None,
     runner: SpeechRunner | None = None,
-) -> Callable[[Observable[str]], SpeechSource]:
+) -> Driver[str, SpeechSource]:
     """A text-to-speech driver; configuration is checked now, espeak-ng when it is called.
 
     Args:

@@ -36,7 +36,7 @@ import re
 from collections.abc import Callable, Collection
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from aiohttp import WSMsgType, web
 from reactivex import Observable, Subject
@@ -53,6 +53,9 @@ from sortsketch.netguard import (
     quiet_protocol_errors,
     secure_headers,
 )
+
+if TYPE_CHECKING:
+    from sortsketch.runtime.run import Driver
 
 log = logging.getLogger(__name__)
 
@@ -216,7 +219,7 @@ def make_touchscreen_driver(
     allow_remote: bool = False,
     token: str | None = None,
     web_dir: str | Path | None = None,
-) -> Callable[[Observable[dict[str, Any]]], TouchscreenSource]:
+) -> Driver[dict[str, Any], TouchscreenSource]:
     """A touchscreen driver; configuration is checked now, the port bound by ``start()``.
 
     Args:
