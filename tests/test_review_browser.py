@@ -222,6 +222,39 @@ def test_the_diagram_highlights_the_state_at_the_cursor_and_the_transition_that_
     assert diagram_classes(page) == {"current": ["state-left1"], "fired": []}
 
 
+@pytest.mark.skipif(shutil.which("dot") is None, reason="Graphviz (graphviz) is not installed")
+def test_after_repair_the_diagram_shows_the_repaired_holes(
+    browser_page: Any, served: Any
+) -> None:
+    url, _ = served
+    page = browser_page
+    page.goto(url)
+    page.wait_for_function("review.data !== null && review.diagram !== null")
+    shown = r"""() => [...document.querySelectorAll('#diagram g.node')]
+        .find((g) => g.id === 'holes').textContent.split(/\s+/).join("")"""
+    assert "minTiltAngle40" in page.evaluate(shown)
+    assert page.locator("#diagram-holes").inner_text() == "with the holes the recording ran with"
+    page.click("#repair")
+    page.locator("#repaired-holes").wait_for()
+    new = page.evaluate("review.repair.holes.find((h) => h.name === 'minTiltAngle').new")
+    assert new != 40
+    page.wait_for_function(
+        "document.getElementById('diagram').dataset.holes === 'repaired' && review.diagram !== null")
+    assert f"minTiltAngle{new:g}" in page.evaluate(shown)
+    assert page.locator("#diagram-holes").inner_text() == "with the repaired holes"
+    # the cursor still highlights the state and the transition on the new diagram
+    x, y = band_point(page, "states", 3550)
+    page.mouse.move(x, y)
+    page.wait_for_function("document.querySelector('#diagram g.fired') !== null")
+    assert diagram_classes(page) == {"current": ["state-left1"], "fired": ["edge-1"]}
+    # another recording shows the holes it ran with again
+    page.select_option("#recording", "session2.jsonl")
+    page.wait_for_function(
+        "review.data.name === 'session2.jsonl' && review.diagram !== null"
+        " && document.getElementById('diagram').dataset.holes === 'recorded'")
+    assert "minTiltAngle40" in page.evaluate(shown)
+
+
 def test_without_graphviz_the_page_shows_a_one_line_note_instead_of_the_diagram(
     browser_page: Any, tmp_path: Path
 ) -> None:

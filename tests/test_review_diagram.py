@@ -148,6 +148,52 @@ async def test_the_diagram_shows_the_holes_the_recording_ran_with(
     assert len(session.diagrams) == 2
 
 
+def holes_table(svg: str) -> dict[str, str]:
+    """The diagram's table of holes: ``{hole name: value shown}``."""
+    ns = "{http://www.w3.org/2000/svg}"
+    node = next(g for g in ET.fromstring(svg).iter(f"{ns}g") if g.get("id") == "holes")
+    texts = [t.text or "" for t in node.iter(f"{ns}text")]
+    names = {h.name for h in load("neck").holes}
+    return {t: texts[i + 1] for i, t in enumerate(texts) if t in names}
+
+
+@needs_dot
+async def test_after_repair_the_diagram_shows_the_repaired_holes_on_request(
+    tmp_path: Path, aiohttp_client: Any
+) -> None:
+    write_neck_recording(tmp_path / "a.jsonl")
+    write_neck_recording(tmp_path / "b.jsonl", back_tap_ms=3800)
+    session = ReviewSession([tmp_path])
+    session.setup()
+    client = await aiohttp_client(make_app(session))
+    resp = await client.get("/api/diagram?recording=a.jsonl&holes=repaired")
+    assert resp.status == 400
+    assert await resp.json() == {
+        "error": "no repaired holes for a.jsonl: run Repair over its sketch first"}
+    recorded = await (await client.get("/api/diagram?recording=a.jsonl")).text()
+    summary = await (await client.post(
+        "/api/repair", json={"recordings": ["a.jsonl", "b.jsonl"]})).json()
+    new = {h["name"]: h["new"] for h in summary["holes"]}
+    assert new["minTiltAngle"] != 40.0  # the repair changed a hole the diagram shows
+    resp = await client.get("/api/diagram?recording=a.jsonl&holes=repaired")
+    assert resp.status == 200
+    repaired = await resp.text()
+    # the recorded diagram still shows the holes the recording ran with
+    assert await (await client.get("/api/diagram?recording=a.jsonl")).text() == recorded
+    # the same states and edges; the holes table shows the repaired values
+    assert svg_ids(repaired) == svg_ids(recorded)
+    assert holes_table(recorded) == {
+        "minTiltAngle": "40", "tiltWindow": "2000", "useAvgOp": "false"}
+    assert holes_table(repaired) == {
+        "minTiltAngle": f"{new['minTiltAngle']:g}", "tiltWindow": f"{new['tiltWindow']:g}",
+        "useAvgOp": str(new["useAvgOp"]).lower()}
+    assert len(session.diagrams) == 2
+    resp = await client.get("/api/diagram?recording=a.jsonl&holes=proposed")
+    assert resp.status == 400
+    assert await resp.json() == {
+        "error": "holes must be 'recorded' or 'repaired', not 'proposed'"}
+
+
 async def test_without_graphviz_the_diagram_route_answers_503_with_one_line(
     tmp_path: Path, aiohttp_client: Any
 ) -> None:

@@ -12,6 +12,7 @@ const review = {
   drag: null,         // {kind: "mark" | "pan", startMs, nowMs, startView}
   repair: null,       // last POST /api/repair result
   diagram: null,      // the state diagram's <svg> (GET /api/diagram), or null
+  diagramAsked: 0,    // requests for the diagram so far (only the latest is shown)
   highlight: { state: null, edge: null },  // what the diagram shows as current
   rows: [],           // canvas layout: {key, label, y, h, kind}
   xOf: null,
@@ -108,14 +109,20 @@ async function loadRecording(name) {
 
 // The SVG Graphviz drew for the recording's sketch and holes: nodes are
 // <g id="state-NAME">, edges <g id="edge-K"> as the tick inspector names them.
-// Without Graphviz the server answers 503 and the page says so in one line.
-async function loadDiagram(name) {
+// `holes` is "recorded" (the holes the recording ran with) or, after Repair,
+// "repaired". Without Graphviz the server answers 503 and the page says so in one line.
+async function loadDiagram(name, holes = "recorded") {
   const box = $("diagram");
+  const asked = ++review.diagramAsked;  // the latest request wins, whichever answers last
   review.diagram = null;
   const headers = TOKEN ? { "X-Sortsketch-Token": TOKEN } : {};
-  const resp = await fetch(`/api/diagram?recording=${encodeURIComponent(name)}`,
+  const query = holes === "recorded" ? "" : `&holes=${holes}`;
+  const resp = await fetch(`/api/diagram?recording=${encodeURIComponent(name)}${query}`,
     { headers, credentials: "same-origin" });
-  if (review.data === null || review.data.name !== name) return;  // another recording since
+  if (asked !== review.diagramAsked) return;  // another recording or holes since
+  box.dataset.holes = holes;
+  $("diagram-holes").textContent = holes === "repaired"
+    ? "with the repaired holes" : "with the holes the recording ran with";
   if (!resp.ok) {
     let message = resp.statusText;
     try { message = (await resp.json()).error || message; } catch (e) { /* not JSON */ }
@@ -469,6 +476,7 @@ $("repair").addEventListener("click", async () => {
     renderRepair();
     layout();
     draw();
+    if (repairedFor(review.data.name)) loadDiagram(review.data.name, "repaired").catch(fail);
     $("save").disabled = false;
     setStatus(`repaired by ${review.repair.method} over ${review.repair.grid_size} grid points ` +
       `in ${review.repair.seconds.toFixed(2)} s`);

@@ -49,8 +49,12 @@ from sortsketch.review.recordings import (
 from sortsketch.review.repair import REPLACED_POSTERIOR, RepairResult
 from sortsketch.traces import Trace, read_recording
 
+DIAGRAM_HOLES = ("recorded", "repaired")
+"""Which holes a diagram shows: those the recording ran with, or the last Repair's."""
+
 __all__ = [
     "CORRECTIONS_SUFFIX",
+    "DIAGRAM_HOLES",
     "DEFAULT_MAX_POINTS",
     "DIAGRAM_CACHE",
     "EXPLAINED_CACHE",
@@ -214,19 +218,32 @@ class ReviewSession:
         program = self.program_for(entry)
         return explain_tick(program, self.explained.run(entry, program), tick)
 
-    def diagram(self, name: str) -> str:
+    def diagram(self, name: str, holes: str = "recorded") -> str:
         """The state diagram (SVG) of a recording's sketch with the holes it ran with.
 
-        Rendered by Graphviz once per sketch and hole values (recordings of one
-        session share it). Node ids are ``state-NAME``, edge ids ``edge-K`` as
-        :meth:`explain_tick` reports the transition that fired.
+        With ``holes="repaired"``, the holes of the last Repair instead, which
+        must have been over this recording's sketch. Rendered by Graphviz once
+        per sketch and hole values (recordings of one session share it). Node
+        ids are ``state-NAME``, edge ids ``edge-K`` as :meth:`explain_tick`
+        reports the transition that fired.
 
         Raises:
+            ReviewRequestError: ``holes`` is neither ``"recorded"`` nor
+                ``"repaired"``, or no Repair over this sketch was run.
             GraphvizMissingError: Graphviz is not installed (the server answers 503).
         """
+        if holes not in DIAGRAM_HOLES:
+            raise ReviewRequestError(f"holes must be 'recorded' or 'repaired', not {holes!r}")
         entry = self.entry(name)
         program = self.program_for(entry)
-        return self.diagrams.svg(program, recorded_holes(program, trace_of(entry, program)))
+        if holes == "recorded":
+            return self.diagrams.svg(program, recorded_holes(program, trace_of(entry, program)))
+        last = self.last_repair
+        if last is None or last.program.content_hash != program.content_hash:
+            raise ReviewRequestError(
+                f"no repaired holes for {entry.name}: run Repair over its sketch first"
+            )
+        return self.diagrams.svg(program, last.holes, recorded=False)
 
     def get_corrections(self, name: str) -> list[dict[str, Any]]:
         """The programmer's corrections saved for a recording (``[]`` if none)."""

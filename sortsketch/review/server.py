@@ -255,7 +255,7 @@ async def get_diagram(request: web.Request) -> web.Response:
     if not name:
         raise SortsketchError("the diagram needs ?recording=NAME")
     session = request.app[SESSION_KEY]
-    svg = await _work(request, session.diagram, name)
+    svg = await _work(request, session.diagram, name, request.query.get("holes", "recorded"))
     return web.Response(text=svg, content_type="image/svg+xml",
                         headers={"Cache-Control": "no-store",
                                  "Content-Security-Policy": DIAGRAM_CSP})
