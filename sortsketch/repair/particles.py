@@ -42,7 +42,16 @@ from sortsketch.language import Program
 from sortsketch.limits import (
     MAX_GRID_POINTS,
 )
-from sortsketch.repair.posterior import _bad, _field, _file_bytes, _grid, _read_archive
+from sortsketch.repair.posterior import (
+    FEEDBACK_ERROR_DEFAULT,
+    FORGET_DEFAULT,
+    _bad,
+    _field,
+    _file_bytes,
+    _grid,
+    _read_archive,
+    settings_of,
+)
 
 FORMAT = "sortsketch-factored-posterior"
 VERSION = 1
@@ -71,6 +80,8 @@ class FactorPosterior:
     particles: np.ndarray
     weights: np.ndarray
     history: list[dict[str, Any]] = field(default_factory=list)
+    settings: dict[str, float] = field(default_factory=dict)
+    """As a dense posterior's (:attr:`sortsketch.repair.posterior.Posterior.settings`)."""
 
     @classmethod
     def prior_of(cls, program: Program) -> FactorPosterior:
@@ -106,6 +117,16 @@ class FactorPosterior:
         if self.grid != HoleGrid.of(program):
             raise SortsketchError(f"{path}: this posterior's hole grid differs from the sketch's")
 
+    @property
+    def forget(self) -> float:
+        """The forgetting factor λ the last update used (1 when it did not say)."""
+        return float(self.settings.get("forget", FORGET_DEFAULT))
+
+    @property
+    def feedback_error(self) -> float:
+        """The feedback-error rate ε the last update used (0 when it did not say)."""
+        return float(self.settings.get("feedback_error", FEEDBACK_ERROR_DEFAULT))
+
     def dense(self) -> np.ndarray:
         """The product of the factors over the whole grid, shape ``(N,)``: only for grids
         small enough to enumerate (the caller checks)."""
@@ -136,6 +157,7 @@ def save_factored(path: str | os.PathLike[str], posterior: FactorPosterior) -> N
             for n, v in zip(posterior.grid.names, posterior.grid.values, strict=True)
         ],
         "history": posterior.history,
+        "settings": dict(posterior.settings),
     }
     buffer = io.BytesIO()
     np.savez(
@@ -187,6 +209,7 @@ def load_factored(path: str | os.PathLike[str], data: bytes | None = None) -> Fa
         coords,
         weights.astype(np.float64),
         _field(name, meta, "history", list),
+        settings_of(name, meta),
     )
 
 

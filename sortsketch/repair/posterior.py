@@ -10,6 +10,12 @@ the zip's CRCs, the probabilities (finite, non-negative, summing to 1, one per
 grid point), and that the sketch and grid match the program it is loaded for;
 any mismatch is a clear error. :func:`update_posterior` is the locked
 read-modify-write for processes sharing one file.
+
+The metadata also keeps the **settings** the posterior was updated with (the
+forgetting factor λ and the feedback-error rate ε, see :func:`forgotten` and
+:func:`robust_likelihood`), so a later session continues as the last one did;
+a file without them (written before they existed) reads as the defaults,
+λ = 1 and ε = 0, which are the paper's IterativeBayesRepair.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ import numpy as np
 
 from sortsketch.atomic import check_replaceable, locked, write_bytes_atomic
 from sortsketch.engine.vectorized import HoleGrid
-from sortsketch.errors import SortsketchError
+from sortsketch.errors import SortsketchError, UsageError
 from sortsketch.language import Program
 from sortsketch.limits import (
     MAX_FILE_BYTES,
@@ -43,6 +49,90 @@ if TYPE_CHECKING:
 FORMAT = "sortsketch-posterior"
 VERSION = 1
 
+FORGET_DEFAULT = 1.0
+"""λ = 1: nothing is forgotten, the posterior is the next prior (paper Alg. 3)."""
+
+FEEDBACK_ERROR_DEFAULT = 0.0
+"""ε = 0: every tick of a corrected trace is taken as the user meant it (paper Eq. 3)."""
+
+SETTINGS = ("forget", "feedback_error")
+"""The settings a posterior file records (``meta["settings"]``)."""
+
+
+def check_forget(forget: float) -> float:
+    """``forget`` if it is a forgetting factor λ in [0, 1], else :class:`UsageError`."""
+    if isinstance(forget, bool) or not isinstance(forget, int | float) or not 0 <= forget <= 1:
+        raise UsageError(f"the forgetting factor must be a number from 0 to 1, not {forget!r}")
+    return float(forget)
+
+
+def check_feedback_error(feedback_error: float) -> float:
+    """``feedback_error`` if it is an error rate ε in [0, 1), else :class:`UsageError`."""
+    if (
+        isinstance(feedback_error, bool)
+        or not isinstance(feedback_error, int | float)
+        or not 0 <= feedback_error < 1
+    ):
+        raise UsageError(
+            f"the feedback-error rate must be a number from 0 to below 1, not {feedback_error!r}"
+        )
+    return float(feedback_error)
+
+
+def forgotten(probs: np.ndarray, base: np.ndarray, forget: float) -> np.ndarray:
+    """Stabilized forgetting: ``probs^λ · base^(1-λ)``, normalized, shape ``(N,)``.
+
+    Before each update the old posterior ``probs`` is flattened towards the
+    sketch's own prior ``base`` (both shape ``(N,)``): λ = 1 keeps it as it is
+    (the paper), λ = 0 forgets every past trace, and in between the evidence of
+    a trace ``k`` updates ago counts ``λ^k`` times (its log-likelihood is
+    scaled by ``λ^k``), so a changed room is not outvoted by the old one.
+    A point either distribution rules out (probability 0) stays ruled out,
+    except that λ = 0 returns ``base`` itself.
+
+    Raises:
+        UsageError: λ outside [0, 1], or the shapes differ.
+    """
+    lam = check_forget(forget)
+    if probs.shape != base.shape:
+        raise UsageError(f"forgetting: {probs.shape[0]} probabilities for a prior of {base.shape[0]}")
+    if lam == 1.0:
+        return probs
+    if lam == 0.0:
+        return base / base.sum()
+    alive = (probs > 0) & (base > 0)
+    log = np.full(probs.shape, -np.inf)
+    log[alive] = lam * np.log(probs[alive]) + (1 - lam) * np.log(base[alive])
+    if not alive.any():
+        return probs
+    out = np.exp(log - log[alive].max())
+    return out / out.sum()
+
+
+def robust_likelihood(overlap: np.ndarray, n_states: int, feedback_error: float) -> np.ndarray:
+    """The likelihood of a corrected trace when each of its ticks is wrong with probability ε.
+
+    The paper's likelihood (Eq. 3) is the overlap: the fraction of ticks on
+    which a candidate's trace agrees with the corrected one, i.e. the mean of
+    a hard agreement ``[θ_t = ô_t]``. With an explicit error rate the user's
+    corrected state is the candidate's with probability ``1 - ε`` and, when
+    wrong, any of the ``n_states`` states, so a tick's agreement becomes
+    ``(1 - ε)[θ_t = ô_t] + ε / n_states``; averaged over the ticks,
+    ``(1 - ε) overlap + ε / n_states`` (``overlap`` any shape). ε = 0 is the
+    paper's. A trace whose feedback went wrong then cannot rule a point out,
+    and moves the posterior less (the ratio between two points' likelihoods
+    shrinks towards 1).
+
+    Raises:
+        UsageError: ε outside [0, 1) or no states.
+    """
+    eps = check_feedback_error(feedback_error)
+    if n_states < 1:
+        raise UsageError("the likelihood needs at least one state")
+    if eps == 0.0:
+        return overlap
+    return (1 - eps) * overlap + eps / n_states
+
 
 @dataclass
 class Posterior:
@@ -53,16 +143,31 @@ class Posterior:
     grid: HoleGrid
     probs: np.ndarray  # (N,)
     history: list[dict[str, Any]] = field(default_factory=list)
+    settings: dict[str, float] = field(default_factory=dict)
+    """``forget`` and ``feedback_error`` as the last update used them (absent: the default)."""
 
     @classmethod
     def prior_of(cls, program: Program, probs: np.ndarray) -> Posterior:
+        """The posterior before any evidence: ``probs`` over ``program``'s grid, no history."""
         return cls(program.name, program.content_hash, HoleGrid.of(program), probs)
 
     def map_index(self) -> int:
+        """The most probable grid point (the first in grid order on a tie)."""
         return int(np.argmax(self.probs))
 
     def map_holes(self) -> dict[str, Any]:
+        """The holes of :meth:`map_index`."""
         return self.grid.point(self.map_index())
+
+    @property
+    def forget(self) -> float:
+        """The forgetting factor λ the last update used (1 when it did not say)."""
+        return float(self.settings.get("forget", FORGET_DEFAULT))
+
+    @property
+    def feedback_error(self) -> float:
+        """The feedback-error rate ε the last update used (0 when it did not say)."""
+        return float(self.settings.get("feedback_error", FEEDBACK_ERROR_DEFAULT))
 
     def marginal(self, name: str) -> np.ndarray:
         """The posterior marginal of one hole, shape ``(len(values),)``."""
@@ -91,6 +196,7 @@ def _meta(p: Posterior) -> dict[str, Any]:
         "sketch_hash": p.sketch_hash,
         "holes": [{"name": n, "values": list(v)} for n, v in zip(p.grid.names, p.grid.values, strict=True)],
         "history": p.history,
+        "settings": dict(p.settings),
     }
 
 
@@ -211,9 +317,37 @@ def load_posterior(path: str | os.PathLike[str], data: bytes | None = None) -> P
         _grid(name, meta),
         probs.astype(np.float64),
         _field(name, meta, "history", list),
+        settings_of(name, meta),
     )
     _check_probs(name, posterior.probs, posterior.grid.size)
     return posterior
+
+
+def settings_of(name: str, meta: dict[str, Any]) -> dict[str, float]:
+    """A posterior file's recorded settings (see :data:`SETTINGS`); ``{}`` for a file
+    written before they were recorded.
+
+    Raises:
+        SortsketchError: ``settings`` is not an object of known names with values in
+            range (λ in [0, 1], ε in [0, 1)).
+    """
+    raw = meta.get("settings", {})
+    if not isinstance(raw, dict):
+        raise SortsketchError(f"{name}: posterior metadata is incomplete ('settings' is not an object)")
+    checks = {"forget": check_forget, "feedback_error": check_feedback_error}
+    out: dict[str, float] = {}
+    for key, value in raw.items():
+        if key not in checks:
+            raise SortsketchError(
+                f"{name}: posterior setting '{key}' is unknown (known: {', '.join(SETTINGS)})"
+            )
+        try:
+            out[key] = checks[key](value)
+        except UsageError:
+            raise SortsketchError(
+                f"{name}: posterior setting '{key}' is {value!r}, out of range"
+            ) from None
+    return out
 
 
 def _member(name: str, archive: zipfile.ZipFile, key: str, kind: str, max_size: int) -> np.ndarray:
