@@ -17,10 +17,27 @@ class SortsketchError(Exception):
 
 @dataclass(frozen=True)
 class Span:
-    """A position in a source file: 1-based line and column of the first character."""
+    """A stretch of a source file: where it starts and, when known, where it ends.
+
+    ``line``/``column`` (1-based) are the first character. AST nodes also know
+    their end: ``end_line``/``end_column`` are the position just past the last
+    character (lark's convention) and ``start_pos``/``end_pos`` the offsets of
+    the first character and just past the last, for slicing the source
+    (:func:`sortsketch.language.ast.source_text`). A span made from a position
+    alone (most error locations) has ``end_line == 0`` and offsets of -1.
+    """
 
     line: int
     column: int
+    end_line: int = 0
+    end_column: int = 0
+    start_pos: int = -1
+    end_pos: int = -1
+
+    @property
+    def point(self) -> Span:
+        """Only the start of this span (the position a message points at)."""
+        return Span(self.line, self.column)
 
 
 class SketchError(SortsketchError):

@@ -137,17 +137,28 @@ def test_every_declaration_form() -> None:
         "transition { }\n"
     )
     d = decls(source)
-    assert d[0] == ast.ProgramDecl(Span(1, 9), "demo")
-    assert d[1] == ast.TickDecl(Span(2, 6), 50.0, Span(2, 6))
+    assert isinstance(d[0], ast.ProgramDecl) and d[0].name == "demo"
+    assert ast.caret(d[0]) == Span(1, 9)  # messages point at the name
+    assert d[0].span == Span(1, 1, 1, 14, 0, 13)  # the declaration, 'program' to ';'
+    assert isinstance(d[1], ast.TickDecl) and (d[1].ms, d[1].ms_span.point) == (50.0, Span(2, 6))
     assert isinstance(d[2], ast.ConstDecl) and d[2].value.value == -2.0
     assert isinstance(d[3], ast.ConstDecl) and d[3].value.value == ("x", "y")
     assert isinstance(d[4], ast.StatesDecl)
     assert [s for s, _ in d[4].states] == ["s1", "s2"]
-    assert d[4].states[1][1] == Span(5, 14)
+    assert d[4].states[1][1].point == Span(5, 14)
     assert isinstance(d[5], ast.VarDecl) and d[5].init.value is True
-    assert d[6] == ast.InputDecl(Span(7, 7), "x", "number", Span(7, 10))
-    assert d[7] == ast.OutputDecl(Span(8, 8), "o", "string", Span(8, 11))
-    assert d[8] == ast.FeedbackDecl(Span(9, 10), "x", "back", Span(9, 13))
+    for decl, kind, name_at, kind_at in [
+        (d[6], ast.InputDecl, Span(7, 7), Span(7, 10)),
+        (d[7], ast.OutputDecl, Span(8, 8), Span(8, 11)),
+        (d[8], ast.FeedbackDecl, Span(9, 10), Span(9, 13)),
+    ]:
+        assert isinstance(decl, kind)
+        assert (ast.caret(decl), decl.kind_span.point) == (name_at, kind_at)
+    assert [ast.source_text(x, source) for x in d[6:9]] == [
+        "input x: number;",
+        "output o: string;",
+        "feedback x: back;",
+    ]
     hole = d[9]
     assert isinstance(hole, ast.HoleDecl) and hole.name == "h"
     assert hole.dist.kind == "uniform"
@@ -157,6 +168,9 @@ def test_every_declaration_form() -> None:
         (0.5, "step"),
     ]
     assert hole.init is not None and hole.init.value == 0.5
+    assert ast.source_text(hole, source) == "hole h ~ uniform(0, 1, step=0.5) = 0.5;"
+    assert ast.source_text(hole.dist, source) == "uniform(0, 1, step=0.5)"
+    assert [ast.source_text(a, source) for a in hole.dist.args] == ["0", "1", "step=0.5"]
     weighted = d[10]
     assert isinstance(weighted, ast.HoleDecl) and weighted.init is None
     assert [(a.value.value, a.weight.value if a.weight else None) for a in weighted.dist.args] == [
@@ -171,7 +185,7 @@ def test_every_declaration_form() -> None:
 def test_a_const_name_as_a_literal_is_kept_for_the_checker() -> None:
     (decl,) = decls("var v = start;")
     assert isinstance(decl, ast.VarDecl)
-    assert decl.init == ast.Literal(Span(1, 9), None, const_name="start")
+    assert decl.init == ast.Literal(Span(1, 9, 1, 14, 8, 13), None, const_name="start")
 
 
 def test_signed_literals_in_declarations() -> None:
@@ -196,32 +210,93 @@ def test_statements() -> None:
     block = decls(source)[1]
     assert isinstance(block, ast.BlockDecl) and block.keyword == "transition"
     assign, emit, chain, lone = block.body
-    assert isinstance(assign, ast.Assign) and assign.name == "v" and assign.span == Span(3, 3)
+    assert isinstance(assign, ast.Assign) and assign.name == "v"
+    assert assign.span.point == Span(3, 3) and ast.source_text(assign, source) == "v = 1;"
     assert isinstance(emit, ast.Emit) and emit.output == "say"
     assert isinstance(emit.expr, ast.String) and emit.expr.value == "hi"
     assert isinstance(chain, ast.If)
     assert isinstance(chain.then[0], ast.Return) and chain.then[0].state == "x"
-    assert chain.then[0].state_span == Span(5, 19)
+    assert chain.then[0].state_span.point == Span(5, 19)
+    assert ast.caret(chain.then[0]) == Span(5, 19)  # messages about a return: its state
+    assert ast.source_text(chain.then[0], source) == 'return "x";'
+    assert ast.source_text(chain, source) == (
+        'if (a) { return "x"; } else if (b) { v = 2; } else { v = 3; }'
+    )
     (inner,) = chain.orelse  # else if is an If nested in the else branch
+    assert ast.source_text(inner, source) == "if (b) { v = 2; } else { v = 3; }"
     assert isinstance(inner, ast.If) and show(inner.cond) == "b"
     assert isinstance(inner.orelse[0], ast.Assign)
     assert isinstance(lone, ast.If) and lone.then == () and lone.orelse == ()
 
 
-def test_spans_point_at_operators_and_names() -> None:
+def test_messages_point_at_operators_and_names() -> None:
     e = let_expr("a +\n  b * c")
-    assert isinstance(e, ast.Binary) and e.span == Span(1, 11)
-    assert isinstance(e.right, ast.Binary) and e.right.span == Span(2, 5)
-    assert e.right.left.span == Span(2, 3)
+    assert isinstance(e, ast.Binary) and ast.caret(e) == Span(1, 11)
+    assert isinstance(e.right, ast.Binary) and ast.caret(e.right) == Span(2, 5)
+    assert ast.caret(e.right.left) == Span(2, 3)
     call = let_expr("   min(a, b)")
-    assert isinstance(call, ast.Call) and call.func_span == Span(1, 12)
+    assert isinstance(call, ast.Call) and call.func_span.point == Span(1, 12)
+    assert ast.caret(call) == Span(1, 12)
+    ternary, index = let_expr("a ? b : c"), let_expr("xs[i]")
+    assert ast.caret(ternary) == Span(1, 11) and ast.caret(index) == Span(1, 11)
 
 
-def test_node_keys_tell_nodes_apart_by_position_and_kind() -> None:
+@pytest.mark.parametrize(
+    "expr",
+    [
+        "a +\n  b * c",
+        "(a + b) * c",
+        "a * (b + c)",
+        "((a)) && (b)",
+        "-x - -(y)",
+        "f(a, (b))",
+        "xs[(i) + 1]",
+        "(c) ? d : (e ? f : g)",
+        "!(a || b)",
+        '"s" == curState',
+    ],
+)
+def test_every_node_spans_its_own_text_parentheses_of_an_operand_in_its_parent(
+    expr: str,
+) -> None:
+    source = f"let e = {expr};"
+    (decl,) = decls(source)
+    assert isinstance(decl, ast.LetDecl)
+    assert ast.source_text(decl, source) == source
+    assert ast.source_text(decl.expr, source) == expr
+    for node in ast.subexprs(decl.expr):
+        text = ast.source_text(node, source)
+        assert text.count("(") == text.count(")"), (node, text)  # no operand cut in half
+        assert not text.startswith(" ") and not text.endswith(" ")
+        for child in ast.children(node):
+            inner = child.span
+            assert node.span.start_pos <= inner.start_pos < inner.end_pos <= node.span.end_pos
+
+
+def test_a_binary_node_spans_from_its_left_operand_to_its_right_one() -> None:
+    source = "let e = (a + b) * c - d;"
+    (decl,) = decls(source)
+    assert isinstance(decl, ast.LetDecl) and isinstance(decl.expr, ast.Binary)
+    outer = decl.expr
+    assert ast.source_text(outer, source) == "(a + b) * c - d"
+    assert isinstance(outer.left, ast.Binary)
+    assert ast.source_text(outer.left, source) == "(a + b) * c"
+    assert ast.source_text(outer.left.left, source) == "a + b"  # its own text, no parentheses
+    assert outer.span == Span(1, 9, 1, 24, 8, 23)
+
+
+def test_node_keys_tell_nodes_apart_by_extent_and_kind() -> None:
     e = let_expr("delay(x, 1) + delay(x, 1)")
     assert isinstance(e, ast.Binary)
     assert ast.node_key(e.left) != ast.node_key(e.right)
-    assert ast.node_key(e.left) == (1, 9, "Call")
+    assert ast.node_key(e.left) == (8, 19, "Call")
+    # a binary node and its left operand start together; their ends tell them apart
+    chain = let_expr("a + b + c")
+    assert isinstance(chain, ast.Binary) and isinstance(chain.left, ast.Binary)
+    assert chain.span.point == chain.left.span.point
+    assert ast.node_key(chain) != ast.node_key(chain.left)
+    nodes = list(ast.subexprs(let_expr("((a + b) + (c + d)) + -(-x) + f(g(h(1)))")))
+    assert len({ast.node_key(n) for n in nodes}) == len(nodes)
 
 
 def test_a_syntax_error_is_located_with_file_line_column_and_caret() -> None:
@@ -255,7 +330,7 @@ def test_numbers_that_overflow_a_double_are_errors_but_underflow_to_zero() -> No
         "number 2e308 is out of range (a number is a finite double, at most 1.8e308)"
     )
     assert info.value.span == Span(1, 9)
-    assert let_expr("1e-400") == ast.Number(Span(1, 9), 0.0)
+    assert let_expr("1e-400") == ast.Number(Span(1, 9, 1, 15, 8, 14), 0.0)
 
 
 def test_the_ast_is_built_without_recursion_however_deep_the_source_nests() -> None:
@@ -271,7 +346,7 @@ def test_the_ast_is_built_without_recursion_however_deep_the_source_nests() -> N
 
 def test_parentheses_alone_make_no_nodes() -> None:
     e = let_expr("(" * 4000 + "x" + ")" * 4000)
-    assert e == ast.Name(Span(1, 4009), "x")
+    assert e == ast.Name(Span(1, 4009, 1, 4010, 4008, 4009), "x")
 
 
 def test_the_parser_runs_on_lark_1_not_the_old_lark_parser_distribution() -> None:

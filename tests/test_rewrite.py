@@ -3,8 +3,11 @@ repaired hole values written into the source (language, for ``sortsketch apply``
 
 from __future__ import annotations
 
+import pytest
+
 from sortsketch.engine.rewrite import with_window_bounds
-from sortsketch.language import ast, compile_source
+from sortsketch.language import Program, ast, compile_source
+from sortsketch.language.checker import retype
 from sortsketch.language.rewrite import with_hole_values
 
 HEAD = (
@@ -44,26 +47,64 @@ def test_equalities_and_two_varying_sides_are_left_alone():
         assert isinstance(e, ast.Call) and e.func == "debounce", body
 
 
+def all_nodes(program: Program) -> list[ast.Expr]:
+    roots = [info.expr for info in program.lets.values()]
+    roots += ast.stmt_exprs(program.init) + ast.stmt_exprs(program.transition)
+    return [node for root in roots for node in ast.subexprs(root)]
+
+
 def test_synthetic_nodes_never_share_a_key_with_the_source():
     program = compile_source(
-        HEAD + "let s = debounce(x < c, d) && debounce(y > c, d);\ntransition { }", "p.sks"
+        HEAD + "let s = debounce(x < c, d) && debounce(-y > c, d) && debounce(-x < -c, d);\n"
+        'transition { if (debounce(debounce(x, d) <= c, d)) { return "b"; } }',
+        "p.sks",
     )
     rewritten = with_window_bounds(program)
-    keys: list[ast.NodeKey] = []
-
-    def walk(e: ast.Expr) -> None:
-        keys.append(ast.node_key(e))
-        for child in (
-            getattr(e, "operand", None),
-            getattr(e, "left", None),
-            getattr(e, "right", None),
-            *getattr(e, "args", ()),
-        ):
-            if isinstance(child, ast.Expr):
-                walk(child)
-
-    walk(rewritten.lets["s"].expr)
+    keys = [ast.node_key(e) for e in all_nodes(rewritten)]
     assert len(keys) == len(set(keys))
+    assert all(start >= 0 for start, _, _ in keys)  # real spans, no made-up positions
+
+
+def test_the_rewritten_program_is_checked_every_node_typed_its_operators_its_own():
+    program = compile_source(
+        HEAD + "let s = debounce(x < c + 1, d) || debounce(x > c, d);\n"
+        'transition { if (s && debounce(y >= 2, d)) { return "b"; } }',
+        "p.sks",
+    )
+    rewritten = with_window_bounds(program)
+    nodes = all_nodes(rewritten)
+    assert {ast.node_key(e) for e in nodes} <= set(rewritten.types)  # no type to guess
+    s = rewritten.lets["s"].expr
+    assert rewritten.type_of(s) == "bool"
+    assert isinstance(s, ast.Binary) and isinstance(s.left, ast.Binary)
+    bound = s.left.left
+    assert rewritten.type_of(bound) == "number" and rewritten.type_of(s.left) == "bool"
+    # each made node spans the source it stands for
+    assert ast.source_text(s.left, rewritten.source) == "debounce(x < c + 1, d)"
+    assert ast.source_text(bound, rewritten.source) == "debounce(x < c + 1, d)"
+    assert isinstance(bound, ast.Unary) and isinstance(bound.operand, ast.Call)
+    negated = bound.operand.args[0]
+    assert ast.source_text(negated, rewritten.source) == "x < c + 1"
+    assert ast.caret(s.left) == ast.caret(program.lets["s"].expr.left.args[0])  # its operator
+    # the temporal operators are the ones the rewritten program runs
+    calls = [e for e in nodes if isinstance(e, ast.Call) and e.func == "debounce"]
+    assert len(calls) == len(rewritten.temporal) == 3
+    assert {ast.node_key(c) for c in calls} == set(rewritten.temporal_index)
+    assert all(t.arg_type == "number" for t in rewritten.temporal[:2])
+    assert rewritten.lets["s"].holes == program.lets["s"].holes == frozenset({"c", "d"})
+
+
+def test_a_program_with_nothing_to_rewrite_is_returned_as_it_is():
+    program = compile_source(HEAD + "let s = debounce(x < y, d);\ntransition { }", "p.sks")
+    assert with_window_bounds(program) is program
+
+
+def test_a_rewrite_that_breaks_a_rule_is_a_bug_not_a_program():
+    program = compile_source(HEAD + "let s = x < c;\ntransition { }", "p.sks")
+    bad = ast.Binary(program.lets["s"].expr.span, "&&", ast.Name(program.lets["s"].expr.span, "x"),
+                     program.lets["s"].expr)
+    with pytest.raises(AssertionError, match="a rewrite broke p.sks"):
+        retype(program, {"s": bad}, program.init, program.transition)
 
 
 def test_hole_values_are_written_past_comments_and_strings_that_hold_semicolons() -> None:

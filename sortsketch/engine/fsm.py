@@ -103,7 +103,7 @@ class MaskedFsm:
                 hit = mask & (bad[:, self.t] if bad.shape[1] > 1 else bad[:, 0])
                 if hit.any():
                     raise SketchRuntimeError(
-                        f"{self.p.filename}:{e.span.line}:{e.span.column}: error: at tick "
+                        f"{self.p.filename}:{ast.caret(e).line}:{ast.caret(e).column}: error: at tick "
                         f"{self.t}: a list index is not a whole number in range"
                     )
             return leaf[:, self.t] if leaf.shape[1] > 1 else leaf[:, 0]
@@ -146,7 +146,7 @@ class MaskedFsm:
             if bad.any():
                 i = float(idx[np.argmax(bad)])
                 raise SketchRuntimeError(
-                    f"{self.p.filename}:{e.span.line}:{e.span.column}: error: at tick {self.t}: "
+                    f"{self.p.filename}:{ast.caret(e).line}:{ast.caret(e).column}: error: at tick {self.t}: "
                     f"list index {i:g} is not a whole number in 0..{len(seq) - 1}"
                 )
             return seq[np.where(bad | ~mask, 0, idx).astype(np.int64)]

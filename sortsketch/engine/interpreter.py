@@ -121,7 +121,7 @@ def window_at(program: Program, call: ast.Call, duration_ms: float) -> int:
     try:
         return window_ticks(duration_ms, program.tick_ms, f"'{call.func}'")
     except UsageError as e:
-        span = call.args[1].span
+        span = ast.caret(call.args[1])
         raise SketchRuntimeError(
             f"{program.filename}:{span.line}:{span.column}: error: {e}"
         ) from None
@@ -262,7 +262,7 @@ class _Compiler:
 
     def index(self, e: ast.Index) -> Fn:
         target, idx = self.expr(e.target), self.expr(e.index)
-        where = f"{self.program.filename}:{e.span.line}:{e.span.column}"
+        where = f"{self.program.filename}:{ast.caret(e).line}:{ast.caret(e).column}"
 
         def index(env: _Env) -> Value:
             seq = target(env)

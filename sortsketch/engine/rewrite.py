@@ -17,31 +17,29 @@ The scalar interpreter never sees rewritten programs: it stays the definition.
 
 from __future__ import annotations
 
-import dataclasses
-import itertools
-from collections.abc import Iterator
-
-from sortsketch.errors import Span
 from sortsketch.language import ast
-from sortsketch.language.program import LetInfo, Program
+from sortsketch.language.checker import retype
+from sortsketch.language.program import Program
 
 _FLIP = {"<": ">", "<=": ">=", ">": "<", ">=": "<="}
 
 
 class _Rewriter:
+    """Rewrites the debounced comparisons of one program's expressions.
+
+    A node it makes spans the source it stands for: the comparison
+    ``-debounce(-x, d) < c``, its bound and its ``debounce`` span the call
+    ``debounce(x < c, d)`` they replace, ``-x`` the comparison ``x < c``; each
+    kind once per extent, so their keys (:func:`~sortsketch.language.ast.node_key`)
+    meet no other node's.
+    """
+
     def __init__(self, program: Program):
         self.p = program
-        # synthetic nodes get lines below zero, so their keys never meet a real node's
-        self._lines: Iterator[int] = itertools.count(-1, -1)
         self._invariant_lets: dict[str, bool] = {}
-
-    def span(self) -> Span:
-        return Span(next(self._lines), 1)
 
     def time_invariant(self, e: ast.Expr) -> bool:
         """Built from literals, consts and holes only (the same value every tick)."""
-        if isinstance(e, ast.Number | ast.Bool | ast.String):
-            return True
         if isinstance(e, ast.Name):
             p = self.p
             if e.id in p.lets:
@@ -49,25 +47,12 @@ class _Rewriter:
                     self._invariant_lets[e.id] = self.time_invariant(p.lets[e.id].expr)
                 return self._invariant_lets[e.id]
             return e.id in p.consts or any(h.name == e.id for h in p.holes)
-        if isinstance(e, ast.Unary):
-            return self.time_invariant(e.operand)
-        if isinstance(e, ast.Binary):
-            return self.time_invariant(e.left) and self.time_invariant(e.right)
-        if isinstance(e, ast.Ternary):
-            return all(self.time_invariant(c) for c in (e.cond, e.then, e.orelse))
-        if isinstance(e, ast.Call) and e.func in ("abs", "min", "max"):
-            return all(self.time_invariant(a) for a in e.args)
-        return False
-
-    def window_max(self, x: ast.Expr, d: ast.Expr) -> ast.Expr:
-        negated = ast.Unary(self.span(), "-", x)
-        low = ast.Call(self.span(), "debounce", self.span(), (negated, d))
-        return ast.Unary(self.span(), "-", low)
-
-    def window_min(self, x: ast.Expr, d: ast.Expr) -> ast.Expr:
-        return ast.Call(self.span(), "debounce", self.span(), (x, d))
+        if isinstance(e, ast.Index) or (isinstance(e, ast.Call) and e.func not in _PURE):
+            return False  # a temporal operator, or a list element (kept out of bounds)
+        return all(self.time_invariant(c) for c in ast.children(e))
 
     def debounced_comparison(self, e: ast.Call) -> ast.Expr | None:
+        """``e`` as a window bound compared with its constant side, or None."""
         arg, d = e.args
         if not (isinstance(arg, ast.Binary) and arg.op in _FLIP):
             return None
@@ -76,50 +61,45 @@ class _Rewriter:
             op, left, right = _FLIP[op], right, left
         elif not self.time_invariant(right) or self.time_invariant(left):
             return None
-        bound = self.window_max(left, d) if op in ("<", "<=") else self.window_min(left, d)
-        return ast.Binary(self.span(), op, bound, right)
+        if op in ("<", "<="):  # the window's maximum, -(minimum of -x)
+            negated = ast.Unary(arg.span, "-", left)
+            low = ast.Call(e.span, "debounce", e.func_span, (negated, d))
+            bound: ast.Expr = ast.Unary(e.span, "-", low)
+        else:  # the window's minimum
+            bound = ast.Call(e.span, "debounce", e.func_span, (left, d))
+        return ast.Binary(e.span, op, bound, right, at=arg.at)
 
     def expr(self, e: ast.Expr) -> ast.Expr:
+        """``e`` with every debounced comparison below it rewritten (``e`` if none is)."""
         if isinstance(e, ast.Call) and e.func == "debounce":
             rewritten = self.debounced_comparison(e)
             if rewritten is not None:
                 return rewritten
-        if isinstance(e, ast.Unary):
-            return dataclasses.replace(e, operand=self.expr(e.operand))
-        if isinstance(e, ast.Binary):
-            return dataclasses.replace(e, left=self.expr(e.left), right=self.expr(e.right))
-        if isinstance(e, ast.Ternary):
-            return dataclasses.replace(
-                e, cond=self.expr(e.cond), then=self.expr(e.then), orelse=self.expr(e.orelse)
-            )
-        if isinstance(e, ast.Index):
-            return dataclasses.replace(e, target=self.expr(e.target), index=self.expr(e.index))
-        if isinstance(e, ast.Call):
-            return dataclasses.replace(e, args=tuple(self.expr(a) for a in e.args))
-        return e
+        return ast.with_children(e, [self.expr(c) for c in ast.children(e)])
 
-    def stmts(self, body: tuple[ast.Stmt, ...]) -> tuple[ast.Stmt, ...]:
-        out: list[ast.Stmt] = []
-        for s in body:
-            if isinstance(s, ast.Assign | ast.Emit):
-                out.append(dataclasses.replace(s, expr=self.expr(s.expr)))
-            elif isinstance(s, ast.If):
-                out.append(
-                    dataclasses.replace(
-                        s, cond=self.expr(s.cond), then=self.stmts(s.then), orelse=self.stmts(s.orelse)
-                    )
-                )
-            else:
-                out.append(s)
-        return tuple(out)
+
+_PURE = ("abs", "min", "max")
 
 
 def with_window_bounds(program: Program) -> Program:
-    """``program`` with every debounced comparison against a constant as a window bound."""
+    """``program`` with every debounced comparison against a constant as a window bound.
+
+    The result is a checked program (:func:`~sortsketch.language.checker.retype`):
+    every node, the rewritten ones included, has its type, and its temporal
+    operators are the ones it runs. ``program`` itself when nothing is rewritten.
+    """
     r = _Rewriter(program)
-    lets: dict[str, LetInfo] = {
-        name: dataclasses.replace(info, expr=r.expr(info.expr)) for name, info in program.lets.items()
-    }
-    return dataclasses.replace(
-        program, lets=lets, init=r.stmts(program.init), transition=r.stmts(program.transition)
+    lets = {name: r.expr(info.expr) for name, info in program.lets.items()}
+    init = ast.map_stmts(program.init, r.expr)
+    transition = ast.map_stmts(program.transition, r.expr)
+    unchanged = all(lets[n] is info.expr for n, info in program.lets.items()) and all(
+        a is b
+        for a, b in zip(
+            ast.stmt_exprs(init) + ast.stmt_exprs(transition),
+            ast.stmt_exprs(program.init) + ast.stmt_exprs(program.transition),
+            strict=True,
+        )
     )
+    if unchanged:
+        return program
+    return retype(program, lets, init, transition)

@@ -267,7 +267,7 @@ class StaticSignals:
         if bad is not None and bad.any():
             tick = int(np.argwhere(bad)[0][-1]) if bad.shape[-1] > 1 else 0
             raise SketchRuntimeError(
-                f"{self.program.filename}:{e.span.line}:{e.span.column}: error: at tick "
+                f"{self.program.filename}:{ast.caret(e).line}:{ast.caret(e).column}: error: at tick "
                 f"{tick}: a list index is not a whole number in range"
             )
 

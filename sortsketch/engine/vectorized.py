@@ -363,19 +363,12 @@ class VectorizedEngine:
 
 
 def _is_bool(program: Program, e: ast.Expr) -> bool:
-    """Whether ``e`` is bool-valued (rewritten nodes carry no type: judged by their form)."""
-    key = ast.node_key(e)
-    if key in program.types:
-        return program.types[key] == "bool"
-    if isinstance(e, ast.Unary):
-        return e.op == "!"
-    return isinstance(e, ast.Bool) or (
-        isinstance(e, ast.Binary) and e.op not in ("+", "-", "*", "/", "%")
-    )
+    """Whether ``e`` is bool-valued (every node of a checked program has its type)."""
+    return program.type_of(e) == "bool"
 
 
 def _is_list(program: Program, e: ast.Expr) -> bool:
-    return isinstance(program.type_of(e), ListType) if ast.node_key(e) in program.types else False
+    return isinstance(program.type_of(e), ListType)
 
 
 def _unique_rows(flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,15 +1,27 @@
-"""The typed syntax tree of a SoRTSketch program.
+"""The typed syntax tree of a SoRTSketch program, and the one traversal over it.
 
-Frozen dataclasses, each carrying the :class:`~sortsketch.errors.Span` of its
-first character so that the checker (and runtime errors) can point at the
-source. The parser builds these; nothing else constructs them. Expression nodes
-are hashable and compared by identity of their position and content, which the
-engines use to key per-node state (a temporal operator's history, say).
+Frozen dataclasses, each carrying the :class:`~sortsketch.errors.Span` of the
+source it was parsed from, start and end (lark's ``propagate_positions``): a
+``Binary`` node spans from its left operand to its right operand, a statement
+or declaration from its first token to its ``;`` or ``}``.
+:func:`source_text` cuts a node's text from the source by its span; messages
+point at :func:`caret` (a binary node's operator, a declaration's name, else
+the first character). The parser builds the nodes of a sketch; the vectorized
+engine's rewrite (:mod:`sortsketch.engine.rewrite`) builds a few more, each
+with the span of the source it stands for. Expression nodes are hashable and
+keyed by their span and kind (:func:`node_key`), which the engines use to keep
+per-node state (a temporal operator's history, say).
+
+The traversal: :func:`children` (an expression's sub-expressions),
+:func:`with_children` (the same node over new ones), :func:`walk_stmts` and
+:func:`stmt_exprs` (a block's statements and the expressions they hold), and
+:func:`subexprs` (every node of an expression, without recursion).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field, replace
 
 from sortsketch.errors import Span
 
@@ -21,17 +33,41 @@ LiteralValue = float | bool | str | tuple["LiteralValue", ...]
 
 
 NodeKey = tuple[int, int, str]
-"""Identifies an expression node within one source: no two share a position and kind."""
+"""Identifies an expression node within one source: its start and end offsets and its kind.
+
+No two nodes of one kind in a program share both ends (parentheses are not
+nodes; a node nested in another of its kind is strictly shorter).
+"""
 
 
 @dataclass(frozen=True)
 class Node:
+    """A piece of source: ``span`` is where it starts and ends.
+
+    ``at`` is where messages about it point when that is not its first
+    character (a binary node's operator, a declaration's name); see :func:`caret`.
+    """
+
     span: Span = field(compare=True)
+    at: Span | None = field(default=None, kw_only=True, compare=False)
 
 
 def node_key(node: Node) -> NodeKey:
     """The node's identity within its source (stable across copies and pickling)."""
-    return (node.span.line, node.span.column, type(node).__name__)
+    return (node.span.start_pos, node.span.end_pos, type(node).__name__)
+
+
+def caret(node: Node) -> Span:
+    """The position messages about ``node`` point at (a point span, no end)."""
+    return (node.at or node.span).point
+
+
+def source_text(node: Node, source: str) -> str:
+    """The source text ``node`` was parsed from (``source`` is its sketch's whole text)."""
+    span = node.span
+    if not 0 <= span.start_pos <= span.end_pos <= len(source):
+        raise ValueError(f"node at {span.line}:{span.column} has no offsets in this source")
+    return source[span.start_pos : span.end_pos]
 
 
 # Expressions ---------------------------------------------------------------
@@ -110,6 +146,37 @@ def children(e: Expr) -> tuple[Expr, ...]:
     return ()
 
 
+def with_children(e: Expr, new: Sequence[Expr]) -> Expr:
+    """``e`` over the sub-expressions ``new`` (in :func:`children` order), span kept.
+
+    ``e`` itself when they are the same objects, so an unchanged tree is not copied.
+    """
+    old = children(e)
+    if len(new) != len(old):
+        raise ValueError(f"{type(e).__name__} has {len(old)} children, not {len(new)}")
+    if all(a is b for a, b in zip(old, new, strict=True)):
+        return e
+    if isinstance(e, Unary):
+        return replace(e, operand=new[0])
+    if isinstance(e, Binary):
+        return replace(e, left=new[0], right=new[1])
+    if isinstance(e, Ternary):
+        return replace(e, cond=new[0], then=new[1], orelse=new[2])
+    if isinstance(e, Index):
+        return replace(e, target=new[0], index=new[1])
+    assert isinstance(e, Call)
+    return replace(e, args=tuple(new))
+
+
+def subexprs(e: Expr) -> Iterator[Expr]:
+    """``e`` and every expression inside it, parents before children, without recursion."""
+    stack = [e]
+    while stack:
+        node = stack.pop()
+        yield node
+        stack.extend(reversed(children(node)))
+
+
 # Literals in declarations ----------------------------------------------------
 
 
@@ -152,6 +219,41 @@ class If(Stmt):
     cond: Expr
     then: tuple[Stmt, ...]
     orelse: tuple[Stmt, ...]
+
+
+def walk_stmts(stmts: Sequence[Stmt]) -> Iterator[Stmt]:
+    """Every statement of a block, nested ones included, in source order."""
+    for s in stmts:
+        yield s
+        if isinstance(s, If):
+            yield from walk_stmts(s.then)
+            yield from walk_stmts(s.orelse)
+
+
+def stmt_exprs(stmts: Sequence[Stmt]) -> list[Expr]:
+    """The expressions a block's statements hold (values, conditions), in source order."""
+    out: list[Expr] = []
+    for s in walk_stmts(stmts):
+        if isinstance(s, Assign | Emit):
+            out.append(s.expr)
+        elif isinstance(s, If):
+            out.append(s.cond)
+    return out
+
+
+def map_stmts(stmts: Sequence[Stmt], fn: Callable[[Expr], Expr]) -> tuple[Stmt, ...]:
+    """The block with every expression its statements hold replaced by ``fn(expr)``."""
+    out: list[Stmt] = []
+    for s in stmts:
+        if isinstance(s, Assign | Emit):
+            out.append(replace(s, expr=fn(s.expr)))
+        elif isinstance(s, If):
+            out.append(
+                replace(s, cond=fn(s.cond), then=map_stmts(s.then, fn), orelse=map_stmts(s.orelse, fn))
+            )
+        else:
+            out.append(s)
+    return tuple(out)
 
 
 # Declarations ----------------------------------------------------------------

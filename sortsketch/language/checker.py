@@ -15,10 +15,11 @@ Sizes and nesting are bounded before the checker runs
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import itertools
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -111,9 +112,12 @@ class _Checker:
         self.in_init = False
         self.grid_values = 0
         self.tick_ms = 100.0
+        self.check_durations = True  # off when re-typing a checked program (retype)
 
     def error(self, message: str, span: Span) -> None:
-        self.errors.append(SketchError(message, span, self.sketch.filename, self.sketch.source))
+        self.errors.append(
+            SketchError(message, span.point, self.sketch.filename, self.sketch.source)
+        )
 
     # declarations -----------------------------------------------------------
 
@@ -137,7 +141,7 @@ class _Checker:
             return lit.value
         if lit.const_name in self.consts:
             return self.consts[lit.const_name]
-        self.error(f"unknown constant '{lit.const_name}'", lit.span)
+        self.error(f"unknown constant '{lit.const_name}'", ast.caret(lit))
         return None
 
     def run(self) -> Program:
@@ -152,16 +156,16 @@ class _Checker:
                 if kw in seen:
                     first = seen[kw]
                     self.error(
-                        f"'{kw}' is declared twice (first at {first.line}:{first.column})", d.span
+                        f"'{kw}' is declared twice (first at {first.line}:{first.column})", ast.caret(d)
                     )
                     continue
-                seen[kw] = d.span
+                seen[kw] = ast.caret(d)
             if isinstance(d, ast.ProgramDecl):
                 name = d.name
             elif isinstance(d, ast.TickDecl):
                 if not (d.ms > 0 and math.isfinite(d.ms)):
                     self.error(
-                        f"the tick must be a finite positive number of ms, not {d.ms:g}", d.span
+                        f"the tick must be a finite positive number of ms, not {d.ms:g}", ast.caret(d)
                     )
                 else:
                     tick = d.ms
@@ -181,42 +185,42 @@ class _Checker:
 
         # consts first, in source order (a const may name an earlier const)
         for d in decls:
-            if isinstance(d, ast.ConstDecl) and self.declare(d.name, "const", d.span):
+            if isinstance(d, ast.ConstDecl) and self.declare(d.name, "const", ast.caret(d)):
                 value = self.resolve_literal(d.value)
                 if value is None:
                     continue
                 t = _literal_type(value)
                 if t is None:
-                    self.error("a list constant needs one or more values of one type", d.value.span)
+                    self.error("a list constant needs one or more values of one type", ast.caret(d.value))
                     continue
                 self.consts[d.name] = value
                 self.const_types[d.name] = t
         for d in decls:
-            if isinstance(d, ast.InputDecl) and self.declare(d.name, "input", d.span):
+            if isinstance(d, ast.InputDecl) and self.declare(d.name, "input", ast.caret(d)):
                 if d.kind not in _INPUT_KINDS:
                     self.error(
                         f"unknown input kind '{d.kind}' (use number, bool or event)", d.kind_span
                     )
                 else:
                     self.inputs[d.name] = d.kind  # type: ignore[assignment]
-            elif isinstance(d, ast.OutputDecl) and self.declare(d.name, "output", d.span):
+            elif isinstance(d, ast.OutputDecl) and self.declare(d.name, "output", ast.caret(d)):
                 if d.kind not in _OUTPUT_TYPES:
                     self.error(
                         f"unknown output type '{d.kind}' (use number, bool or string)", d.kind_span
                     )
                 else:
                     self.outputs[d.name] = d.kind  # type: ignore[assignment]
-            elif isinstance(d, ast.VarDecl) and self.declare(d.name, "var", d.span):
+            elif isinstance(d, ast.VarDecl) and self.declare(d.name, "var", ast.caret(d)):
                 value = self.resolve_literal(d.init)
                 if value is None:
                     continue
                 if isinstance(value, tuple):
-                    self.error("a var holds a number, bool or string, not a list", d.init.span)
+                    self.error("a var holds a number, bool or string, not a list", ast.caret(d.init))
                     continue
                 self.vars[d.name] = (_literal_type(value), value)  # type: ignore[assignment]
-            elif isinstance(d, ast.HoleDecl) and self.declare(d.name, "hole", d.span):
+            elif isinstance(d, ast.HoleDecl) and self.declare(d.name, "hole", ast.caret(d)):
                 self.check_hole(d)
-            elif isinstance(d, ast.LetDecl) and self.declare(d.name, "let", d.span):
+            elif isinstance(d, ast.LetDecl) and self.declare(d.name, "let", ast.caret(d)):
                 self.let_decls[d.name] = d
         for d in decls:
             if isinstance(d, ast.FeedbackDecl):
@@ -256,7 +260,7 @@ class _Checker:
             self.error(f"unknown feedback kind '{d.kind}' (use back or next)", d.kind_span)
             return
         if any(n == d.name for n, _ in self.feedback):
-            self.error(f"feedback on '{d.name}' is declared twice", d.span)
+            self.error(f"feedback on '{d.name}' is declared twice", ast.caret(d))
             return
         kind = self.inputs.get(d.name)
         if kind != "event":
@@ -266,7 +270,7 @@ class _Checker:
             else:
                 detail = "not declared" if what == "undeclared" else f"a {what}"
             self.error(
-                f"feedback '{d.name}' must name an event input ('{d.name}' is {detail})", d.span
+                f"feedback '{d.name}' must name an event input ('{d.name}' is {detail})", ast.caret(d)
             )
             return
         self.feedback.append((d.name, d.kind))
@@ -282,7 +286,7 @@ class _Checker:
                 return
             if arg.keyword is not None:
                 if arg.keyword in keywords:
-                    self.error(f"argument '{arg.keyword}' is given twice", arg.span)
+                    self.error(f"argument '{arg.keyword}' is given twice", ast.caret(arg))
                     return
                 keywords[arg.keyword] = value
                 continue
@@ -293,18 +297,18 @@ class _Checker:
                     return
             positional.append(value)
             weights.append(weight)
-            spans.append(arg.span)
+            spans.append(ast.caret(arg))
         try:
             grid = make_grid(d.dist.kind, positional, keywords, weights)
         except DistError as e:
-            span = spans[e.index] if e.index is not None and e.index < len(spans) else d.dist.span
+            span = spans[e.index] if e.index is not None and e.index < len(spans) else ast.caret(d.dist)
             self.error(str(e), span)
             return
         self.grid_values += len(grid.values)
         if self.grid_values > MAX_TOTAL_GRID_VALUES:
             self.error(
                 f"the holes have more than {MAX_TOTAL_GRID_VALUES} grid values in all",
-                d.dist.span,
+                ast.caret(d.dist),
             )
             return
         hole_type: Type = _literal_type(grid.values[0])  # type: ignore[assignment]
@@ -317,7 +321,7 @@ class _Checker:
                 self.error(
                     f"initial value of hole '{d.name}' must be a {hole_type}, "
                     f"not a {_type_name(_literal_type(value))}",
-                    d.init.span,
+                    ast.caret(d.init),
                 )
                 return
             assert not isinstance(value, tuple)
@@ -327,17 +331,16 @@ class _Checker:
                     self.error(
                         f"initial value {value:g} of hole '{d.name}' lies outside its range "
                         f"[{grid.low:g}, {grid.high:g}]",
-                        d.init.span,
+                        ast.caret(d.init),
                     )
                     return
             elif value not in grid.values:
                 self.error(
-                    f"initial value of hole '{d.name}' is not one of its values", d.init.span
+                    f"initial value of hole '{d.name}' is not one of its values", ast.caret(d.init)
                 )
                 return
             init = value
         self.hole_types[d.name] = hole_type
-        start = d.dist.span
         self.holes.append(
             HoleSpec(
                 name=d.name,
@@ -348,7 +351,8 @@ class _Checker:
                 span=d.span,
                 low=grid.low,
                 high=grid.high,
-                dist_text=_dist_text(self.sketch.source, start, d),
+                dist_text=ast.source_text(d.dist, self.sketch.source),
+                dist_span=d.dist.span,
             )
         )
 
@@ -363,7 +367,7 @@ class _Checker:
         decl = self.let_decls[name]
         if name in self.let_stack:
             cycle = " -> ".join([*self.let_stack[self.let_stack.index(name) :], name])
-            self.error(f"'{name}' is defined in terms of itself ({cycle})", decl.span)
+            self.error(f"'{name}' is defined in terms of itself ({cycle})", ast.caret(decl))
             return None, _Deps(dynamic=True, static=False)
         self.let_stack.append(name)
         t, deps = self.expr(decl.expr)
@@ -374,7 +378,7 @@ class _Checker:
         if isinstance(t, ListType):
             self.error(
                 f"let '{name}' cannot hold a list: index the const where it is used",
-                decl.expr.span,
+                ast.caret(decl.expr),
             )
             t = None
         if t is not None:
@@ -400,39 +404,39 @@ class _Checker:
             if s.name not in self.vars:
                 what = self.declared.get(s.name, ("undeclared",))[0]
                 if s.name == "curState":
-                    self.error("cannot assign to 'curState': use return \"STATE\";", s.span)
+                    self.error("cannot assign to 'curState': use return \"STATE\";", ast.caret(s))
                 elif what == "undeclared":
-                    self.error(f"assignment to undeclared name '{s.name}'", s.span)
+                    self.error(f"assignment to undeclared name '{s.name}'", ast.caret(s))
                 else:
                     self.error(
-                        f"cannot assign to {what} '{s.name}': only a var can be assigned", s.span
+                        f"cannot assign to {what} '{s.name}': only a var can be assigned", ast.caret(s)
                     )
                 return
             vt = self.vars[s.name][0]
             if t is not None and t != vt:
                 self.error(
-                    f"cannot assign a {_type_name(t)} to var '{s.name}' of type {vt}", s.expr.span
+                    f"cannot assign a {_type_name(t)} to var '{s.name}' of type {vt}", ast.caret(s.expr)
                 )
         elif isinstance(s, ast.Emit):
             t, _ = self.expr(s.expr)
             if s.output not in self.outputs:
                 what = self.declared.get(s.output, ("undeclared",))[0]
                 if s.output in FUNCTIONS:
-                    self.error(f"'{s.output}(...)' is a function, not a statement", s.span)
+                    self.error(f"'{s.output}(...)' is a function, not a statement", ast.caret(s))
                 elif what == "undeclared":
-                    self.error(f"call to undeclared output '{s.output}'", s.span)
+                    self.error(f"call to undeclared output '{s.output}'", ast.caret(s))
                 else:
-                    self.error(f"'{s.output}' is a {what}, not an output", s.span)
+                    self.error(f"'{s.output}' is a {what}, not an output", ast.caret(s))
                 return
             ot = self.outputs[s.output]
             if t is not None and t != ot:
                 self.error(
-                    f"output '{s.output}' takes a {ot}, not a {_type_name(t)}", s.expr.span
+                    f"output '{s.output}' takes a {ot}, not a {_type_name(t)}", ast.caret(s.expr)
                 )
         elif isinstance(s, ast.Return):
             if in_init:
                 self.error(
-                    "'return' is not allowed in init (it runs before the first tick)", s.span
+                    "'return' is not allowed in init (it runs before the first tick)", ast.caret(s)
                 )
             elif s.state not in self.states:
                 self.error(f"return of undeclared state \"{s.state}\"", s.state_span)
@@ -446,7 +450,7 @@ class _Checker:
     def expect(self, e: ast.Expr, want: Type, what: str) -> _Deps:
         t, deps = self.expr(e)
         if t is not None and t != want:
-            self.error(f"{what} must be a {want}, not a {_type_name(t)}", e.span)
+            self.error(f"{what} must be a {want}, not a {_type_name(t)}", ast.caret(e))
         return deps
 
     def expr(self, e: ast.Expr) -> tuple[AnyType | None, _Deps]:
@@ -477,13 +481,13 @@ class _Checker:
             deps.add(d1)
             deps.add(d2)
             if isinstance(t1, ListType) or isinstance(t2, ListType):
-                self.error("'?:' cannot choose a list: index the const in each branch", e.span)
+                self.error("'?:' cannot choose a list: index the const in each branch", ast.caret(e))
                 return None, deps
             if t1 is not None and t2 is not None and t1 != t2:
                 self.error(
                     f"both branches of '?:' must have one type, not {_type_name(t1)} and "
                     f"{_type_name(t2)}",
-                    e.span,
+                    ast.caret(e),
                 )
                 return None, deps
             return t1 if t1 is not None else t2, deps
@@ -493,11 +497,11 @@ class _Checker:
             if tt is None:
                 return None, deps
             if not isinstance(tt, ListType):
-                self.error(f"only a list can be indexed, not a {_type_name(tt)}", e.span)
+                self.error(f"only a list can be indexed, not a {_type_name(tt)}", ast.caret(e))
                 return None, deps
             if not (isinstance(e.target, ast.Name) and e.target.id in self.consts):
                 # the engines hold one value per grid point and tick, never a list
-                self.error("a list is indexed by the name of its const, as in NAME[i]", e.span)
+                self.error("a list is indexed by the name of its const, as in NAME[i]", ast.caret(e))
                 return None, deps
             return tt.element, deps
         if isinstance(e, ast.Call):
@@ -516,7 +520,7 @@ class _Checker:
             return self.vars[n][0], _Deps(dynamic=True, static=False)
         if self.in_init and (n in self.inputs or n in self.let_decls):
             what = "input" if n in self.inputs else "let"
-            self.error(f"init runs before the first tick: it cannot read {what} '{n}'", e.span)
+            self.error(f"init runs before the first tick: it cannot read {what} '{n}'", ast.caret(e))
             return None, _Deps(static=False)
         if n in self.inputs:
             return ("number" if self.inputs[n] == "number" else "bool"), _Deps(static=False)
@@ -525,9 +529,9 @@ class _Checker:
             return t, _Deps(set(deps.holes), deps.dynamic, False)
         what = self.declared.get(n, ("undeclared",))[0]
         if what == "output":
-            self.error(f"output '{n}' cannot be read; outputs are written with {n}(...)", e.span)
+            self.error(f"output '{n}' cannot be read; outputs are written with {n}(...)", ast.caret(e))
         elif what == "undeclared":
-            self.error(f"unknown name '{n}'", e.span)
+            self.error(f"unknown name '{n}'", ast.caret(e))
         # names whose declaration was itself in error: stay quiet, it was reported
         return None, _Deps(static=False)
 
@@ -546,10 +550,10 @@ class _Checker:
                     self.error(
                         f"'{op}' compares two values of one type, not {_type_name(t1)} and "
                         f"{_type_name(t2)}",
-                        e.span,
+                        ast.caret(e),
                     )
                 elif isinstance(t1, ListType):
-                    self.error(f"'{op}' does not compare lists", e.span)
+                    self.error(f"'{op}' does not compare lists", ast.caret(e))
                 else:
                     self.check_state_literal(e)
             return "bool", d1
@@ -567,7 +571,7 @@ class _Checker:
                 and b.value not in self.states
                 and self.states
             ):
-                self.error(f"curState compared with undeclared state \"{b.value}\"", b.span)
+                self.error(f"curState compared with undeclared state \"{b.value}\"", ast.caret(b))
 
     def call(self, e: ast.Call) -> tuple[AnyType | None, _Deps]:
         f = e.func
@@ -614,22 +618,22 @@ class _Checker:
             self.error(
                 f"the first argument of '{f}' must not depend on curState or a var "
                 "(it is evaluated on every tick)",
-                arg.span,
+                ast.caret(arg),
             )
         if not dd.static:
             self.error(
                 f"the duration of '{f}' must be static (literals, consts and holes only)",
-                duration.span,
+                ast.caret(duration),
             )
         if at is None:
             return None, _Deps(static=False)
         if f == "average" and at != "number":
-            self.error(f"'average' takes a number, not a {_type_name(at)}", arg.span)
+            self.error(f"'average' takes a number, not a {_type_name(at)}", ast.caret(arg))
             return None, _Deps(static=False)
         if at not in ("number", "bool"):
-            self.error(f"'{f}' takes a number or a bool, not a {_type_name(at)}", arg.span)
+            self.error(f"'{f}' takes a number or a bool, not a {_type_name(at)}", ast.caret(arg))
             return None, _Deps(static=False)
-        if dd.static and duration_typed:  # evaluate only a well-typed duration
+        if dd.static and duration_typed and self.check_durations:  # only a well-typed one
             self.check_duration(e, dd.holes)
         deps = _Deps(set(ad.holes) | dd.holes, ad.dynamic, False)
         key = ast.node_key(e)
@@ -664,7 +668,7 @@ class _Checker:
                     f" when {n} = {_show(v)}" if i == 0 else f", {n} = {_show(v)}"
                     for i, (n, v) in enumerate(binding.items())
                 )
-                self.error(problem + where, duration.span)
+                self.error(problem + where, ast.caret(duration))
                 return
 
 
@@ -757,28 +761,51 @@ def _keyword(d: ast.Decl) -> str:
     return ""
 
 
-def _dist_text(source: str, start: Span, d: ast.HoleDecl) -> str:
-    """The distribution as written, for messages and rewritten sketches."""
-    lines = source.splitlines()
-    if not 1 <= start.line <= len(lines):
-        return d.dist.kind
-    text = lines[start.line - 1][start.column - 1 :]
-    depth = 0
-    for i, ch in enumerate(text):
-        depth += ch == "("
-        depth -= ch == ")"
-        if ch == ")" and depth == 0:
-            return text[: i + 1]
-    return text
+def retype(
+    program: Program,
+    lets: Mapping[str, ast.Expr],
+    init: tuple[ast.Stmt, ...],
+    transition: tuple[ast.Stmt, ...],
+) -> Program:
+    """``program`` with new expressions for its lets and blocks, checked again.
 
-
-def walk(stmts: tuple[ast.Stmt, ...]) -> Iterator[ast.Stmt]:
-    """Every statement of a block, nested ones included, in source order."""
-    for s in stmts:
-        yield s
-        if isinstance(s, ast.If):
-            yield from walk(s.then)
-            yield from walk(s.orelse)
+    For rewrites of a checked program (:mod:`sortsketch.engine.rewrite`): the
+    declarations stay as they were checked; the new expressions are typed and
+    their temporal operators and the lets' dependencies found by the checker's
+    own rules, so the result is as complete as :func:`check`'s. Durations were
+    evaluated when ``program`` was checked and are not again. A rewrite that
+    breaks a rule is a bug: :class:`AssertionError`.
+    """
+    c = _Checker(ast.Sketch((), program.filename, program.source))
+    c.tick_ms = program.tick_ms
+    c.states = list(program.states)
+    c.consts = dict(program.consts)
+    c.const_types = {n: t for n, v in program.consts.items() if (t := _literal_type(v))}
+    c.vars = dict(program.vars)
+    c.inputs = dict(program.inputs)
+    c.outputs = dict(program.outputs)
+    c.holes = list(program.holes)
+    c.hole_types = {h.name: h.type for h in program.holes}
+    c.let_decls = {
+        name: ast.LetDecl(program.lets[name].span, name, lets[name]) for name in program.let_order
+    }
+    c.check_durations = False
+    for name in program.let_order:
+        c.check_let(name)
+    c.check_block(init, in_init=True)
+    c.check_block(transition, in_init=False)
+    if c.errors:
+        raise AssertionError(f"a rewrite broke {program.filename}: {c.errors[0]}")
+    return dataclasses.replace(
+        program,
+        lets=dict(c.lets),
+        let_order=tuple(c.let_order),
+        init=init,
+        transition=transition,
+        temporal=tuple(c.temporal),
+        temporal_index={ast.node_key(t.call): t.index for t in c.temporal},
+        types=c.types,
+    )
 
 
 def check(sketch: ast.Sketch) -> Program:

@@ -201,7 +201,7 @@ class _DepthWalk:
             else:
                 reach = depth
             if reach > MAX_DEPTH and best <= MAX_DEPTH:
-                self.errors.append(_too_deep(node.span))  # type: ignore[attr-defined]
+                self.errors.append(_too_deep(ast.caret(node)))  # type: ignore[attr-defined]
                 best = reach
                 continue
             best = max(best, reach)
@@ -209,7 +209,7 @@ class _DepthWalk:
                 continue
             stack.extend((c, depth + 1) for c in ast.children(node))  # type: ignore[arg-type]
         self.last_size = min(size, MAX_EXPANDED_NODES + 1)
-        self.add_size(root.span)
+        self.add_size(ast.caret(root))
         return best - base
 
     def add_size(self, span: Span) -> None:
@@ -231,7 +231,7 @@ class _DepthWalk:
         while stack:
             s, depth = stack.pop()
             if depth + 1 > MAX_DEPTH:
-                self.errors.append(_too_deep(s.span))
+                self.errors.append(_too_deep(ast.caret(s)))
                 return
             if isinstance(s, ast.Assign | ast.Emit):
                 if self._measure(s.expr, depth) + depth > MAX_DEPTH:
@@ -309,7 +309,7 @@ def check_sketch_limits(sketch: ast.Sketch) -> None:
             if isinstance(d, kind):
                 counts[what] += 1
                 if counts[what] == limit + 1:
-                    errors.append(SketchError(f"too many {what} (more than {limit})", d.span))
+                    errors.append(SketchError(f"too many {what} (more than {limit})", ast.caret(d)))
         if isinstance(d, ast.StatesDecl) and len(d.states) > MAX_STATES:
             errors.append(
                 SketchError(f"too many states (more than {MAX_STATES})", d.states[MAX_STATES][1])
@@ -318,7 +318,7 @@ def check_sketch_limits(sketch: ast.Sketch) -> None:
             statements += _count_statements(d.body)
             if statements > MAX_STATEMENTS:
                 errors.append(
-                    SketchError(f"too many statements (more than {MAX_STATEMENTS})", d.span)
+                    SketchError(f"too many statements (more than {MAX_STATEMENTS})", ast.caret(d))
                 )
         for lit in _literals(d):
             if lit.value is None:
@@ -326,11 +326,11 @@ def check_sketch_limits(sketch: ast.Sketch) -> None:
             deepest, longest = _list_depth(lit.value)
             if deepest > MAX_LIST_DEPTH:
                 errors.append(
-                    SketchError(f"list nested too deeply (more than {MAX_LIST_DEPTH} levels)", lit.span)
+                    SketchError(f"list nested too deeply (more than {MAX_LIST_DEPTH} levels)", ast.caret(lit))
                 )
             elif longest > MAX_LIST_ITEMS:
                 errors.append(
-                    SketchError(f"list too long (more than {MAX_LIST_ITEMS} items)", lit.span)
+                    SketchError(f"list too long (more than {MAX_LIST_ITEMS} items)", ast.caret(lit))
                 )
     lets: dict[str, ast.LetDecl] = {}
     for d in sketch.decls:

@@ -7,9 +7,9 @@ it expected, and the LALR tables are built once per process. This module only
 maps lark's parse tree to the typed AST and lark's exceptions to
 :class:`~sortsketch.errors.SketchError`.
 
-The AST is built by lark's parser itself, one node per reduction (an inline
-transformer), not by a recursive walk over a parse tree afterwards: the LALR
-parser keeps its stack in a list, so no nesting in the input can exhaust
+lark builds its parse tree with positions (``propagate_positions``), and
+:class:`_ToAst` turns it into AST nodes bottom-up without recursion
+(lark's ``Transformer_NonRecursive``), so no nesting in the input can exhaust
 Python's recursion limit here. Nesting is bounded right after parsing by
 :func:`sortsketch.language.limits.check_sketch_limits`, before anything walks
 the AST recursively. Sizes are bounded before lark sees the text
@@ -26,7 +26,8 @@ from importlib import resources
 from typing import Any
 
 import lark
-from lark import Token, Transformer
+from lark import Token, Transformer_NonRecursive, v_args
+from lark.tree import Meta
 
 from sortsketch.errors import SketchError, SortsketchError, Span
 from sortsketch.language import ast
@@ -50,14 +51,26 @@ _TOKEN_NAMES = {
 def _lark() -> lark.Lark:
     grammar = resources.files("sortsketch.language").joinpath("sortsketch.lark").read_text()
     return lark.Lark(
-        grammar, parser="lalr", start="start", maybe_placeholders=True, transformer=_ToAst()
+        grammar, parser="lalr", start="start", maybe_placeholders=True, propagate_positions=True
     )
 
 
 def _span(item: Any) -> Span:
+    """The span of a token, or of a rule's match (its lark ``meta``)."""
     if isinstance(item, Token):
-        return Span(item.line or 1, item.column or 1)
-    return item.span
+        return Span(
+            item.line or 1,
+            item.column or 1,
+            item.end_line or item.line or 1,
+            item.end_column or item.column or 1,
+            -1 if item.start_pos is None else item.start_pos,
+            -1 if item.end_pos is None else item.end_pos,
+        )
+    if isinstance(item, Meta):
+        return Span(
+            item.line, item.column, item.end_line, item.end_column, item.start_pos, item.end_pos
+        )
+    return item.span  # type: ignore[no-any-return]
 
 
 def _number(token: Token) -> float:
@@ -65,7 +78,7 @@ def _number(token: Token) -> float:
     if not math.isfinite(value):
         raise SketchError(
             f"number {token} is out of range (a number is a finite double, at most 1.8e308)",
-            _span(token),
+            _span(token).point,
         )
     return value
 
@@ -81,150 +94,156 @@ def _string(token: Token) -> str:
         if 0xD800 <= ord(ch) <= 0xDFFF:
             raise SketchError(
                 f"a string may not hold a lone surrogate (\\u{ord(ch):04x}, character {i + 1})",
-                _span(token),
+                _span(token).point,
             )
     return value
 
 
-class _ToAst(Transformer[Token, tuple[ast.Decl, ...]]):
-    """Bottom-up construction of AST nodes from lark's tree."""
+@v_args(meta=True)
+class _ToAst(Transformer_NonRecursive[Token, tuple[ast.Decl, ...]]):
+    """lark's tree (with positions) → AST nodes, bottom-up and without recursion.
+
+    Each rule's ``meta`` is the node's span: from its first token to its last,
+    the parentheses around an operand included in the enclosing node (lark's
+    containers), so ``(a + b) * c`` spans from ``(`` to ``c``. Where messages
+    point elsewhere (a binary node's operator, a declaration's name) the node's
+    ``at`` says so.
+    """
 
     # literals in declarations
-    def signed_number(self, c: list[Any]) -> ast.Literal:
+    def signed_number(self, meta: Meta, c: list[Any]) -> ast.Literal:
         sign, num = c
         value = _number(num)
-        first = sign if sign is not None else num
-        return ast.Literal(_span(first), -value if sign == "-" else value)
+        return ast.Literal(_span(meta), -value if sign == "-" else value)
 
-    def string(self, c: list[Any]) -> Any:
+    def string(self, meta: Meta, c: list[Any]) -> Any:
         return _Lit(c[0], _string(c[0]))
 
-    def true(self, c: list[Any]) -> Any:
+    def true(self, meta: Meta, c: list[Any]) -> Any:
         return _Lit(c[0], True)
 
-    def false(self, c: list[Any]) -> Any:
+    def false(self, meta: Meta, c: list[Any]) -> Any:
         return _Lit(c[0], False)
 
-    def list_literal(self, c: list[Any]) -> ast.Literal:
+    def list_literal(self, meta: Meta, c: list[Any]) -> ast.Literal:
         items = [_as_literal(x) for x in c[1:] if x is not None]
         bad = [x for x in items if x.const_name is not None]
         if bad:
-            raise SketchError("list literals hold literals only, not names", bad[0].span)
+            raise SketchError("list literals hold literals only, not names", bad[0].span.point)
         value = tuple(x.value for x in items)
         if _list_depth(value) > MAX_LIST_DEPTH:
             raise SketchError(
-                f"list nested too deeply (more than {MAX_LIST_DEPTH} levels)", _span(c[0])
+                f"list nested too deeply (more than {MAX_LIST_DEPTH} levels)", _span(c[0]).point
             )
-        return ast.Literal(_span(c[0]), value)  # type: ignore[arg-type]
+        return ast.Literal(_span(meta), value)  # type: ignore[arg-type]
 
-    def literal_name(self, c: list[Any]) -> ast.Literal:
-        return ast.Literal(_span(c[0]), None, const_name=str(c[0]))
+    def literal_name(self, meta: Meta, c: list[Any]) -> ast.Literal:
+        return ast.Literal(_span(meta), None, const_name=str(c[0]))
 
     # expressions
-    def number(self, c: list[Any]) -> ast.Number:
-        return ast.Number(_span(c[0]), _number(c[0]))
+    def number(self, meta: Meta, c: list[Any]) -> ast.Number:
+        return ast.Number(_span(meta), _number(c[0]))
 
-    def name(self, c: list[Any]) -> ast.Name:
-        return ast.Name(_span(c[0]), str(c[0]))
+    def name(self, meta: Meta, c: list[Any]) -> ast.Name:
+        return ast.Name(_span(meta), str(c[0]))
 
-    def binary(self, c: list[Any]) -> ast.Binary:
+    def binary(self, meta: Meta, c: list[Any]) -> ast.Binary:
         left, op, right = c
-        return ast.Binary(_span(op), str(op), _expr(left), _expr(right))
+        return ast.Binary(_span(meta), str(op), _expr(left), _expr(right), at=_span(op))
 
-    def unary(self, c: list[Any]) -> ast.Unary:
+    def unary(self, meta: Meta, c: list[Any]) -> ast.Unary:
         op, operand = c
-        return ast.Unary(_span(op), str(op), _expr(operand))
+        return ast.Unary(_span(meta), str(op), _expr(operand))
 
-    def ternary(self, c: list[Any]) -> ast.Ternary:
+    def ternary(self, meta: Meta, c: list[Any]) -> ast.Ternary:
         cond, q, then, orelse = c
-        return ast.Ternary(_span(q), _expr(cond), _expr(then), _expr(orelse))
+        return ast.Ternary(_span(meta), _expr(cond), _expr(then), _expr(orelse), at=_span(q))
 
-    def index(self, c: list[Any]) -> ast.Index:
+    def index(self, meta: Meta, c: list[Any]) -> ast.Index:
         target, bracket, idx = c
-        return ast.Index(_span(bracket), _expr(target), _expr(idx))
+        return ast.Index(_span(meta), _expr(target), _expr(idx), at=_span(bracket))
 
-    def call(self, c: list[Any]) -> ast.Call:
+    def call(self, meta: Meta, c: list[Any]) -> ast.Call:
         func, *args = c
         exprs = tuple(_expr(a) for a in args if a is not None)
-        return ast.Call(_span(func), str(func), _span(func), exprs)
+        return ast.Call(_span(meta), str(func), _span(func), exprs)
 
     # statements
-    def block(self, c: list[Any]) -> tuple[ast.Stmt, ...]:
+    def block(self, meta: Meta, c: list[Any]) -> tuple[ast.Stmt, ...]:
         return tuple(c)
 
-    def assign(self, c: list[Any]) -> ast.Assign:
-        return ast.Assign(_span(c[0]), str(c[0]), _expr(c[1]))
+    def assign(self, meta: Meta, c: list[Any]) -> ast.Assign:
+        return ast.Assign(_span(meta), str(c[0]), _expr(c[1]))
 
-    def emit(self, c: list[Any]) -> ast.Emit:
-        return ast.Emit(_span(c[0]), str(c[0]), _expr(c[1]))
+    def emit(self, meta: Meta, c: list[Any]) -> ast.Emit:
+        return ast.Emit(_span(meta), str(c[0]), _expr(c[1]))
 
-    def return_stmt(self, c: list[Any]) -> ast.Return:
-        return ast.Return(_span(c[0]), _string(c[0]), _span(c[0]))
+    def return_stmt(self, meta: Meta, c: list[Any]) -> ast.Return:
+        state = _span(c[0])
+        return ast.Return(_span(meta), _string(c[0]), state, at=state)
 
-    def if_stmt(self, c: list[Any]) -> ast.If:
+    def if_stmt(self, meta: Meta, c: list[Any]) -> ast.If:
         cond, then, orelse = c
-        cond = _expr(cond)
         if orelse is None:
             rest: tuple[ast.Stmt, ...] = ()
         elif isinstance(orelse, ast.If):
             rest = (orelse,)
         else:
             rest = orelse
-        return ast.If(cond.span, cond, then, rest)
+        return ast.If(_span(meta), _expr(cond), then, rest)
 
-    # declarations
-    def program_decl(self, c: list[Any]) -> ast.ProgramDecl:
-        return ast.ProgramDecl(_span(c[0]), str(c[0]))
+    # declarations: messages point at the declared name (or the tick, the first state)
+    def program_decl(self, meta: Meta, c: list[Any]) -> ast.ProgramDecl:
+        return ast.ProgramDecl(_span(meta), str(c[0]), at=_span(c[0]))
 
-    def tick_decl(self, c: list[Any]) -> ast.TickDecl:
+    def tick_decl(self, meta: Meta, c: list[Any]) -> ast.TickDecl:
         # not _number: an infinite tick is the checker's to report, as a tick
-        return ast.TickDecl(_span(c[0]), float(str(c[0])), _span(c[0]))
+        return ast.TickDecl(_span(meta), float(str(c[0])), _span(c[0]), at=_span(c[0]))
 
-    def const_decl(self, c: list[Any]) -> ast.ConstDecl:
-        return ast.ConstDecl(_span(c[0]), str(c[0]), _as_literal(c[1]))
+    def const_decl(self, meta: Meta, c: list[Any]) -> ast.ConstDecl:
+        return ast.ConstDecl(_span(meta), str(c[0]), _as_literal(c[1]), at=_span(c[0]))
 
-    def states_decl(self, c: list[Any]) -> ast.StatesDecl:
-        return ast.StatesDecl(_span(c[0]), tuple((_string(t), _span(t)) for t in c))
+    def states_decl(self, meta: Meta, c: list[Any]) -> ast.StatesDecl:
+        states = tuple((_string(t), _span(t)) for t in c)
+        return ast.StatesDecl(_span(meta), states, at=_span(c[0]))
 
-    def var_decl(self, c: list[Any]) -> ast.VarDecl:
-        return ast.VarDecl(_span(c[0]), str(c[0]), _as_literal(c[1]))
+    def var_decl(self, meta: Meta, c: list[Any]) -> ast.VarDecl:
+        return ast.VarDecl(_span(meta), str(c[0]), _as_literal(c[1]), at=_span(c[0]))
 
-    def input_decl(self, c: list[Any]) -> ast.InputDecl:
-        return ast.InputDecl(_span(c[0]), str(c[0]), str(c[1]), _span(c[1]))
+    def input_decl(self, meta: Meta, c: list[Any]) -> ast.InputDecl:
+        return ast.InputDecl(_span(meta), str(c[0]), str(c[1]), _span(c[1]), at=_span(c[0]))
 
-    def output_decl(self, c: list[Any]) -> ast.OutputDecl:
-        return ast.OutputDecl(_span(c[0]), str(c[0]), str(c[1]), _span(c[1]))
+    def output_decl(self, meta: Meta, c: list[Any]) -> ast.OutputDecl:
+        return ast.OutputDecl(_span(meta), str(c[0]), str(c[1]), _span(c[1]), at=_span(c[0]))
 
-    def feedback_decl(self, c: list[Any]) -> ast.FeedbackDecl:
-        return ast.FeedbackDecl(_span(c[0]), str(c[0]), str(c[1]), _span(c[1]))
+    def feedback_decl(self, meta: Meta, c: list[Any]) -> ast.FeedbackDecl:
+        return ast.FeedbackDecl(_span(meta), str(c[0]), str(c[1]), _span(c[1]), at=_span(c[0]))
 
-    def dist(self, c: list[Any]) -> ast.Dist:
+    def dist(self, meta: Meta, c: list[Any]) -> ast.Dist:
         kind, *args = c
-        return ast.Dist(_span(kind), str(kind), tuple(a for a in args if a is not None))
+        return ast.Dist(_span(meta), str(kind), tuple(a for a in args if a is not None))
 
-    def dist_pos(self, c: list[Any]) -> ast.DistArg:
-        lit = _as_literal(c[0])
-        return ast.DistArg(lit.span, lit)
+    def dist_pos(self, meta: Meta, c: list[Any]) -> ast.DistArg:
+        return ast.DistArg(_span(meta), _as_literal(c[0]))
 
-    def dist_kw(self, c: list[Any]) -> ast.DistArg:
-        return ast.DistArg(_span(c[0]), _as_literal(c[1]), keyword=str(c[0]))
+    def dist_kw(self, meta: Meta, c: list[Any]) -> ast.DistArg:
+        return ast.DistArg(_span(meta), _as_literal(c[1]), keyword=str(c[0]))
 
-    def dist_weighted(self, c: list[Any]) -> ast.DistArg:
-        lit = _as_literal(c[0])
-        return ast.DistArg(lit.span, lit, weight=_as_literal(c[1]))
+    def dist_weighted(self, meta: Meta, c: list[Any]) -> ast.DistArg:
+        return ast.DistArg(_span(meta), _as_literal(c[0]), weight=_as_literal(c[1]))
 
-    def hole_decl(self, c: list[Any]) -> ast.HoleDecl:
+    def hole_decl(self, meta: Meta, c: list[Any]) -> ast.HoleDecl:
         name, dist, init = c
         lit = None if init is None else _as_literal(init)
-        return ast.HoleDecl(_span(name), str(name), dist, lit)
+        return ast.HoleDecl(_span(meta), str(name), dist, lit, at=_span(name))
 
-    def let_decl(self, c: list[Any]) -> ast.LetDecl:
-        return ast.LetDecl(_span(c[0]), str(c[0]), _expr(c[1]))
+    def let_decl(self, meta: Meta, c: list[Any]) -> ast.LetDecl:
+        return ast.LetDecl(_span(meta), str(c[0]), _expr(c[1]), at=_span(c[0]))
 
-    def block_decl(self, c: list[Any]) -> ast.BlockDecl:
-        return ast.BlockDecl(_span(c[0]), str(c[0]), c[1])
+    def block_decl(self, meta: Meta, c: list[Any]) -> ast.BlockDecl:
+        return ast.BlockDecl(_span(meta), str(c[0]), c[1])
 
-    def start(self, c: list[Any]) -> tuple[ast.Decl, ...]:
+    def start(self, meta: Meta, c: list[Any]) -> tuple[ast.Decl, ...]:
         return tuple(c)
 
 
@@ -342,9 +361,7 @@ def parse(source: str, filename: str = "<sketch>") -> ast.Sketch:
     check_source_size(source, filename)
     parser = _lark()
     try:
-        decls = parser.parse(source)
-    except SketchError as e:
-        raise e.located(filename, source) from None
+        tree = parser.parse(source)
     except lark.exceptions.UnexpectedCharacters as e:
         pos = e.pos_in_stream
         char = source[pos] if pos is not None and pos < len(source) else "?"
@@ -357,14 +374,8 @@ def parse(source: str, filename: str = "<sketch>") -> ast.Sketch:
         at_end = token.type == "$END" or token.line is None or token.column is None
         line = _last_line(source) if at_end else token.line
         col = _end_column(source) if at_end else token.column
-        # `accepts` is the full set; `expected` drops keywords that also match NAME.
-        # lark finds it by feeding each token to a copy of the parser, which runs
-        # our reductions: one of them may raise (a number out of range)
-        try:
-            accepts = e.accepts
-        except SketchError:
-            accepts = None
-        expected = _describe(accepts or e.expected, parser)
+        # `accepts` is the full set; `expected` drops keywords that also match NAME
+        expected = _describe(e.accepts or e.expected, parser)
         raise SketchError(
             f"unexpected {_token_text(token)}, expected {expected}",
             Span(line, col),
@@ -379,7 +390,13 @@ def parse(source: str, filename: str = "<sketch>") -> ast.Sketch:
             filename,
             source,
         ) from None
-    sketch = ast.Sketch(decls, filename, source)  # type: ignore[arg-type]
+    try:
+        decls = _ToAst().transform(tree)
+    except lark.exceptions.VisitError as e:  # lark wraps what a rule raises
+        if not isinstance(e.orig_exc, SketchError):
+            raise
+        raise e.orig_exc.located(filename, source) from None
+    sketch = ast.Sketch(decls, filename, source)
     check_sketch_limits(sketch)
     return sketch
 

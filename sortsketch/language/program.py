@@ -53,6 +53,7 @@ class HoleSpec:
     low: float | None = None
     high: float | None = None
     dist_text: str = ""
+    dist_span: Span | None = None
 
     def check_value(self, value: ast.Value) -> ast.Value:
         """Return ``value`` if it is admissible for this hole, else raise :class:`UsageError`."""
