@@ -10,6 +10,7 @@ the taps and of the paper's before/after overlaps per iteration.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, field, replace
 from functools import partial
@@ -48,6 +49,8 @@ class Config:
     people: int = field(default=10, metadata={"help": "simulated people per task"})
     iterations: int = field(default=4, metadata={"help": "interactions per person"})
     seed: int = 0
+    behaviours: tuple[str, ...] = field(default=(), metadata={
+        "help": "the people's behaviours to switch on (sortsketch.simulation.behaviours)"})
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "tasks", common.check_tasks("users", self.tasks, TASKS))
@@ -92,11 +95,15 @@ def person_scenario(scenario: Any, rng: np.random.Generator) -> Any:
                    intentions=intentions)
 
 
-def one_person(task: str, iterations: int, seed: int) -> list[dict[str, Any]]:
+def one_person(
+    task: str, iterations: int, seed: int, behaviours: Sequence[str] = ()
+) -> list[dict[str, Any]]:
     """One simulated person's ``iterations`` interactions on ``task``, Bayes-repaired between
     them from each interaction's implicit correction (as :func:`~sortsketch.experiments.adaptation.adaptation` does). Per
     iteration: the taps and, against the corrected trace, the old holes' and the repaired
-    holes' overlap on the tap-free inputs (the paper's before and after)."""
+    holes' overlap on the tap-free inputs (the paper's before and after). ``behaviours``
+    are switched on in the person (:func:`~sortsketch.simulation.behaviours.with_behaviours`)."""
+    from sortsketch.simulation.behaviours import with_behaviours
     from sortsketch.simulation.humans import sketch_for
     from sortsketch.simulation.scenario import bundled_scenario
     from sortsketch.simulation.user import SimulatedUser, run_closed_loop
@@ -105,6 +112,7 @@ def one_person(task: str, iterations: int, seed: int) -> list[dict[str, Any]]:
     engine = VectorizedEngine(program)
     rng = np.random.default_rng(seed)
     scenario = person_scenario(bundled_scenario(task, program), rng)
+    scenario = with_behaviours(scenario, program, behaviours)
     holes = program.initial_holes()
     posterior = None
     rows = []
@@ -135,7 +143,8 @@ def run(
     """Fig. 6 with simulated people; returns the ``results.json`` structure (per task and
     measure: mean and SD over the people per iteration, and every person's rows)."""
     jobs = [
-        partial(one_person, t, config.iterations, config.seed * 7919 + 104_729 + p)
+        partial(one_person, t, config.iterations, config.seed * 7919 + 104_729 + p,
+                config.behaviours)
         for t in config.tasks
         for p in range(config.people)
     ]

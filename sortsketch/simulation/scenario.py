@@ -28,6 +28,7 @@ documented in ``docs/scenarios.md``; in short::
     [person]                     # version 3: who the person is beyond their intentions
     out_of_view = { per_min = 0.0, ms = [1000, 4000] }   # leaves the camera: face inputs NaN
     background_db = { voiceLevel = [-78, -62] }          # a noisier room on an input
+    jitter = { faceYawAngle = 5 }                        # noisier readings: + N(0, SD)
 
     [reference]                  # a well-behaved robot's holes (open-loop runs)
     maxEngagedAngle = 20
@@ -95,6 +96,7 @@ __all__ = [
     "scenario_for",
     "load_scenario",
     "with_sensor_model",
+    "with_settings",
     "parse_scenario",
     "scenario_template",
 ]
@@ -124,7 +126,7 @@ _TOP_KEYS = {
 }
 _FEEDBACK_KEYS = {"reaction_ms", "patience_ms", "miss", "wrong", "go_along", "late", "early"}
 _FEEDBACK_V3 = ("go_along", "late", "early")
-_PERSON_KEYS = {"out_of_view", "background_db"}
+_PERSON_KEYS = {"out_of_view", "background_db", "jitter"}
 _BUTTONS = ("back", "next")
 _SPEECH_KEYS = {"ms_per_char", "min_ms", "utterance_ms"}
 _OPEN_LOOP_KEYS = {"changes", "tail_ms", "start", "max_s", "speech", "intentions"}
@@ -397,6 +399,8 @@ class Scenario:
     out_of_view: OutOfView | None = None
     background_db: Mapping[str, tuple[float, float]] = field(default_factory=dict)
     """Input → bounds of a uniform room level (dB) heard with that input's own (powers add)."""
+    jitter: Mapping[str, float] = field(default_factory=dict)
+    """Input → SD of normal noise added to each reading (a noisier sensor)."""
 
     def miss_of(self, kind: str) -> float:
         """The probability of missing a due tap of button ``kind`` (``back``, ``next``)."""
@@ -427,8 +431,43 @@ def with_sensor_model(scenario: Scenario, model: str) -> Scenario:
         for name, it in scenario.intentions.items()
     }
     open_loop = None if scenario.open_loop is None else with_sensor_model(scenario.open_loop, model)
-    return replace(scenario, intentions=plain, out_of_view=None, background_db={},
+    return replace(scenario, intentions=plain, out_of_view=None, background_db={}, jitter={},
                    open_loop=open_loop)
+
+
+def with_settings(
+    scenario: Scenario, program: Program, settings: Mapping[str, Mapping[str, Any]]
+) -> Scenario:
+    """``scenario`` with ``settings`` over its own: the tables ``feedback`` (keys ``miss``,
+    ``wrong``, ``go_along``, ``late``, ``early``) and ``person`` (``out_of_view``,
+    ``background_db``, ``jitter``) as a version-3 scenario file writes them, checked the same
+    way; room levels and jitter add to the scenario's, per input.
+
+    Raises:
+        SortsketchError: a bad setting, ``TABLE.KEY: MESSAGE``.
+    """
+    changes: dict[str, Any] = {}
+    try:
+        _check_keys((), settings, {"feedback", "person"})
+        feedback = _table(("feedback",), settings.get("feedback", {}))
+        _check_keys(("feedback",), feedback, {"miss", "wrong", *_FEEDBACK_V3})
+        if "miss" in feedback:
+            changes["miss"], changes["miss_by"] = _miss(feedback["miss"])
+        for key in ("wrong", "go_along"):
+            if key in feedback:
+                changes[key] = _probability(("feedback", key), feedback[key], key)
+        for key in ("late", "early"):
+            if key in feedback:
+                changes[key] = _sometimes(("feedback", key), feedback[key])
+        person = _table(("person",), settings.get("person", {}))
+        away, rooms, jitter = _person(person, program)
+        if "out_of_view" in person:
+            changes["out_of_view"] = away
+        changes["background_db"] = {**scenario.background_db, **rooms}
+        changes["jitter"] = {**scenario.jitter, **jitter}
+    except _BadKeyError as bad:
+        raise SortsketchError(f"{'.'.join(bad.path)}: {bad.message}") from None
+    return replace(scenario, **changes)
 
 
 def _shown(value: Any) -> str:
@@ -592,8 +631,10 @@ def _sometimes(path: Sequence[str], value: Any) -> Sometimes:
                      _duration((*path, "ms"), value["ms"], f"{what}'s ms"))
 
 
-def _person(table: Any, program: Program) -> tuple[OutOfView | None, dict[str, tuple[float, float]]]:
-    """``[person]``: leaving the camera's view and a room level per input."""
+def _person(
+    table: Any, program: Program
+) -> tuple[OutOfView | None, dict[str, tuple[float, float]], dict[str, float]]:
+    """``[person]``: leaving the camera's view, a room level and a jitter per input."""
     table = _table(("person",), table)
     _check_keys(("person",), table, _PERSON_KEYS)
     away = None
@@ -639,7 +680,20 @@ def _person(table: Any, program: Program) -> tuple[OutOfView | None, dict[str, t
                 raise _BadKeyError((*at, name), f"a room level needs LOW <= HIGH, not "
                                                 f"[{low:g}, {high:g}]")
             rooms[name] = (low, high)
-    return away, rooms
+    jitter: dict[str, float] = {}
+    if "jitter" in table:
+        at = ("person", "jitter")
+        for name, sd in _table(at, table["jitter"]).items():
+            if program.inputs.get(name) != "number" or name not in sensor_inputs(program):
+                numbers = [n for n in sensor_inputs(program) if program.inputs[n] == "number"]
+                raise _BadKeyError((*at, name), f"jitter is for number inputs; '{name}' is not "
+                                                f"one of sketch {program.name}'s "
+                                                f"({_name_list(numbers)})")
+            jitter[name] = _finite((*at, name), sd, "a jitter")
+            if jitter[name] < 0:
+                raise _BadKeyError((*at, name), f"a jitter is a standard deviation >= 0, not "
+                                                f"{jitter[name]:g}")
+    return away, rooms, jitter
 
 
 def _reference(table: Any, program: Program, strict: bool) -> dict[str, Any]:
@@ -727,13 +781,13 @@ def _build(data: dict[str, Any], program: Program, path: str, strict: bool) -> S
         late = _sometimes(("feedback", "late"), feedback["late"])
     if "early" in feedback:
         early = _sometimes(("feedback", "early"), feedback["early"])
-    away, rooms = _person(data.get("person", {}), program)
+    away, rooms, jitter = _person(data.get("person", {}), program)
     scenario = Scenario(
         path, program.name, start, intentions, max_s * 1000, final, final_s * 1000, accept,
         reaction, patience, miss, wrong, per_char, min_ms,
         _reference(data.get("reference", {}), program, strict), utterance,
         miss_by=miss_by, go_along=go_along, late=late, early=early, out_of_view=away,
-        background_db=rooms,
+        background_db=rooms, jitter=jitter,
     )
     if "open_loop" in data:
         scenario = replace(scenario, open_loop=_open_loop(data, program, path, strict))

@@ -48,7 +48,7 @@ their :class:`~sortsketch.simulation.scenario.Scenario`:
   wish changed instead of after the patience; ``[person] out_of_view`` sends
   them out of the camera's view now and then (the face inputs read what the
   camera driver reports without a face, NaN, for the whole episode);
-  ``[person] background_db`` is a noisier room.
+  ``[person] background_db`` is a noisier room, ``jitter`` noisier readings.
 - **Sensor model.** ``sensors="paper"`` draws every input per intention as
   the paper does (no pauses, no missing readings, nobody leaves the view, no
   scenario room; see :func:`~sortsketch.simulation.scenario.with_sensor_model`);
@@ -345,6 +345,9 @@ class SimulatedUser:
             if room is not None and isinstance(value, float) and not math.isnan(value):
                 level = float(self.rng.uniform(room[0], room[1]))
                 value = 10.0 * math.log10(10.0 ** (value / 10.0) + 10.0 ** (level / 10.0))
+            sd = self.scenario.jitter.get(name)
+            if sd and isinstance(value, float) and not math.isnan(value):
+                value += float(self.rng.normal(0.0, sd))
             inputs[name] = value
         if self._away(t):
             for name in self._away_inputs:
