@@ -1,0 +1,203 @@
+"""Credit assignment against the fixed window W (issue #15 item 5a), on Fig. 5's measure.
+
+Per task: a fixed set of open-loop test traces (the Fig. 5 test set,
+:func:`sortsketch.experiments.simulation.test_overlap`); per run, one simulated
+person of the task's bundled scenario interacts in the closed loop with the
+sketch, from its initial holes (which miss transitions), ``iterations`` times;
+after each interaction the taps become the desired trace by a *feedback model*
+and the holes are Bayes-repaired (the posterior is the next prior). Models:
+Alg. 1 with each window of ``windows_ms`` (``window 2000`` is today's
+default), and credit assignment (:mod:`sortsketch.repair.credit`: the delay
+inferred per session, the delay prior refined across the run's sessions).
+Every model sees the same person (the same seed); the interactions differ as
+the robots do. Measured per iteration: the repaired holes' mean overlap on the
+test traces.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from concurrent.futures import Executor
+from dataclasses import dataclass, field, replace
+from functools import partial
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from sortsketch.experiments import common
+from sortsketch.experiments.common import config_json, pyplot, run_jobs
+from sortsketch.repair.credit import DelayPrior, observed_delays
+from sortsketch.repair.pipeline import engine_for, evidence_of, repair
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+TASKS = ("storytelling", "neck", "qa")
+
+WINDOWS_MS = (0, 500, 1000, 1500, 2000, 3000)
+
+
+@dataclass(frozen=True)
+class Config:
+    """The comparison's setup: ``runs`` people per task, ``iterations`` sessions each."""
+
+    tasks: tuple[str, ...] = field(default=TASKS, metadata={"help": "storytelling neck qa"})
+    runs: int = field(default=8, metadata={"help": "simulated people per task"})
+    iterations: int = field(default=3, metadata={"help": "sessions per person"})
+    test_traces: int = field(default=30, metadata={"help": "open-loop test traces per task"})
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "tasks", common.check_tasks("credit", self.tasks, TASKS))
+
+
+def quick(config: Config) -> Config:
+    """A run small enough for CI: two people, two sessions, four test traces."""
+    return replace(config, runs=2, iterations=2, test_traces=4)
+
+
+def models() -> list[str]:
+    """The feedback models compared, by name: ``window MS`` for each window, ``credit``."""
+    return [f"window {w}" for w in WINDOWS_MS] + ["credit"]
+
+
+def test_overlap(task: str, seeds: list[int]) -> list[float]:
+    """Every grid point's mean overlap on the open-loop test traces (Fig. 5's measure)."""
+    from sortsketch.simulation.humans import simulate, sketch_for
+
+    engine = engine_for(sketch_for(task))
+    total = np.zeros(engine.grid.size)
+    for seed in seeds:
+        sim = simulate(task, np.random.default_rng(seed))
+        total += engine.run(sim.inputs, sim.n_ticks).overlap(sim.truth)
+    return (total / len(seeds)).tolist()
+
+
+def one_run(task: str, model: str, iterations: int, seed: int) -> dict[str, Any]:
+    """One person's sessions under one feedback model: per iteration the repaired holes'
+    grid index, the taps, and (credit) the session's inferred median delay in ms."""
+    from sortsketch.engine.interpreter import run_trace
+    from sortsketch.simulation.humans import sketch_for
+    from sortsketch.simulation.user import run_closed_loop, user_for_task
+
+    program = sketch_for(task)
+    engine = engine_for(program)
+    rng = np.random.default_rng(seed)
+    holes = program.initial_holes()
+    posterior = None
+    delays = DelayPrior.broad(program.tick_ms)
+    credit = model == "credit"
+    window = 0.0 if credit else float(model.split()[1])
+    out: dict[str, Any] = {"index": [], "taps": [], "median_delay_ms": []}
+    for i in range(iterations):
+        run = run_closed_loop(program, user_for_task(task, rng, program.tick_ms), holes)
+        evidence = evidence_of(
+            program, run.inputs, run.n_ticks, label=f"{task} {i + 1}", states=run.states,
+            holes=holes, window_ms=window, feedback_model="credit" if credit else "window",
+            delays=delays,
+        )
+        outcome = repair(program, [evidence.example], current=holes, prior=posterior,
+                         engine=engine)
+        posterior, holes = outcome.posterior, outcome.holes
+        if credit and evidence.delays is not None:
+            cdf = np.cumsum(evidence.delays)
+            out["median_delay_ms"].append(float(np.searchsorted(cdf, 0.5)) * program.tick_ms)
+            if outcome.verdict != "nothing to repair":
+                ex = evidence.example
+                repaired = run_trace(program, ex.inputs, ex.n_ticks, holes).states
+                delays = delays.updated(
+                    observed_delays(evidence.recorded, evidence.feedback, repaired,
+                                    delays.max_ticks)
+                )
+        out["index"].append(outcome.index)
+        out["taps"].append(run.taps)
+    return out
+
+
+def run(config: Config, executor: Executor | None = None, progress: bool = False) -> dict[str, Any]:
+    """Run the comparison; the ``results.json`` structure."""
+    names = models()
+    test_jobs = [
+        partial(test_overlap, t, [config.seed * 1_000_003 + 10_000 + i
+                                  for i in range(config.test_traces)])
+        for t in config.tasks
+    ]
+    keys = [(t, m, r) for t in config.tasks for m in names for r in range(config.runs)]
+    run_calls = [partial(one_run, t, m, config.iterations, config.seed * 7919 + r)
+                 for t, m, r in keys]
+    jobs: list[Callable[[], Any]] = [*test_jobs, *run_calls]
+    done: list[Any] = run_jobs(jobs, executor, progress, desc="experiment credit")
+    tests = dict(zip(config.tasks, done[: len(test_jobs)], strict=True))
+    runs: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for (t, m, _), result in zip(keys, done[len(test_jobs):], strict=True):
+        runs.setdefault((t, m), []).append(result)
+    results: dict[str, Any] = {"config": config_json(config), "models": names, "tasks": {}}
+    for t in config.tasks:
+        test = np.asarray(tests[t])
+        per: dict[str, Any] = {}
+        for m in names:
+            overl = np.array([[test[i] for i in r["index"]] for r in runs[(t, m)]])
+            taps = np.array([r["taps"] for r in runs[(t, m)]], dtype=np.float64)
+            per[m] = {
+                "overlap_mean": overl.mean(axis=0).tolist(),
+                "overlap_sd": overl.std(axis=0).tolist(),
+                "taps_mean": taps.mean(axis=0).tolist(),
+            }
+            if m == "credit":
+                per[m]["median_delay_ms"] = [r["median_delay_ms"] for r in runs[(t, m)]]
+        results["tasks"][t] = per
+    return results
+
+
+def best_window(per: dict[str, Any], names: list[str]) -> str:
+    """The window model with the highest mean test overlap at the last iteration."""
+    windows = [m for m in names if m.startswith("window")]
+    return max(windows, key=lambda m: per[m]["overlap_mean"][-1])
+
+
+def table(results: dict[str, Any]) -> str:
+    """Mean ± SD test overlap per task, model and iteration; then credit against the best W."""
+    names = results["models"]
+    n = len(next(iter(results["tasks"].values()))[names[0]]["overlap_mean"])
+    lines = [
+        "| task | feedback model | " + " | ".join(f"iter {i + 1}" for i in range(n)) + " |",
+        "| --- | --- | " + " | ".join("---" for _ in range(n)) + " |",
+    ]
+    for task, per in results["tasks"].items():
+        for m in names:
+            cells = [f"{a:.3f} ± {s:.3f}" for a, s in
+                     zip(per[m]["overlap_mean"], per[m]["overlap_sd"], strict=True)]
+            lines.append(f"| {task} | {m} | " + " | ".join(cells) + " |")
+    lines += ["", "| task | W = 2 s, last iter | best fixed W | credit, last iter | credit vs best W |",
+              "| --- | --- | --- | --- | --- |"]
+    for task, per in results["tasks"].items():
+        best = best_window(per, names)
+        c, b = per["credit"]["overlap_mean"][-1], per[best]["overlap_mean"][-1]
+        lines.append(
+            f"| {task} | {per['window 2000']['overlap_mean'][-1]:.3f} | {best}: {b:.3f} | "
+            f"{c:.3f} | {c - b:+.3f} |"
+        )
+    lines += ["", "Cells: mean ± SD over the runs of the repaired holes' mean overlap on the "
+              "open-loop test traces (Fig. 5's measure), after each closed-loop session."]
+    return "\n".join(lines) + "\n"
+
+
+def figures(results: dict[str, Any]) -> dict[str, Figure]:
+    """``credit.png``: last-iteration test overlap per model, one panel per task."""
+    plt = pyplot()
+    tasks = list(results["tasks"])
+    names = results["models"]
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4 * len(tasks), 3.2), squeeze=False)
+    for ax, task in zip(axes[0], tasks, strict=True):
+        per = results["tasks"][task]
+        means = [per[m]["overlap_mean"][-1] for m in names]
+        sds = [per[m]["overlap_sd"][-1] for m in names]
+        colours = ["tab:orange" if m == "credit" else "tab:blue" for m in names]
+        ax.bar(range(len(names)), means, yerr=sds, color=colours, capsize=3)
+        ax.set_xticks(range(len(names)))
+        ax.set_xticklabels([m.replace("window ", "W=") for m in names], rotation=45, fontsize=8)
+        ax.set_ylim(0, 1.05)
+        ax.set_title(task)
+        ax.set_ylabel("test overlap, last iteration")
+    fig.tight_layout()
+    return {"credit": fig}

@@ -1,0 +1,234 @@
+"""Credit assignment (sortsketch.repair.credit): soft desired traces, the delay posterior,
+the delay prior's file, and the pipeline's ``feedback_model="credit"``."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from sortsketch.engine.vectorized import VectorizedEngine
+from sortsketch.errors import SortsketchError, UsageError
+from sortsketch.language import compile_source
+from sortsketch.repair.credit import (
+    DelayPrior,
+    credit_correction,
+    delay_path,
+    delay_posterior,
+    expected_overlap,
+    load_delay_prior,
+    observed_delays,
+    save_delay_prior,
+)
+from sortsketch.repair.pipeline import evidence_of, repair
+
+# A ramp x[t] = t; the robot leaves "a" for "b" once x > th, or on a Next tap.
+RAMP = """
+program ramp;
+tick 100;
+states "a", "b";
+input x: number;
+input nextTapped: event;
+feedback nextTapped: next;
+hole th ~ uniform(0, 29, step=1) = 29;
+transition {
+  if (curState == "a") { if (x > th || nextTapped) { return "b"; } }
+}
+"""
+
+
+def taps(n_ticks: int, *ticks: int) -> np.ndarray:
+    row = np.zeros(n_ticks, dtype=bool)
+    row[list(ticks)] = True
+    return row
+
+
+def test_a_next_tap_spreads_b_over_the_ticks_before_it_by_the_delay_survival() -> None:
+    # Tap at tick 4 (a -> b); delays 0, 1, 2 with probabilities 0.5, 0.3, 0.2.
+    # Tick 3 is b iff d >= 1 (0.5), tick 2 iff d >= 2 (0.2), tick 1 never.
+    states = ["a", "a", "a", "a", "b", "b"]
+    soft = credit_correction(["a", "b"], states, [("next", taps(6, 4))], np.array([0.5, 0.3, 0.2]))
+    expected_b = [0.0, 0.0, 0.2, 0.5, 1.0, 1.0]
+    assert soft[:, 1].tolist() == pytest.approx(expected_b)
+    assert soft.sum(axis=1).tolist() == pytest.approx([1.0] * 6)
+
+
+def test_the_delay_is_conditioned_on_the_run_the_tap_ended() -> None:
+    # The run of "a" before the tap at 3 started at tick 2 (after "c"): only d <= 1 fits,
+    # so P(d >= 1 | d <= 1) = 0.3 / 0.8 and tick 1 ("c") is untouched.
+    states = ["c", "c", "a", "b"]
+    soft = credit_correction(["a", "b", "c"], states, [("next", taps(4, 3))],
+                             np.array([0.5, 0.3, 0.2]))
+    assert soft[2].tolist() == pytest.approx([1 - 0.375, 0.375, 0.0])
+    assert soft[1].tolist() == [0.0, 0.0, 1.0]
+
+
+def test_a_back_tap_undoes_the_whole_run_as_alg_1_does() -> None:
+    states = ["a", "b", "b", "a", "a"]
+    soft = credit_correction(["a", "b"], states, [("back", taps(5, 3))], np.array([1.0]))
+    assert np.argmax(soft, axis=1).tolist() == [0, 0, 0, 0, 0]
+
+
+def test_the_marginal_likelihood_by_hand_on_the_ramp() -> None:
+    # 8 ticks, tap at 6, delays 0..2 with probabilities 0.5, 0.25, 0.25.
+    # Desired b: tick 5 with P(d >= 1) = 0.5, tick 4 with P(d >= 2) = 0.25, ticks 6, 7.
+    # Without taps, th makes the trace b from tick th + 1 on. Per th, the expected overlap
+    # sums, per tick, the probability of the state the trace holds there.
+    program = compile_source(RAMP)
+    n = 8
+    inputs = {"x": np.arange(n, dtype=np.float64), "nextTapped": taps(n, 6)}
+    recorded = ["a"] * 6 + ["b"] * 2
+    prior = DelayPrior(100.0, np.array([0.5, 0.25, 0.25]))
+    soft = credit_correction(program.states, recorded, [("next", inputs["nextTapped"])],
+                             prior.probs)
+    p_b = [0, 0, 0, 0, 0.25, 0.5, 1, 1]
+
+    def by_hand(th: int) -> float:
+        return sum(p_b[t] if t >= th + 1 else 1 - p_b[t] for t in range(n)) / n
+
+    engine = VectorizedEngine(program)
+    scored = {"x": inputs["x"], "nextTapped": np.zeros(n, dtype=bool)}
+    got = expected_overlap(engine.run(scored, n), soft)
+    for index in range(engine.grid.size):
+        th = int(engine.grid.point(index)["th"])  # type: ignore[call-overload]
+        assert got[index] == pytest.approx(by_hand(th))
+    # The best: b from tick 5 or 6 (th = 4 or 5: tick 5 is b with P = 0.5), 7.25 / 8.
+    assert by_hand(4) == pytest.approx(by_hand(5)) == pytest.approx(7.25 / 8)
+    assert by_hand(4) > by_hand(3) and by_hand(5) > by_hand(6)
+
+
+def test_a_tap_with_a_known_delay_moves_the_threshold_to_the_right_place() -> None:
+    # The robot (th = 29) never leaves "a" by itself; the person tapped Next at tick 20,
+    # 5 ticks after they wanted "b" (a delay prior sure of 5 ticks). Repair must make the
+    # program leave "a" at tick 15: x > th first at x = 15, so th = 14.
+    program = compile_source(RAMP)
+    n = 30
+    inputs = {"x": np.arange(n, dtype=np.float64), "nextTapped": taps(n, 20)}
+    recorded = ["a"] * 20 + ["b"] * 10
+    counts = np.full(41, 1e-9)
+    counts[5] = 1.0
+    sure = DelayPrior(100.0, counts)
+    evidence = evidence_of(program, inputs, n, label="ramp", states=recorded,
+                           feedback_model="credit", delays=sure)
+    outcome = repair(program, [evidence.example], method="search")
+    assert outcome.holes["th"] == 14
+    # ... and the delay the repaired program explains the tap with is that 5.
+    from sortsketch.engine.interpreter import run_trace
+
+    repaired = run_trace(program, evidence.example.inputs, n, outcome.holes).states
+    assert observed_delays(recorded, evidence.feedback, repaired, 40) == [5]
+    # With a window of 2 s (20 ticks) the same tap asks for b from tick 0: th = 0 wins
+    # on overlap (x > 0 from tick 1): the fixed window over-corrects.
+    window = evidence_of(program, inputs, n, label="ramp", states=recorded, window_ms=2000)
+    assert repair(program, [window.example], method="search").holes["th"] < 14
+
+
+# A step: x is 0 until tick 10, then 5; the robot leaves "a" when x > th.
+STEP = RAMP.replace("uniform(0, 29, step=1) = 29", "categorical(1, 10) = 10").replace(
+    "program ramp", "program step"
+)
+
+
+def test_the_delay_posterior_finds_the_delay_the_sketch_can_explain() -> None:
+    # The only transition the sketch can make is at tick 10 (th = 1); the tap came at 14.
+    # Under delay 4 that program explains the trace exactly; under any other it cannot.
+    program = compile_source(STEP)
+    n = 20
+    x = np.where(np.arange(n) >= 10, 5.0, 0.0)
+    recorded = ["a"] * 14 + ["b"] * 6
+    engine = VectorizedEngine(program)
+    run = engine.run({"x": x, "nextTapped": np.zeros(n, dtype=bool)}, n)
+    broad = DelayPrior.broad(100.0)
+    post = delay_posterior(run, recorded, [("next", taps(n, 14))], broad.probs)
+    # (On 20 ticks, one tick wrong is a factor 0.95 ** 20 = 0.36: delay 4 takes over half.)
+    assert int(np.argmax(post)) == 4
+    assert post[4] > 0.5 and post[4] > 2 * max(post[3], post[5])
+    # No Next tap: the posterior is the prior.
+    none = delay_posterior(run, recorded, [("next", np.zeros(n, dtype=bool))], broad.probs)
+    assert none.tolist() == pytest.approx(broad.probs.tolist())
+
+
+def test_the_broad_prior_is_a_distribution_over_zero_to_four_seconds() -> None:
+    prior = DelayPrior.broad(100.0)
+    assert prior.max_ticks == 40
+    assert prior.probs.sum() == pytest.approx(1.0)
+    assert 900 <= prior.median_ms() <= 1100
+    updated = prior.updated([20, 20, 20, 20, 20, 20, 20, 20, 20, 20, 99])
+    assert updated.taps == 11
+    assert updated.median_ms() == 2000.0
+    assert updated.counts[40] == pytest.approx(prior.counts[40] + 1)  # past D counts at D
+    with pytest.raises(UsageError, match="positive number of ms"):
+        DelayPrior.broad(0)
+
+
+def test_the_delay_prior_round_trips_through_its_file(tmp_path) -> None:
+    path = delay_path(tmp_path / "holes.npz")
+    assert path.endswith("holes.npz.delays.json")
+    prior = DelayPrior.broad(100.0).updated([3, 7, 7])
+    save_delay_prior(path, prior)
+    back = load_delay_prior(path, tick_ms=100.0)
+    assert back.taps == 3 and back.tick_ms == 100.0
+    assert back.counts.tolist() == prior.counts.tolist()
+    assert back.median_ms() == prior.median_ms()
+    assert sorted(os.listdir(tmp_path)) == ["holes.npz.delays.json"]  # no temporaries left
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ("", "not a delay file (invalid JSON"),
+        ("[1, 2]", "not a delay file (no \"format\""),
+        ('{"format": "sortsketch-delays", "version": 9}', "delay file version 9"),
+        ('{"format": "sortsketch-delays", "version": 1, "tick_ms": 0, "taps": 0, "counts": [1]}',
+         "\"tick_ms\" must be a positive number"),
+        ('{"format": "sortsketch-delays", "version": 1, "tick_ms": 100, "taps": -1, '
+         '"counts": [1]}', "\"taps\" must be a whole number"),
+        ('{"format": "sortsketch-delays", "version": 1, "tick_ms": 100, "taps": 0, '
+         '"counts": [1, 0]}', "\"counts\" must be 1 to 41 positive finite numbers"),
+        ('{"format": "sortsketch-delays", "version": 1, "tick_ms": 50, "taps": 0, '
+         '"counts": [1]}', "ticks of 50 ms, the sketch ticks every 100 ms"),
+    ],
+)
+def test_a_bad_delay_file_is_one_line_naming_it(tmp_path, content, message) -> None:
+    path = tmp_path / "bad.delays.json"
+    path.write_text(content)
+    with pytest.raises(SortsketchError) as info:
+        load_delay_prior(path, tick_ms=100.0)
+    text = str(info.value)
+    assert text.startswith(str(path) + ": ")
+    assert message in text
+    assert "\n" not in text
+
+
+def test_a_missing_or_folder_delay_file_is_one_line(tmp_path) -> None:
+    with pytest.raises(SortsketchError, match="no such delay file"):
+        load_delay_prior(tmp_path / "nope.json")
+    with pytest.raises(SortsketchError, match="is a directory"):
+        load_delay_prior(tmp_path)
+
+
+def test_the_saved_file_is_the_documented_json(tmp_path) -> None:
+    path = tmp_path / "d.json"
+    save_delay_prior(path, DelayPrior(100.0, np.array([1.0, 2.0]), 1))
+    doc = json.loads(path.read_text())
+    assert doc == {"format": "sortsketch-delays", "version": 1, "tick_ms": 100.0, "taps": 1,
+                   "counts": [1.0, 2.0]}
+
+
+def test_window_evidence_is_unchanged_and_credit_evidence_keeps_its_delays() -> None:
+    program = compile_source(RAMP)
+    n = 30
+    inputs = {"x": np.arange(n, dtype=np.float64), "nextTapped": taps(n, 20)}
+    recorded = ["a"] * 20 + ["b"] * 10
+    window = evidence_of(program, inputs, n, label="w", states=recorded, window_ms=500)
+    assert window.example.soft is None and window.delays is None
+    assert list(window.example.target) == ["a"] * 15 + ["b"] * 15
+    credit = evidence_of(program, inputs, n, label="c", states=recorded,
+                         feedback_model="credit")
+    assert credit.example.soft is not None and credit.delays is not None
+    assert credit.delays.sum() == pytest.approx(1.0)
+    with pytest.raises(UsageError, match="window or credit"):
+        evidence_of(program, inputs, n, label="x", states=recorded,
+                    feedback_model="guess")  # type: ignore[arg-type]
