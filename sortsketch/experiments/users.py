@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from sortsketch.engine.vectorized import VectorizedEngine
+from sortsketch.errors import UsageError
 from sortsketch.experiments import common
 from sortsketch.experiments.common import config_json, pyplot, run_jobs
 from sortsketch.repair.pipeline import evidence_of, repair
@@ -51,9 +52,17 @@ class Config:
     seed: int = 0
     behaviours: tuple[str, ...] = field(default=(), metadata={
         "help": "the people's behaviours to switch on (sortsketch.simulation.behaviours)"})
+    people_model: str = field(default="plain", metadata={
+        "help": "plain (the scenario's person) or paper (every behaviour the paper blames on)"})
 
     def __post_init__(self) -> None:
+        from sortsketch.simulation.behaviours import PEOPLE_MODELS, behaviours_of
+
         object.__setattr__(self, "tasks", common.check_tasks("users", self.tasks, TASKS))
+        object.__setattr__(self, "behaviours", behaviours_of(self.behaviours))
+        if self.people_model not in PEOPLE_MODELS:
+            raise UsageError(f"experiment users: unknown people model '{self.people_model[:40]}'"
+                             f" (models: {', '.join(PEOPLE_MODELS)})")
 
 
 def quick(config: Config) -> Config:
@@ -142,9 +151,12 @@ def run(
 ) -> dict[str, Any]:
     """Fig. 6 with simulated people; returns the ``results.json`` structure (per task and
     measure: mean and SD over the people per iteration, and every person's rows)."""
+    from sortsketch.simulation.behaviours import PEOPLE_MODELS
+
+    model = PEOPLE_MODELS[config.people_model]
+    behaviours = model + tuple(b for b in config.behaviours if b not in model)
     jobs = [
-        partial(one_person, t, config.iterations, config.seed * 7919 + 104_729 + p,
-                config.behaviours)
+        partial(one_person, t, config.iterations, config.seed * 7919 + 104_729 + p, behaviours)
         for t in config.tasks
         for p in range(config.people)
     ]
