@@ -2,21 +2,25 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 from tiny_sketch import TINY
 
-from sortsketch.engine.vectorized import HoleGrid
-from sortsketch.errors import SortsketchError
+from sortsketch.engine.vectorized import HoleGrid, VectorizedEngine
+from sortsketch.errors import SortsketchError, UsageError
 from sortsketch.language import compile_source, load
-from sortsketch.repair import joint_prior
+from sortsketch.repair import Example, joint_prior
+from sortsketch.repair.pipeline import repair
 from sortsketch.repair.posterior import (
     Posterior,
+    forgotten,
     load_posterior,
     save_posterior,
     update_posterior,
@@ -228,3 +232,146 @@ def test_update_posterior_refuses_a_device_before_making_a_lock_file_beside_it(
     assert str(info.value) == (
         f"{tmp_path / 'none' / 'p.npz'}: cannot write: no such folder '{tmp_path / 'none'}'"
     )
+
+
+# Forgetting (the forgetting factor λ) and the recorded settings ------------------------
+
+THREE = """program three;
+tick 100;
+states "lo", "hi";
+input x: number;
+hole level ~ categorical(1: 1, 2: 2, 3: 1) = 1;
+transition {
+  if (x > level) { return "hi"; }
+  return "lo";
+}
+"""
+THREE_X = np.array([0.0, 1.5, 2.5, 3.5])
+
+
+def _three_example(level: int) -> Example:
+    """A trace that level ``level`` reproduces exactly (overlaps by level, 4 ticks:
+    want 1 -> 1, .75, .5; want 2 -> .75, 1, .75; want 3 -> .5, .75, 1)."""
+    want = ["hi" if x > level else "lo" for x in THREE_X]
+    return Example({"x": THREE_X}, len(THREE_X), want)
+
+
+def test_a_tempered_update_on_a_three_point_grid_is_the_hand_computed_one() -> None:
+    program = compile_source(THREE, "three.sks")
+    prior = Posterior.prior_of(program, np.array([0.6, 0.3, 0.1]))
+    prior.history = [{"method": "bayes"}]
+    # base prior 1:2:1 = (.25, .5, .25); overlaps of levels 1, 2, 3 with want-2: .75, 1, .75
+    want = np.array([0.75 * np.sqrt(0.6 * 0.25), 1.0 * np.sqrt(0.3 * 0.5),
+                     0.75 * np.sqrt(0.1 * 0.25)])
+    want /= want.sum()  # = (.3648, .4863, .1489)
+    outcome = repair(program, [_three_example(2)], current={"level": 1}, prior=prior, forget=0.5)
+    assert isinstance(outcome.posterior, Posterior)
+    np.testing.assert_allclose(outcome.posterior.probs, want, rtol=1e-12)
+    assert (outcome.verdict, outcome.holes) == ("repaired", {"level": 2})
+    assert outcome.posterior.settings == {"forget": 0.5}
+    assert outcome.posterior.history[-1]["forget"] == 0.5
+    # without forgetting: (.6 x .75, .3 x 1, .1 x .75) / .825, and level 1 stays the MAP
+    plain = repair(program, [_three_example(2)], current={"level": 1}, prior=prior)
+    assert isinstance(plain.posterior, Posterior)
+    np.testing.assert_allclose(plain.posterior.probs, np.array([0.45, 0.3, 0.075]) / 0.825)
+    assert (plain.verdict, plain.holes, plain.posterior.settings) == ("kept", {"level": 1}, {})
+    assert "forget" not in plain.posterior.history[-1]
+
+
+def test_forgetting_keeps_the_extremes_exact() -> None:
+    base = np.array([0.25, 0.5, 0.25])
+    probs = np.array([0.7, 0.0, 0.3])
+    np.testing.assert_array_equal(forgotten(probs, base, 1.0), probs)
+    np.testing.assert_allclose(forgotten(probs, base, 0.0), base)
+    half = forgotten(probs, base, 0.5)
+    assert half[1] == 0.0  # ruled out stays ruled out
+    np.testing.assert_allclose(half, np.array([np.sqrt(0.7 * 0.25), 0, np.sqrt(0.3 * 0.25)])
+                               / (np.sqrt(0.7 * 0.25) + np.sqrt(0.3 * 0.25)))
+    with pytest.raises(UsageError, match="from 0 to 1"):
+        forgotten(probs, base, 1.5)
+
+
+def _updates_to_follow_a_change(forget: float) -> tuple[list[int], int]:
+    """Three traces that want level 1 (the quiet room), then traces that want 3: the MAP
+    after each of the first three, and how many of the later ones it takes to reach 3."""
+    program = compile_source(THREE, "three.sks")
+    engine = VectorizedEngine(program)
+    posterior, holes = None, {"level": 2}
+    quiet = []
+    for _ in range(3):
+        out = repair(program, [_three_example(1)], current=holes, prior=posterior,
+                     engine=engine, forget=forget)
+        posterior, holes = out.posterior, out.holes
+        quiet.append(int(holes["level"]))
+    for k in range(1, 20):
+        out = repair(program, [_three_example(3)], current=holes, prior=posterior,
+                     engine=engine, forget=forget)
+        posterior, holes = out.posterior, out.holes
+        if holes["level"] == 3:
+            return quiet, k
+    return quiet, 20
+
+
+def test_forgetting_follows_a_change_sooner_and_learns_the_first_room_as_well() -> None:
+    quiet_plain, plain = _updates_to_follow_a_change(1.0)
+    quiet_forget, forget = _updates_to_follow_a_change(0.8)
+    # the first room is learnt on the same traces (the prior's 2 over 1 is outvoted by
+    # the third trace either way) ...
+    assert quiet_plain == quiet_forget == [2, 2, 1]
+    # ... and the change is followed sooner: the old room's traces count 0.8^k times
+    assert plain >= 4
+    assert forget < plain
+
+
+def test_strong_forgetting_caps_the_evidence_and_can_keep_the_priors_choice() -> None:
+    # λ = 0.5 counts at most 1/(1-λ) = 2 traces: on traces this weak (overlap 0.75 against
+    # 1) the prior's 2:1 for level 2 is never outvoted (log-odds fixed point
+    # log 2 + 2 log 0.75 > 0), which is why the default is λ = 1
+    quiet, _ = _updates_to_follow_a_change(0.5)
+    assert quiet == [2, 2, 2]
+
+
+def test_the_recorded_settings_are_read_back_and_older_files_read_as_the_defaults(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "p.npz"
+    post = tiny_posterior()
+    post.settings = {"forget": 0.5}
+    save_posterior(path, post)
+    loaded = load_posterior(path)
+    assert (loaded.settings, loaded.forget, loaded.feedback_error) == ({"forget": 0.5}, 0.5, 0.0)
+    # a file written before settings were recorded: no "settings" in its metadata
+    old = tmp_path / "old.npz"
+    _rewrite_meta(path, old, lambda meta: {k: v for k, v in meta.items() if k != "settings"})
+    older = load_posterior(old)
+    assert (older.settings, older.forget, older.feedback_error) == ({}, 1.0, 0.0)
+    np.testing.assert_array_equal(older.probs, post.probs)
+
+
+@pytest.mark.parametrize(
+    ("settings", "message"),
+    [
+        ([0.5], "'settings' is not an object"),
+        ({"forget": 2}, "setting 'forget' is 2, out of range"),
+        ({"feedback_error": 1.0}, "setting 'feedback_error' is 1.0, out of range"),
+        ({"forget": "0.5"}, "setting 'forget' is '0.5', out of range"),
+        ({"lambda": 0.5}, "setting 'lambda' is unknown"),
+    ],
+)
+def test_bad_recorded_settings_are_a_clear_error(
+    tmp_path: Path, settings: object, message: str
+) -> None:
+    path = tmp_path / "p.npz"
+    save_posterior(path, tiny_posterior())
+    bad = tmp_path / "bad.npz"
+    _rewrite_meta(path, bad, lambda meta: {**meta, "settings": settings})
+    with pytest.raises(SortsketchError, match=message):
+        load_posterior(bad)
+
+
+def _rewrite_meta(src: Path, dst: Path, change: Callable[[dict], dict]) -> None:
+    with np.load(src) as archive:
+        probs = archive["probs"]
+        meta = json.loads(archive["meta"].tobytes().decode())
+    np.savez(dst, probs=probs,
+             meta=np.frombuffer(json.dumps(change(meta)).encode(), dtype=np.uint8))

@@ -40,12 +40,17 @@ class Example:
     shape ``(n_ticks, n_states)`` (credit assignment,
     :mod:`sortsketch.repair.credit`): a point is scored by its expected overlap,
     and ``target`` is the most probable state per tick (for display).
+
+    ``recorded``, when given, is the recorded trace the target was corrected
+    from by the taps (``None`` for a target given as it is): what a wrong tap
+    leaves standing (:mod:`sortsketch.repair.robust`).
     """
 
     inputs: dict[str, np.ndarray]
     n_ticks: int
     target: Sequence[str]
     soft: np.ndarray | None = field(default=None, compare=False)
+    recorded: Sequence[str] | None = field(default=None, compare=False)
 
     def score(self, run: GridRun) -> np.ndarray:
         """Every grid point's overlap (or expected overlap) with this example, shape ``(N,)``."""

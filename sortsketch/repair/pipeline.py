@@ -80,13 +80,16 @@ from sortsketch.repair.particles import (
     save_factored,
 )
 from sortsketch.repair.posterior import (
+    FEEDBACK_ERROR_DEFAULT,
     FORGET_DEFAULT,
     Posterior,
+    check_feedback_error,
     check_forget,
     forgotten,
     load_posterior,
     save_posterior,
 )
+from sortsketch.repair.robust import with_feedback_error
 
 Method = Literal["bayes", "search"]
 METHODS: tuple[Method, ...] = ("bayes", "search")
@@ -262,13 +265,13 @@ def evidence_of(
         probs = session_delays(program, recorded, inputs, scored, delays)
         soft = correct_credit(program, recorded, inputs, probs, corrections)
         likely = [program.states[k] for k in np.argmax(soft, axis=1).tolist()]
-        example = Example(scored, n_ticks, likely, soft)
+        example = Example(scored, n_ticks, likely, soft, recorded)
         return Evidence(label, example, recorded, bound, taps, feedback_of(program, inputs),
                         probs)
     else:
         _, corrected = correct(program, recorded, inputs, window_ms, corrections)
         scored = dict(inputs) if keep_feedback else without_feedback(program, dict(inputs))
-        example = Example(scored, n_ticks, corrected)
+        example = Example(scored, n_ticks, corrected, recorded=recorded)
     return Evidence(label, example, recorded, bound, taps, feedback_of(program, inputs))
 
 
@@ -450,10 +453,30 @@ def _trace_overlaps(
     ]
 
 
-def _settings(forget: float) -> dict[str, float]:
+def _overlaps_and_likelihoods(
+    program: Program, engine: VectorizedEngine, examples: Sequence[Example], feedback_error: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each example's overlap at every grid point and its likelihood under the
+    feedback-error rate ε (:mod:`sortsketch.repair.robust`), both shape
+    ``(n_examples, N)``, from one engine run per example (the same array when ε = 0)."""
+    if feedback_error == FEEDBACK_ERROR_DEFAULT:
+        per = overlaps(engine, examples)
+        return per, per
+    rows, likes = [], []
+    for ex in examples:
+        run = engine.run(ex.inputs, ex.n_ticks)
+        rows.append(ex.score(run))
+        likes.append(with_feedback_error(program.states, ex, feedback_error).score(run))
+    return np.stack(rows), np.stack(likes)
+
+
+def _settings(forget: float, feedback_error: float) -> dict[str, float]:
     """The settings a new posterior records: those that differ from the defaults
     (so the paper's updates write what they always wrote)."""
-    return {} if forget == FORGET_DEFAULT else {"forget": forget}
+    out = {} if forget == FORGET_DEFAULT else {"forget": forget}
+    if feedback_error != FEEDBACK_ERROR_DEFAULT:
+        out["feedback_error"] = feedback_error
+    return out
 
 
 def _prior_probs(
@@ -539,6 +562,7 @@ def repair(
     seed: int = 0,
     restarts: int = scalable.DEFAULT_RESTARTS,
     forget: float = FORGET_DEFAULT,
+    feedback_error: float = FEEDBACK_ERROR_DEFAULT,
 ) -> Outcome:
     """Repair the holes on ``examples``: search or a Bayes update from ``prior``.
 
@@ -558,6 +582,14 @@ def repair(
             on a searched grid, per hole factor), so old traces fade. 1 (the
             default) is the paper's Alg. 3; nothing is forgotten when there is
             nothing to repair. The new posterior records λ in its settings.
+        feedback_error: the rate ε in [0, 1) at which a tap is taken to be wrong
+            (bayes): the likelihood is ``(1 - ε) Overlap(θ, Ô) + ε Overlap(θ, O)``,
+            ``O`` the recorded trace a wrong tap leaves standing
+            (:mod:`sortsketch.repair.robust`), instead of the overlap with the
+            corrected trace ``Ô``; examples with a given target are scored as
+            they are. 0 (the default) is the paper's Eq. 3. Recorded like λ;
+            the overlaps reported (before, after) stay the plain overlaps on
+            an enumerated grid (a searched one reports the expected ones).
 
     Raises:
         RepairError: no examples, every grid point has zero posterior mass, or
@@ -569,10 +601,12 @@ def repair(
         raise RepairError("repair needs at least one trace")
     chosen = choose_algorithm(program, algorithm, max_grid)
     forget = check_forget(forget)
+    feedback_error = check_feedback_error(feedback_error)
     if chosen == "coordinate":
         return _repair_searched(
             program, examples, method=method, current=current, prior=prior,
             history=history, seed=seed, restarts=restarts, forget=forget,
+            feedback_error=feedback_error,
         )
     old = program.bind_recorded(current) if current is not None else program.initial_holes()
     engine = engine or engine_for(program)
@@ -587,7 +621,7 @@ def repair(
         if isinstance(prior, FactorPosterior):
             prior_post.history = list(prior.history)
 
-    per = overlaps(engine, examples)  # (n_examples, N)
+    per, like = _overlaps_and_likelihoods(program, engine, examples, feedback_error)
     if current_index is not None:
         before = per[:, current_index].tolist()
     else:
@@ -606,12 +640,12 @@ def repair(
         scores = _prior_probs(program, prior_post, grid.size)
         if forget != FORGET_DEFAULT:
             scores = forgotten(scores, joint_prior(program), forget)
-        for row in per:
+        settings = _settings(forget, feedback_error)
+        for row in like:
             scores = bayes_update(scores, row)
         posterior = Posterior(
             program.name, program.content_hash, grid, scores,
-            [*prior_post.history, {**dict(history or {}), **_settings(forget)}],
-            _settings(forget),
+            [*prior_post.history, {**dict(history or {}), **settings}], settings,
         )
     best = int(np.argmax(scores))
     top = float(scores[best])
@@ -692,6 +726,7 @@ def _repair_searched(
     seed: int,
     restarts: int,
     forget: float = FORGET_DEFAULT,
+    feedback_error: float = FEEDBACK_ERROR_DEFAULT,
 ) -> Outcome:
     """:func:`repair` past the exhaustive budget (see :mod:`sortsketch.repair.scalable`)."""
     old = program.bind_recorded(current) if current is not None else program.initial_holes()
@@ -723,6 +758,9 @@ def _repair_searched(
         ]
     with np.errstate(divide="ignore"):
         log_prior = [np.log(f) for f in prior_factors]
+    if method == "bayes" and feedback_error != FEEDBACK_ERROR_DEFAULT:
+        # the objective is the robust likelihood; the overlaps shown are its expected ones
+        examples = [with_feedback_error(program.states, ex, feedback_error) for ex in examples]
     scorer = scalable.Scorer(program, examples, method, log_prior)
     current_x = _coords(program, old)
     prior_post: FactorPosterior | None = None
@@ -773,12 +811,13 @@ def _repair_searched(
         points = [x, *(a.x for a in optima if a.x != x)][:KEPT_PARTICLES]
         scores = np.array([scorer.score(p) for p in points])
         w = np.exp(scores - scores.max())
-        entry = {**dict(history or {}), **_settings(forget), "algorithm": scalable.NAME,
+        settings = _settings(forget, feedback_error)
+        entry = {**dict(history or {}), **settings, "algorithm": scalable.NAME,
                  "holes": {k: json_value(v) for k, v in holes.items()}}
         posterior = FactorPosterior(
             program.name, program.content_hash, HoleGrid.of(program), factors,
             np.array(points, dtype=np.int64).reshape(len(points), len(shape)), w / w.sum(),
-            [*prior_history, entry], _settings(forget),
+            [*prior_history, entry], settings,
         )
     changed = [n for n in holes if holes[n] != old[n]]
     return Outcome(

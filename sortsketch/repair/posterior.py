@@ -13,7 +13,7 @@ read-modify-write for processes sharing one file.
 
 The metadata also keeps the **settings** the posterior was updated with (the
 forgetting factor λ and the feedback-error rate ε, see :func:`forgotten` and
-:func:`robust_likelihood`), so a later session continues as the last one did;
+:mod:`sortsketch.repair.robust`), so a later session continues as the last one did;
 a file without them (written before they existed) reads as the defaults,
 λ = 1 and ε = 0, which are the paper's IterativeBayesRepair.
 """
@@ -53,7 +53,7 @@ FORGET_DEFAULT = 1.0
 """λ = 1: nothing is forgotten, the posterior is the next prior (paper Alg. 3)."""
 
 FEEDBACK_ERROR_DEFAULT = 0.0
-"""ε = 0: every tick of a corrected trace is taken as the user meant it (paper Eq. 3)."""
+"""ε = 0: every tap is taken as the user meant it (paper Eq. 3)."""
 
 SETTINGS = ("forget", "feedback_error")
 """The settings a posterior file records (``meta["settings"]``)."""
@@ -107,31 +107,6 @@ def forgotten(probs: np.ndarray, base: np.ndarray, forget: float) -> np.ndarray:
         return probs
     out = np.exp(log - log[alive].max())
     return out / out.sum()
-
-
-def robust_likelihood(overlap: np.ndarray, n_states: int, feedback_error: float) -> np.ndarray:
-    """The likelihood of a corrected trace when each of its ticks is wrong with probability ε.
-
-    The paper's likelihood (Eq. 3) is the overlap: the fraction of ticks on
-    which a candidate's trace agrees with the corrected one, i.e. the mean of
-    a hard agreement ``[θ_t = ô_t]``. With an explicit error rate the user's
-    corrected state is the candidate's with probability ``1 - ε`` and, when
-    wrong, any of the ``n_states`` states, so a tick's agreement becomes
-    ``(1 - ε)[θ_t = ô_t] + ε / n_states``; averaged over the ticks,
-    ``(1 - ε) overlap + ε / n_states`` (``overlap`` any shape). ε = 0 is the
-    paper's. A trace whose feedback went wrong then cannot rule a point out,
-    and moves the posterior less (the ratio between two points' likelihoods
-    shrinks towards 1).
-
-    Raises:
-        UsageError: ε outside [0, 1) or no states.
-    """
-    eps = check_feedback_error(feedback_error)
-    if n_states < 1:
-        raise UsageError("the likelihood needs at least one state")
-    if eps == 0.0:
-        return overlap
-    return (1 - eps) * overlap + eps / n_states
 
 
 @dataclass
