@@ -15,9 +15,10 @@ import pytest
 
 import sortsketch.sketches
 from sortsketch.behaviour.folder import resolve
-from sortsketch.cli import main, read_holes_file
+from sortsketch.cli import main
 from sortsketch.errors import SortsketchError
 from sortsketch.language import load
+from sortsketch.repair.holes import read_holes_file
 from sortsketch.repair.posterior import load_posterior
 from sortsketch.review.api import (
     REPLACED_POSTERIOR,

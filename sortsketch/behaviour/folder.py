@@ -205,7 +205,7 @@ def resolve(
         if record is None:
             behaviour.recordings.mkdir(exist_ok=True)
     if holes_source is not None:
-        from sortsketch.cli import read_holes_file
+        from sortsketch.repair.holes import read_holes_file
 
         bound = read_holes_file(program, holes_source)
     else:

@@ -1,0 +1,155 @@
+"""What the command groups share: flag types and flags, ``--set`` parsing, value formatting.
+
+Every module of :mod:`sortsketch.cli` imports from here; this module imports no command
+group, so there is no cycle.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from sortsketch.errors import UsageError
+from sortsketch.language import Program
+
+__all__ = [
+    "COUNT",
+    "SECONDS",
+    "SEED",
+    "WINDOW_MS",
+    "add_set_flag",
+    "add_window_flag",
+    "add_without_flag",
+    "bounded",
+    "fmt_ms",
+    "fmt_value",
+    "parse_sets",
+    "print_json",
+    "print_timeline",
+    "screen_address",
+]
+
+
+def fmt_value(v: object) -> str:
+    """A hole or signal value as it is written in a sketch."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        return str(int(v)) if v.is_integer() and abs(v) < 1e15 else repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    return str(v)
+
+
+def fmt_ms(t: float) -> str:
+    """A time in ms: ``250`` for a whole number, else in ``%g`` form."""
+    return str(int(t)) if float(t).is_integer() else f"{t:g}"
+
+
+def print_json(obj: Any) -> None:
+    """Write ``obj`` to stdout as one compact line of strict JSON (no NaN)."""
+    sys.stdout.write(json.dumps(obj, separators=(",", ":"), allow_nan=False) + "\n")
+
+
+def print_timeline(program: Program, states: Sequence[str]) -> None:
+    """Write a state trace as CSV lines ``t_ms,state``, one per tick."""
+    out = sys.stdout
+    for t, s in enumerate(states):
+        out.write(f"{fmt_ms(t * program.tick_ms)},{s}\n")
+
+
+def bounded(
+    kind: type[int] | type[float], low: float, high: float, *, above: bool = False
+) -> Callable[[str], Any]:
+    """An argparse ``type=``: a finite ``kind`` number in ``[low, high]`` (``(low, high]``
+    with ``above``); anything else is a one-line usage error naming the range."""
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        finite = not isinstance(value, float) or math.isfinite(value)
+        if not finite or not (value > low if above else value >= low) or value > high:
+            opening = "(" if above else "["
+            raise argparse.ArgumentTypeError(
+                f"{text} is outside {opening}{fmt_value(float(low))}, {fmt_value(float(high))}]"
+            )
+        return value
+
+    parse.__name__ = kind.__name__  # argparse names the type in its messages
+    return parse
+
+
+SEED = bounded(int, 0, 2**32 - 1)
+"""A random seed: numpy's generators take any non-negative integer; 32 bits is plenty."""
+COUNT = bounded(int, 1, 100_000)
+"""How many runs, iterations or traces."""
+SECONDS = bounded(float, 0, 24 * 3600, above=True)
+"""A duration in seconds: positive, at most a day."""
+WINDOW_MS = bounded(float, 0, 3600 * 1000)
+"""The correction window in ms: from 0 to an hour."""
+
+
+def add_set_flag(p: argparse.ArgumentParser) -> None:
+    """``--set NAME=VALUE`` (repeatable), read by :func:`parse_sets`."""
+    p.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set a hole (repeatable), e.g. --set useAvgOp=true --set maxEngagedAngle=30",
+    )
+
+
+def add_window_flag(p: argparse.ArgumentParser) -> None:
+    """``--window-ms MS``: how far back a Next tap corrects (default: the paper's)."""
+    from sortsketch.repair.corrections import DEFAULT_WINDOW_MS
+
+    p.add_argument(
+        "--window-ms",
+        type=WINDOW_MS,
+        default=DEFAULT_WINDOW_MS,
+        metavar="MS",
+        help=f"how far back a Next tap corrects (default {DEFAULT_WINDOW_MS:g}, the paper's)",
+    )
+
+
+def add_without_flag(p: argparse.ArgumentParser) -> None:
+    """``--without INPUT`` (repeatable): run as if that input were absent."""
+    p.add_argument(
+        "--without",
+        action="append",
+        default=[],
+        metavar="INPUT",
+        help="run as if this input never fired / were absent (repeatable)",
+    )
+
+
+def parse_sets(program: Program, sets: Sequence[str]) -> dict[str, Any]:
+    """``--set NAME=VALUE`` flags → the checked values of just the holes they name.
+
+    Bind them over a base (``program.bind(...)`` for the sketch's initial holes, or a
+    recording's own holes) with ``{**base, **parse_sets(...)}``.
+    """
+    overrides: dict[str, Any] = {}
+    for item in sets:
+        name, eq, text = item.partition("=")
+        if not eq or not name:
+            raise UsageError(f"--set takes NAME=VALUE, not '{item}'")
+        overrides[name.strip()] = program.hole(name.strip()).parse_value(text.strip())
+    return overrides
+
+
+def screen_address(spec: str) -> tuple[str, int]:
+    """``--screen HOST:PORT`` → ``(host, port)``; anything else is a usage error."""
+    host, _, port = spec.rpartition(":")
+    if not host or not port.isdigit():
+        raise UsageError(f"--screen must be HOST:PORT, got '{spec}'")
+    return host, int(port)
