@@ -15,6 +15,9 @@ from sortsketch.errors import SortsketchError
 from sortsketch.language import Program, compile_source, load
 from sortsketch.simulation import SimulatedUser, run_closed_loop
 from sortsketch.simulation.scenario import (
+    Duration,
+    OutOfView,
+    Sometimes,
     bundled_scenario,
     bundled_scenario_names,
     bundled_scenario_text,
@@ -22,6 +25,8 @@ from sortsketch.simulation.scenario import (
     parse_scenario,
     scenario_template,
     sensor_inputs,
+    with_sensor_model,
+    with_settings,
 )
 
 LAMP = """
@@ -478,3 +483,127 @@ def test_utterance_ms_times_every_utterance_whatever_its_length() -> None:
     with pytest.raises(SortsketchError, match="steps.toml:24: error: speech.utterance_ms "
                                               "needs version = 2"):
         parse_scenario(STEPS_SCENARIO + "[speech]\nutterance_ms = 2000\n", program, "steps.toml")
+
+
+# version 3: people as the paper saw them ----------------------------------------------
+
+LAMP_PEOPLE = LAMP_SCENARIO.replace("version = 1", "version = 3") + """
+[feedback]
+miss = { back = 0.25 }
+go_along = 0.5
+late = { probability = 0.2, ms = [1000, 3000] }
+early = { probability = 0.3, ms = [0, 500] }
+
+[person]
+background_db = { distance = [0, 1] }
+jitter = { distance = 0.1 }
+"""
+
+
+def test_version_3_reads_the_peoples_feedback_and_person_settings() -> None:
+    scenario = parse_scenario(LAMP_PEOPLE, lamp(), "s.toml")
+    assert scenario.miss == 0.0 and dict(scenario.miss_by) == {"back": 0.25}
+    assert scenario.miss_of("back") == 0.25 and scenario.miss_of("next") == 0.0
+    assert scenario.go_along == 0.5
+    assert scenario.late == Sometimes(0.2, Duration(1000, 3000))
+    assert scenario.early == Sometimes(0.3, Duration(0, 500))
+    assert dict(scenario.background_db) == {"distance": (0.0, 1.0)}
+    assert dict(scenario.jitter) == {"distance": 0.1}
+    assert scenario.out_of_view is None
+    plain = parse_scenario(LAMP_SCENARIO, lamp(), "s.toml")
+    assert (plain.miss_by, plain.go_along, plain.late, plain.early) == ({}, 0.0, None, None)
+    assert (plain.background_db, plain.jitter, plain.out_of_view) == ({}, {}, None)
+
+
+def test_out_of_view_blanks_the_sketchs_camera_inputs_by_default() -> None:
+    program = load("qa")
+    text = bundled_scenario_text("qa").replace("version = 2", "version = 3") + (
+        "\n[person]\nout_of_view = { per_min = 2, ms = [1000, 5000] }\n")
+    away = parse_scenario(text, program, "qa.toml").out_of_view
+    assert away == OutOfView(2.0, Duration(1000, 5000), ("faceYawAngle",))
+
+
+# (old, new) in LAMP_PEOPLE -> the whole message
+BAD_PEOPLE = [
+    (("go_along = 0.5", "go_along = 2"),
+     "s.toml:27: error: go_along must be a probability in [0, 1], not 2"),
+    (("miss = { back = 0.25 }", "miss = { forward = 0.25 }"),
+     "s.toml:26: error: miss must be a probability or a table of buttons { back = P, next = P }, "
+     "not {'forward': 0.25}"),
+    (("miss = { back = 0.25 }", "miss = { back = -1 }"),
+     "s.toml:26: error: miss.back must be a probability in [0, 1], not -1"),
+    (("late = { probability = 0.2, ms = [1000, 3000] }", "late = 0.2"),
+     "s.toml:28: error: late must be a table { probability = P, ms = [LOW, HIGH] }, not 0.2"),
+    (("early = { probability = 0.3, ms = [0, 500] }", "early = { probability = 0.3, ms = [500, 0] }"),
+     "s.toml:29: error: early's ms must have 0 <= LOW <= HIGH <= 24 h, not [500, 0]"),
+    (("background_db = { distance = [0, 1] }", "background_db = { voiceLevel = [0, 1] }"),
+     "s.toml:32: error: background_db is for number inputs; 'voiceLevel' is not one of sketch "
+     "lamp's (distance)"),
+    (("background_db = { distance = [0, 1] }", "background_db = { distance = [1, 0] }"),
+     "s.toml:32: error: a room level needs LOW <= HIGH, not [1, 0]"),
+    (("jitter = { distance = 0.1 }", "jitter = { distance = -0.1 }"),
+     "s.toml:33: error: a jitter is a standard deviation >= 0, not -0.1"),
+    (("jitter = { distance = 0.1 }", "jitter = { pressed = 0.1 }"),
+     "s.toml:33: error: jitter is for number inputs; 'pressed' is not one of sketch lamp's "
+     "(distance)"),
+    (("jitter = { distance = 0.1 }", "out_of_view = { per_min = 1, ms = 1000 }"),
+     "s.toml:33: error: out_of_view: sketch lamp has no camera input "
+     "(faceYawAngle, headTiltAngle, facePresent)"),
+    (("jitter = { distance = 0.1 }", "out_of_view = { per_min = 1 }"),
+     "s.toml:33: error: out_of_view must be a table { per_min = N, ms = [LOW, HIGH] } "
+     "(and optionally inputs = [...]), not {'per_min': 1}"),
+    (("jitter = { distance = 0.1 }", "away = true"),
+     "s.toml:33: error: unknown key 'away' in [person] (keys: background_db, jitter, "
+     "out_of_view)"),
+]
+
+
+@pytest.mark.parametrize(("change", "message"), BAD_PEOPLE,
+                         ids=[m.split("error: ")[1][:40] for _, m in BAD_PEOPLE])
+def test_a_bad_people_setting_is_one_located_line(change: tuple[str, str], message: str) -> None:
+    old, new = change
+    assert LAMP_PEOPLE.count(old) == 1
+    with pytest.raises(SortsketchError) as caught:
+        parse_scenario(LAMP_PEOPLE.replace(old, new).lstrip("\n"), lamp(), "s.toml")
+    assert str(caught.value) == message
+
+
+@pytest.mark.parametrize(("added", "message"), [
+    ("[person]\njitter = {}", "s.toml:25: error: person needs version = 3"),
+    ("[feedback]\ngo_along = 0.1", "s.toml:26: error: feedback.go_along needs version = 3"),
+    ("[feedback]\nmiss = { back = 0.1 }", "s.toml:26: error: a per-button miss needs version = 3"),
+])
+def test_a_version_2_file_cannot_use_the_version_3_settings(added: str, message: str) -> None:
+    text = LAMP_SCENARIO.replace("version = 1", "version = 2") + "\n" + added + "\n"
+    with pytest.raises(SortsketchError) as caught:
+        parse_scenario(text.lstrip("\n"), lamp(), "s.toml")
+    assert str(caught.value) == message
+
+
+def test_settings_from_code_are_checked_like_the_files() -> None:
+    scenario = parse_scenario(LAMP_SCENARIO, lamp(), "s.toml")
+    changed = with_settings(scenario, lamp(), {"feedback": {"go_along": 0.25},
+                                               "person": {"jitter": {"distance": 1}}})
+    assert changed.go_along == 0.25 and dict(changed.jitter) == {"distance": 1.0}
+    assert changed.intentions == scenario.intentions
+    with pytest.raises(SortsketchError) as caught:
+        with_settings(scenario, lamp(), {"feedback": {"late": {"probability": 2, "ms": 1}}})
+    assert str(caught.value) == ("feedback.late.probability: probability must be a "
+                                 "probability in [0, 1], not 2")
+
+
+def test_the_paper_sensor_model_drops_pauses_dropouts_rooms_and_leaving_the_view() -> None:
+    program = load("qa")
+    text = bundled_scenario_text("qa").replace("version = 2", "version = 3") + (
+        "\n[person]\nout_of_view = { per_min = 2, ms = 1000 }\n"
+        "background_db = { voiceLevel = [-78, -62] }\njitter = { faceYawAngle = 5 }\n")
+    scenario = parse_scenario(text, program, "qa.toml")
+    paper = with_sensor_model(scenario, "paper")
+    assert with_sensor_model(scenario, "realistic") is scenario
+    assert any(d.pauses for it in scenario.intentions.values() for d in it.inputs.values())
+    for it in (*paper.intentions.values(), *paper.open_loop.intentions.values()):
+        assert all(d.pauses is None and d.missing == 0 for d in it.inputs.values())
+    assert (paper.out_of_view, paper.background_db, paper.jitter) == (None, {}, {})
+    with pytest.raises(SortsketchError, match=r"^unknown sensor model 'exact' \(models: paper, "
+                                              r"realistic\)$"):
+        with_sensor_model(scenario, "exact")

@@ -12,7 +12,7 @@ from sortsketch.language import Program, load
 from sortsketch.repair.corrections import implicit_correction, overlap, window_ticks
 from sortsketch.simulation import ClosedLoopRun, SimulatedUser, run_closed_loop, user_for_task
 from sortsketch.simulation.humans import sketch_for
-from sortsketch.simulation.scenario import bundled_scenario
+from sortsketch.simulation.scenario import bundled_scenario, with_settings
 
 TASKS = ("storytelling", "neck", "qa")
 SEEDS = range(12)
@@ -226,6 +226,138 @@ def test_the_closed_loop_user_keeps_the_files_timing_and_the_open_loop_gets_the_
         assert scenario.intentions["engaged"].times is None
         assert person.intentions["engaged"].times == 3
         assert person.utterance is not None
-        assert (person.utterance.low, person.utterance.high) == (2500.0, 3500.0)
+        assert (person.utterance.low, person.utterance.high) == (2200.0, 3200.0)
     r = run(task, 0, GOOD_HOLES[task])
     assert r.states[-1] == load(task).states[-1]  # the session runs to its final state
+
+
+# people as the paper saw them (scenario version 3) ---------------------------------------
+
+# a Q&A robot that moves on at any silence while the person looks its way: it skips ahead
+# in the middle of answers (the speech pauses), which a person undoes with Go back
+SKIPPING_QA = {"minVoiceLevel": -70, "voiceWindow": 0, "silenceTimeout": 0, "maxEngagedAngle": 45,
+               "engagedWindow": 0, "minDisengagedAngle": 50, "disengagedTimeout": 0}
+
+
+def qa_run(settings: dict, seed: int, holes: dict | None = None, **options: object
+           ) -> ClosedLoopRun:
+    program = load("qa")
+    scenario = with_settings(bundled_scenario("qa", program), program, settings)
+    user = SimulatedUser(scenario, np.random.default_rng(seed), program=program, **options)
+    return run_closed_loop(program, user, holes)
+
+
+def taps_of(settings: dict, name: str) -> int:
+    return sum(len(fired(qa_run(settings, seed, SKIPPING_QA), name)) for seed in range(5))
+
+
+def test_a_person_who_goes_along_with_a_skip_taps_no_go_back() -> None:
+    assert taps_of({}, "goBackTapped") > 20
+    assert taps_of({"feedback": {"go_along": 1.0}}, "goBackTapped") == 0
+    half = taps_of({"feedback": {"go_along": 0.5}}, "goBackTapped")
+    assert 0 < half < taps_of({}, "goBackTapped")
+
+
+def test_a_per_button_miss_misses_only_that_buttons_taps() -> None:
+    assert taps_of({"feedback": {"miss": {"back": 1.0}}}, "goBackTapped") == 0
+    # Next taps are still made: the initial holes never move on, so every question needs one
+    program = load("qa")
+    assert qa_run({"feedback": {"miss": {"back": 1.0}}}, 0).taps == 5
+    assert qa_run({"feedback": {"miss": {"next": 1.0}}}, 0).taps == 0
+    assert len(program.feedback) == 2
+
+
+def neck_next_delays(settings: dict) -> list[int]:
+    """Ticks from each change of the neck person's wish to their Next tap (initial holes:
+    the robot never sees a tilt), with a patience of exactly 2 s."""
+    from dataclasses import replace
+
+    from sortsketch.simulation.humans import truth_changes
+    from sortsketch.simulation.scenario import Duration
+
+    program = load("neck")
+    scenario = replace(bundled_scenario("neck", program), patience=Duration(2000, 2000))
+    scenario = with_settings(scenario, program, settings)
+    r = run_closed_loop(program, SimulatedUser(scenario, np.random.default_rng(0),
+                                               program=program))
+    taps = fired(r, "nextTapped")
+    changes = truth_changes(r.truth)
+    assert len(taps) == len(changes) == 6
+    return [tap - change for tap, change in zip(taps, changes, strict=True)]
+
+
+def test_a_late_person_taps_later_and_an_early_one_before_their_patience_runs_out() -> None:
+    # a tap decided after tick t fires on t + 1; the patience is 20 ticks
+    assert neck_next_delays({}) == [20] * 6
+    late = {"feedback": {"late": {"probability": 1.0, "ms": 2000}}}
+    assert neck_next_delays(late) == [40] * 6
+    early = {"feedback": {"early": {"probability": 1.0, "ms": 0}}}
+    assert neck_next_delays(early) == [1] * 6
+
+
+def nan_runs(values: np.ndarray) -> list[int]:
+    runs, length = [], 0
+    for gone in np.isnan(values):
+        if gone:
+            length += 1
+        elif length:
+            runs.append(length)
+            length = 0
+    return runs + ([length] if length else [])
+
+
+def test_out_of_view_makes_the_face_inputs_nan_for_whole_episodes() -> None:
+    away = {"person": {"out_of_view": {"per_min": 6, "ms": 1500}}}
+    r = qa_run(away, 3)
+    runs = nan_runs(r.inputs["faceYawAngle"])
+    assert len(runs) >= 2  # about six a minute
+    assert all(n % 15 == 0 for n in runs)  # 1.5 s each (two may follow one another)
+    assert not np.isnan(r.inputs["voiceLevel"]).any()  # the microphone still hears them
+    assert not np.isnan(qa_run({}, 3).inputs["faceYawAngle"]).any()
+    # the paper's sensor model has nobody leave the view
+    assert not np.isnan(qa_run(away, 3, sensors="paper").inputs["faceYawAngle"]).any()
+
+
+def test_a_noisier_room_and_jitter_spread_the_readings() -> None:
+    quiet = qa_run({}, 0, GOOD_HOLES["qa"]).inputs
+    noisy = qa_run({"person": {"background_db": {"voiceLevel": [-60, -60]},
+                               "jitter": {"faceYawAngle": 5}}}, 0, GOOD_HOLES["qa"]).inputs
+    assert quiet["voiceLevel"].min() < -75 and noisy["voiceLevel"].min() > -60.1  # powers add
+    # looking: |yaw| <= 10; away: 30-80; jitter of N(0, 5) fills the gap between them
+    between = lambda yaw: int(((np.abs(yaw) > 10) & (np.abs(yaw) < 30)).sum())  # noqa: E731
+    assert between(quiet["faceYawAngle"]) == 0 and between(noisy["faceYawAngle"]) > 10
+
+
+def test_every_behaviour_on_is_fixed_by_the_seed_and_all_off_changes_nothing() -> None:
+    on = {"feedback": {"go_along": 0.5, "late": {"probability": 0.5, "ms": [1000, 3000]},
+                       "early": {"probability": 0.5, "ms": [0, 500]}, "miss": {"back": 0.2}},
+          "person": {"out_of_view": {"per_min": 2, "ms": [1000, 5000]},
+                     "background_db": {"voiceLevel": [-78, -62]},
+                     "jitter": {"faceYawAngle": 5}}}
+    a, b = qa_run(on, 4, SKIPPING_QA), qa_run(on, 4, SKIPPING_QA)
+    assert a.states == b.states and a.truth == b.truth and a.taps == b.taps
+    for name in a.inputs:
+        assert np.array_equal(a.inputs[name], b.inputs[name], equal_nan=True), name
+    assert qa_run(on, 5, SKIPPING_QA).inputs["voiceLevel"].tolist() != a.inputs["voiceLevel"].tolist()
+    off = {"feedback": {"go_along": 0.0, "late": {"probability": 0.0, "ms": 1000},
+                        "early": {"probability": 0.0, "ms": 0}, "miss": {"back": 0.0}},
+           "person": {"out_of_view": {"per_min": 0, "ms": 1000}}}
+    plain, zero = qa_run({}, 4, SKIPPING_QA), qa_run(off, 4, SKIPPING_QA)
+    assert plain.states == zero.states and plain.taps == zero.taps
+    assert np.array_equal(plain.inputs["voiceLevel"], zero.inputs["voiceLevel"])
+
+
+def test_the_named_behaviours_apply_to_both_tasks_and_unknown_names_are_refused() -> None:
+    from sortsketch.simulation.behaviours import BEHAVIOURS, PEOPLE_MODELS, with_behaviours
+
+    assert PEOPLE_MODELS["paper"] == tuple(BEHAVIOURS)
+    for task in ("neck", "qa"):
+        program = load(task)
+        scenario = with_behaviours(bundled_scenario(task, program), program, list(BEHAVIOURS))
+        assert scenario.go_along == 0.5 and scenario.out_of_view is not None
+        assert set(scenario.jitter) <= set(program.inputs)
+    neck = with_behaviours(bundled_scenario("neck", load("neck")), load("neck"), ["noisy_room"])
+    assert dict(neck.background_db) == {} and dict(neck.jitter) == {"headTiltAngle": 5.0}
+    with pytest.raises(UsageError, match=r"^unknown behaviour 'shy' \(behaviours: go_along, "
+                                         r"late, early, out_of_view, noisy_room\)$"):
+        with_behaviours(neck, load("neck"), ["shy"])
