@@ -57,8 +57,10 @@ MAX_COLUMNS = 1000
 MAX_CORRECTIONS = 100_000
 """Most corrections in one corrections file."""
 
-MAX_GRID_POINTS = 16_000_000
-"""Most probabilities in a saved posterior (128 MB of float64)."""
+MAX_GRID_POINTS = 20_000_000
+"""The largest joint hole grid enumerated, and so the most probabilities in a saved
+dense posterior (160 MB of float64). Why this size:
+:data:`sortsketch.language.limits.MAX_GRID_POINT_TICKS`."""
 
 MAX_META_BYTES = 64 * 2**20
 """Largest metadata record inside a saved posterior."""

@@ -31,7 +31,9 @@ from typing import Any
 import numpy as np
 import pytest
 
+from sortsketch.engine.grid import HoleGrid
 from sortsketch.engine.interpreter import run_trace
+from sortsketch.engine.vectorized import VectorizedEngine
 from sortsketch.errors import SketchRuntimeError, SortsketchError
 from sortsketch.language import Program, compile_source
 
@@ -87,6 +89,17 @@ def same_value(got: Any, want: Any) -> bool:
 
 def run_case(program: Program, case: dict[str, Any]) -> Any:
     """Run the case's inputs through the scalar interpreter."""
+    inputs, n_ticks = inputs_of(program, case)
+    return run_trace(program, inputs, n_ticks, case_holes(program, case))
+
+
+def case_holes(program: Program, case: dict[str, Any]) -> dict[str, Any]:
+    """The case's hole overrides as runtime values."""
+    return {name: _hole_value(program, name, v) for name, v in case.get("holes", {}).items()}
+
+
+def inputs_of(program: Program, case: dict[str, Any]) -> tuple[dict[str, np.ndarray], int]:
+    """The case's inputs as arrays of shape ``(n_ticks,)``, and ``n_ticks``."""
     raw = case.get("inputs", {})
     assert set(raw) <= set(program.inputs), "the case gives a value for an undeclared input"
     lengths = {len(v) for v in raw.values()} | ({case["ticks"]} if "ticks" in case else set())
@@ -99,8 +112,7 @@ def run_case(program: Program, case: dict[str, Any]) -> Any:
         )
         for name, kind in program.inputs.items()
     }
-    holes = {name: _hole_value(program, name, v) for name, v in case.get("holes", {}).items()}
-    return run_trace(program, inputs, n_ticks, holes)
+    return inputs, n_ticks
 
 
 def _hole_value(program: Program, name: str, value: Any) -> Any:
@@ -164,3 +176,72 @@ def test_corpus_case_names_are_unique_within_a_topic() -> None:
     for path in CORPUS.glob("*.json"):
         names = [c["name"] for c in json.loads(path.read_text(encoding="utf-8"))["cases"]]
         assert len(names) == len(set(names)), path.name
+
+
+# The same cases through the vectorized engine ------------------------------------
+
+GRID_VALUES_PER_HOLE = 3
+"""Values of each hole's grid kept (first, middle, last), besides the case's own."""
+
+MAX_CASE_POINTS = 512
+
+
+def case_grid(program: Program, case: dict[str, Any]) -> HoleGrid:
+    """A grid of the case's holes: a few values of each hole's grid, and the case's values.
+
+    Holes past the first few keep only the case's (or the initial) value, so
+    the grid stays under :data:`MAX_CASE_POINTS` points.
+    """
+    bound = program.bind(case_holes(program, case))
+    values: list[tuple[Any, ...]] = []
+    size = 1
+    for hole in program.holes:
+        grid = hole.grid
+        if len(grid) > GRID_VALUES_PER_HOLE:
+            grid = (grid[0], grid[len(grid) // 2], grid[-1])
+        chosen = tuple(dict.fromkeys((bound[hole.name], *grid)))  # the case's value first
+        if size * len(chosen) > MAX_CASE_POINTS:
+            chosen = (bound[hole.name],)
+        size *= len(chosen)
+        values.append(chosen)
+    return HoleGrid(tuple(h.name for h in program.holes), tuple(values))
+
+
+def interpreted(
+    program: Program, inputs: dict[str, np.ndarray], n_ticks: int, holes: dict[str, Any]
+) -> list[str] | str:
+    """The interpreter's states at one grid point, or its runtime error's message."""
+    try:
+        return run_trace(program, inputs, n_ticks, holes).states
+    except SketchRuntimeError as e:
+        return str(e)
+
+
+def runnable_cases() -> list[Any]:
+    """The corpus cases that run (they expect states or a runtime error)."""
+    return [
+        p for p in corpus_cases() if {"states", "runtime_error"} & set(p.values[0])
+    ]
+
+
+@pytest.mark.parametrize("case", runnable_cases())
+def test_corpus_case_on_the_vectorized_engine_matches_the_interpreter_at_every_point(
+    case: dict[str, Any],
+) -> None:
+    program = compile_source(source_of(case), FILENAME)
+    inputs, n_ticks = inputs_of(program, case)
+    grid = case_grid(program, case)
+    want = [interpreted(program, inputs, n_ticks, grid.point(i)) for i in range(grid.size)]
+    # the case's own point comes first in the grid: it gives the case's expectation
+    assert want[0] == case.get("states", case.get("runtime_error"))
+    engine = VectorizedEngine(program, grid, fsm="numpy")
+    errors = {w for w in want if isinstance(w, str)}
+    if errors:
+        # the engine raises the interpreter's own error, for one of the points that fail
+        with pytest.raises(SketchRuntimeError) as info:
+            engine.run(inputs, n_ticks)
+        assert str(info.value) in errors
+        return
+    run = engine.run(inputs, n_ticks)
+    for i, states in enumerate(want):
+        assert run.states_of(i) == states, grid.point(i)

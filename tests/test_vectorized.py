@@ -418,6 +418,39 @@ def test_a_list_index_out_of_range_fails_in_both_engines() -> None:
             VectorizedEngine(program, fsm=fsm).run(inputs, 5)
 
 
+BAD_INDEX_HEAD = (
+    'program p; tick 100; states "a", "b"; input x: number; const l = [1, 2];\n'
+    "hole h ~ uniform(0, 3, step=1) = 0; var i = 0;\n"
+)
+
+
+@pytest.mark.parametrize("fsm", ["numpy", "numba"])
+@pytest.mark.parametrize(
+    "body",
+    [
+        'let e = l[h + x];\ntransition { if (e > 1) { return "b"; } }',  # a let, every tick
+        'transition { if (x > 0 && l[h] > 1) { return "b"; } }',  # a guard, when reached
+        'transition { i = i + x; if (l[i + h] > 1) { return "b"; } }',  # the state's own
+    ],
+)
+def test_a_bad_list_index_is_worded_by_the_engine_as_by_the_interpreter(
+    fsm: Literal["numpy", "numba"], body: str
+) -> None:
+    program = compile_source(BAD_INDEX_HEAD + body, "p.sks")
+    inputs = {"x": np.array([0.0, 0.0, 1.0, 1.0])}
+    grid = HoleGrid.of(program)
+    worded = set()
+    for point in range(grid.size):
+        try:
+            run_trace(program, inputs, 4, grid.point(point))
+        except SketchRuntimeError as e:
+            worded.add(str(e))
+    assert worded and all("list index" in w and " is not a whole number in 0..1" in w for w in worded)
+    with pytest.raises(SketchRuntimeError) as info:
+        VectorizedEngine(program, fsm=fsm).run(inputs, 4)
+    assert str(info.value) in worded
+
+
 # ---------------------------------------------------------------------------
 # The bundled sketches on realistic inputs
 # ---------------------------------------------------------------------------

@@ -14,13 +14,13 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from sortsketch.engine.signals import (
+    BadIndexError,
     Codes,
     StaticSignals,
     binary,
     minmax,
     valid_index,
 )
-from sortsketch.errors import SketchRuntimeError
 from sortsketch.language import ast
 from sortsketch.language.program import Program
 
@@ -95,6 +95,7 @@ class MaskedFsm:
         return mask
 
     def eval(self, e: ast.Expr, mask: np.ndarray) -> np.ndarray:
+        """``e`` for the points in ``mask`` at this tick, shape ``(n,)`` (others: any value)."""
         key = ast.node_key(e)
         leaf = self.leaves.get(key)
         if leaf is not None:
@@ -102,10 +103,7 @@ class MaskedFsm:
             if bad is not None:
                 hit = mask & (bad[:, self.t] if bad.shape[1] > 1 else bad[:, 0])
                 if hit.any():
-                    raise SketchRuntimeError(
-                        f"{self.p.filename}:{ast.caret(e).line}:{ast.caret(e).column}: error: at tick "
-                        f"{self.t}: a list index is not a whole number in range"
-                    )
+                    raise BadIndexError(row=int(np.argmax(hit)))
             return leaf[:, self.t] if leaf.shape[1] > 1 else leaf[:, 0]
         if isinstance(e, ast.Number | ast.Bool | ast.String):
             return self.codes.array(e.value)
@@ -144,11 +142,7 @@ class MaskedFsm:
             idx = np.broadcast_to(self.eval(e.index, mask), mask.shape)
             bad = mask & ~valid_index(idx, len(seq))
             if bad.any():
-                i = float(idx[np.argmax(bad)])
-                raise SketchRuntimeError(
-                    f"{self.p.filename}:{ast.caret(e).line}:{ast.caret(e).column}: error: at tick {self.t}: "
-                    f"list index {i:g} is not a whole number in 0..{len(seq) - 1}"
-                )
+                raise BadIndexError(row=int(np.argmax(bad)))
             return seq[np.where(bad | ~mask, 0, idx).astype(np.int64)]
         if isinstance(e, ast.Call):
             if e.func == "abs":

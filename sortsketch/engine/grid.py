@@ -26,14 +26,17 @@ class HoleGrid:
 
     @classmethod
     def of(cls, program: Program) -> HoleGrid:
+        """The program's own grid: every hole's declared values."""
         return cls(tuple(h.name for h in program.holes), tuple(h.grid for h in program.holes))
 
     @property
     def shape(self) -> tuple[int, ...]:
+        """Values per hole, in declaration order."""
         return tuple(len(v) for v in self.values)
 
     @property
     def size(self) -> int:
+        """The number of grid points."""
         return math.prod(self.shape)
 
     def point(self, index: int) -> dict[str, ast.Value]:

@@ -103,13 +103,25 @@ _BINARY: dict[str, Callable[[Value, Value], Value]] = {
 }
 
 
-def window_ticks(duration_ms: float, tick_ms: float, what: str = "a temporal operator") -> int:
-    """A temporal operator's window in ticks: floor(d / tick + 0.5), at least 0.
+def window_ticks(
+    duration_ms: float, tick_ms: float, what: str = "a temporal operator", *, clamp: bool = True
+) -> int:
+    """A window in ticks: ``floor(duration_ms / tick_ms + 0.5)`` (round half up).
 
-    A duration that is not finite, or longer than
-    :data:`~sortsketch.language.limits.MAX_WINDOW_TICKS` ticks, is a
-    :class:`UsageError` (the checker reports the ones it can evaluate).
+    The one rounding of milliseconds to ticks: a temporal operator's window, and
+    the implicit correction's (:func:`sortsketch.repair.corrections.window_ticks`).
+    A negative duration is a window of 0 ticks when ``clamp``, else refused.
+
+    Raises:
+        UsageError: a tick that is not positive; a duration that is not finite,
+            or longer than :data:`~sortsketch.language.limits.MAX_WINDOW_TICKS`
+            ticks (the checker reports the ones it can evaluate); a negative one
+            unless ``clamp``.
     """
+    if not tick_ms > 0:
+        raise UsageError(f"the tick must be a positive number of ms, got {tick_ms}")
+    if not clamp and duration_ms < 0:
+        raise UsageError(f"{what} must be >= 0 ms, got {duration_ms:g}")
     problem = duration_problem(what, duration_ms, tick_ms)
     if problem is not None:
         raise UsageError(problem)
@@ -273,7 +285,7 @@ class _Compiler:
                     f"{where}: error: at tick {env.t}: list index {i:g} is not a whole number "
                     f"in 0..{len(seq) - 1}"
                 )
-            return seq[int(i)]  # type: ignore[return-value]
+            return seq[int(i)]
 
         return index
 
@@ -352,6 +364,7 @@ class Interpreter:
 
     @property
     def state(self) -> str:
+        """The current state (after the last tick run)."""
         return self._env.state
 
     @property

@@ -34,8 +34,8 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from types import ModuleType
 
-from sortsketch.engine.signals import children
 from sortsketch.language import ast
+from sortsketch.language.ast import children
 from sortsketch.language.program import Program
 
 _SUPPORT = '''
@@ -246,6 +246,7 @@ def _has_index(e: ast.Expr) -> bool:
 
 
 def cache_dir() -> Path:
+    """Where generated kernels and numba's cache live (``$SORTSKETCH_CACHE``, else the user cache)."""
     base = os.environ.get("SORTSKETCH_CACHE") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "sortsketch"
     )

@@ -12,15 +12,32 @@ raised only where the interpreter would evaluate them).
 from __future__ import annotations
 
 from collections import OrderedDict
-from collections.abc import Hashable, Mapping, Sequence
+from collections.abc import Hashable, Mapping
 
 import numpy as np
 
 from sortsketch.engine.grid import HoleGrid
 from sortsketch.engine.interpreter import window_at
-from sortsketch.errors import SketchRuntimeError, UsageError
+from sortsketch.errors import UsageError
 from sortsketch.language import ast
+from sortsketch.language.ast import children, stmt_exprs, subexprs
 from sortsketch.language.program import Program
+
+__all__ = [
+    "BadIndexError",
+    "Codes",
+    "SignalMemo",
+    "StaticSignals",
+    "all_exprs",
+    "binary",
+    "children",
+    "minmax",
+    "reads_list",
+    "stmt_exprs",
+    "temporal_op",
+    "union_mask",
+    "valid_index",
+]
 
 
 class Codes:
@@ -52,6 +69,7 @@ class Codes:
                 self._walk(x)
 
     def add(self, s: str) -> int:
+        """``s``'s code, given the next one if it has none yet."""
         return self.codes.setdefault(s, len(self.codes))
 
     def array(self, v: ast.LiteralValue) -> np.ndarray:
@@ -65,32 +83,34 @@ class Codes:
         return np.array(v, dtype=np.float64)
 
 
-children = ast.children
-"""An expression's sub-expressions (:func:`sortsketch.language.ast.children`)."""
-
-
-def stmt_exprs(stmts: Sequence[ast.Stmt]) -> list[ast.Expr]:
-    out: list[ast.Expr] = []
-    for s in stmts:
-        if isinstance(s, ast.Assign | ast.Emit):
-            out.append(s.expr)
-        elif isinstance(s, ast.If):
-            out.append(s.cond)
-            out.extend(stmt_exprs(s.then))
-            out.extend(stmt_exprs(s.orelse))
-    return out
-
-
 def all_exprs(program: Program) -> list[ast.Expr]:
+    """Every expression node of the program: its lets', and its blocks' statements'."""
     roots = [info.expr for info in program.lets.values()]
     roots += stmt_exprs(program.init) + stmt_exprs(program.transition)
-    out: list[ast.Expr] = []
-    stack = list(roots)
-    while stack:
-        e = stack.pop()
-        out.append(e)
-        stack.extend(children(e))
-    return out
+    return [node for root in roots for node in subexprs(root)]
+
+
+class BadIndexError(Exception):
+    """A grid point reads a list index the interpreter refuses.
+
+    Raised by the vectorized paths, which know where but not the interpreter's
+    whole message: the engine runs the interpreter on that point to raise it
+    (:meth:`~sortsketch.engine.vectorized.VectorizedEngine.run`), so both
+    engines word the error one way. ``point``: per hole axis, the index into
+    the broadcast layout (0 on an axis of size 1); ``row``: the point's row
+    among the FSM's distinct keys; ``index``: its index in the grid.
+    """
+
+    def __init__(
+        self,
+        point: tuple[int, ...] | None = None,
+        row: int | None = None,
+        index: int | None = None,
+    ):
+        super().__init__("a list index is not a whole number in range")
+        self.point = point
+        self.row = row
+        self.index = index
 
 
 class SignalMemo:
@@ -120,6 +140,7 @@ class SignalMemo:
             raise ValueError("a SignalMemo serves engines that share one Codes (see regrid)")
 
     def get(self, codes: Codes, key: Hashable) -> np.ndarray | None:
+        """The result kept under ``key``, or None (a hit becomes the newest entry)."""
         self._check(codes)
         hit = self._store.get(key)
         if hit is not None:
@@ -127,6 +148,7 @@ class SignalMemo:
         return hit
 
     def put(self, codes: Codes, key: Hashable, value: np.ndarray) -> None:
+        """Keep ``value`` under ``key``, dropping the oldest entries past ``max_bytes``."""
         self._check(codes)
         if value.nbytes > self.max_bytes:
             return
@@ -175,9 +197,11 @@ class StaticSignals:
             self.holes[name] = np.stack([codes.array(v) for v in vals]).reshape(shape)
 
     def scalar(self, v: ast.LiteralValue) -> np.ndarray:
+        """A literal as an array of the layout's rank, every axis of size 1."""
         return self.codes.array(v).reshape((1,) * self.rank)
 
     def eval(self, e: ast.Expr) -> np.ndarray:
+        """``e`` over all ticks in the broadcast layout (computed once per node)."""
         key = ast.node_key(e)
         if key not in self.cache:
             self.cache[key] = self._eval(e)
@@ -259,19 +283,23 @@ class StaticSignals:
         return r
 
     def check_always(self, e: ast.Expr) -> None:
-        """Raise if ``e``, evaluated at every tick for every point, ever reads a bad index."""
+        """Raise if ``e``, evaluated at every tick for every point, ever reads a bad index.
+
+        Raises:
+            BadIndexError: naming a grid point that reads one at the earliest such tick.
+        """
         if not reads_list(self.program, e):
             return  # nothing to check, and evaluating it whole could be large
         self.eval(e)
         bad = self.poison(e)
         if bad is not None and bad.any():
-            tick = int(np.argwhere(bad)[0][-1]) if bad.shape[-1] > 1 else 0
-            raise SketchRuntimeError(
-                f"{self.program.filename}:{ast.caret(e).line}:{ast.caret(e).column}: error: at tick "
-                f"{tick}: a list index is not a whole number in range"
-            )
+            holes = tuple(range(bad.ndim - 1))
+            tick = int(np.argmax(bad.any(axis=holes)))
+            first = np.unravel_index(int(np.argmax(bad[..., tick])), bad.shape[:-1])
+            raise BadIndexError(point=tuple(int(i) for i in first))
 
     def list_array(self, target: ast.Expr) -> np.ndarray:
+        """The const list ``target`` names, as an array of its elements' codes."""
         assert isinstance(target, ast.Name) and target.id in self.program.consts
         return self.codes.array(self.program.consts[target.id])
 
@@ -292,6 +320,7 @@ class StaticSignals:
         return self._hole_names[key]
 
     def temporal(self, e: ast.Call) -> np.ndarray:
+        """A temporal operator over all ticks, from the memo when it holds it."""
         if self.memo is None:
             return self._temporal(e)
         axis = {n: i for i, n in enumerate(self.grid.names)}
@@ -332,8 +361,9 @@ class StaticSignals:
 
 
 def _pick_disjoint(stack: np.ndarray, pick: np.ndarray) -> np.ndarray:
-    """Each element's own window's result when the windows vary only along hole axes
-    the argument does not (a duration hole that the argument does not read).
+    """Each element's own window's result, when windows vary along hole axes the argument lacks.
+
+    That is, a duration hole that the argument does not read.
 
     ``stack``: shape ``(W, *x_shape)``, one result per window; ``pick``: the window
     of each duration, shape ``(*d_shape, 1)``, where on every hole axis one of
@@ -380,6 +410,7 @@ def reads_list(program: Program, e: ast.Expr) -> bool:
 
 
 def valid_index(idx: np.ndarray, n: int) -> np.ndarray:
+    """Where ``idx`` is a whole number in ``0..n-1`` (NaN and infinities are not)."""
     with np.errstate(invalid="ignore"):
         return np.isfinite(idx) & (np.floor(idx) == idx) & (idx >= 0) & (idx < n)
 

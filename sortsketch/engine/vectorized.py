@@ -47,9 +47,10 @@ from sortsketch.engine.fsm import MaskedFsm, state_dtype
 from sortsketch.engine.grid import HoleGrid
 from sortsketch.engine.interpreter import run_trace
 from sortsketch.engine.rewrite import with_window_bounds
-from sortsketch.engine.signals import Codes, SignalMemo, StaticSignals, children, stmt_exprs
+from sortsketch.engine.signals import BadIndexError, Codes, SignalMemo, StaticSignals
 from sortsketch.errors import UsageError
 from sortsketch.language import ast
+from sortsketch.language.ast import children, stmt_exprs
 from sortsketch.language.program import ListType, Program
 
 __all__ = ["GridRun", "HoleGrid", "SignalMemo", "VectorizedEngine", "encode_states", "state_dtype"]
@@ -127,6 +128,7 @@ class GridRun:
 
     @property
     def n_distinct(self) -> int:
+        """The number of distinct keys ``U``."""
         return int(self.states.shape[0])
 
     def state_codes(self, points: np.ndarray | Sequence[int]) -> np.ndarray:
@@ -134,6 +136,7 @@ class GridRun:
         return self.states[self.inverse[np.asarray(points)]]
 
     def states_of(self, point: int) -> list[str]:
+        """Grid point ``point``'s state after every tick."""
         return [self.program.states[c] for c in self.states[self.inverse[point]]]
 
     def overlap(self, target: Sequence[str]) -> np.ndarray:
@@ -153,6 +156,7 @@ class GridRun:
 
 
 def encode_states(program: Program, states: Sequence[str]) -> np.ndarray:
+    """A state trace as state codes (see :func:`state_dtype`), shape ``(T,)``."""
     index = {s: i for i, s in enumerate(program.states)}
     try:
         return np.array([index[s] for s in states], dtype=state_dtype(program))
@@ -260,6 +264,21 @@ class VectorizedEngine:
         ``memo``: temporal operators' results kept across runs on this same
         trace by engines sharing these codes (see :meth:`regrid`).
         """
+        try:
+            return self._run(inputs, n_ticks, memo)
+        except BadIndexError as e:
+            # the interpreter raises its own error (one wording) for a point that reads it
+            if e.index is not None:
+                index = e.index
+            else:
+                assert e.point is not None
+                index = int(np.ravel_multi_index(e.point, self.grid.shape)) if e.point else 0
+            run_trace(self.source_program, inputs, n_ticks, self.grid.point(index))
+            raise AssertionError("the engine saw a bad list index the interpreter did not") from e
+
+    def _run(
+        self, inputs: Mapping[str, np.ndarray], n_ticks: int, memo: SignalMemo | None
+    ) -> GridRun:
         static = StaticSignals(self.program, self.grid, self.codes, inputs, n_ticks, memo)
         n_points = self.grid.size
         full = self.grid.shape
@@ -317,7 +336,11 @@ class VectorizedEngine:
                 ast.node_key(g.expr): g.poison[g.ids[reps]] for g in guards if g.poison is not None
             }
             fsm = MaskedFsm(self.program, self.codes, static, leaves, poisons, len(reps))
-            states[lo : lo + len(reps)] = fsm.run(n_ticks)
+            try:
+                states[lo : lo + len(reps)] = fsm.run(n_ticks)
+            except BadIndexError as e:
+                assert e.row is not None
+                raise BadIndexError(index=int(reps[e.row])) from None
         return GridRun(self.program, self.grid, inverse.reshape(-1), states)
 
     def _use_kernel(self, guards: Sequence[_Guard], work: int) -> bool:
@@ -357,8 +380,7 @@ class VectorizedEngine:
             # the interpreter raises its own error for the point that fails first
             bad = np.flatnonzero(err)
             u = int(bad[np.argmin(err[bad])])
-            run_trace(self.source_program, inputs, n_ticks, self.grid.point(int(first[u])))
-            raise AssertionError("the kernel saw a bad list index the interpreter did not")
+            raise BadIndexError(index=int(first[u]))
         return states
 
 

@@ -75,37 +75,49 @@ def source_text(node: Node, source: str) -> str:
 
 @dataclass(frozen=True)
 class Expr(Node):
-    pass
+    """An expression: evaluated to a :data:`Value` each tick."""
 
 
 @dataclass(frozen=True)
 class Number(Expr):
+    """A number literal (a float64)."""
+
     value: float
 
 
 @dataclass(frozen=True)
 class String(Expr):
+    """A string literal, its escapes decoded."""
+
     value: str
 
 
 @dataclass(frozen=True)
 class Bool(Expr):
+    """``true`` or ``false``."""
+
     value: bool
 
 
 @dataclass(frozen=True)
 class Name(Expr):
+    """A name: a const, hole, var, input, let, or ``curState``."""
+
     id: str
 
 
 @dataclass(frozen=True)
 class Unary(Expr):
+    """``!x`` or ``-x``; messages point at the operator, where it starts."""
+
     op: str  # "!" or "-"
     operand: Expr
 
 
 @dataclass(frozen=True)
 class Binary(Expr):
+    """``left op right``, spanning from ``left`` to ``right``; messages point at ``op``."""
+
     op: str  # || && == != < <= > >= + - * / %
     left: Expr
     right: Expr
@@ -113,6 +125,8 @@ class Binary(Expr):
 
 @dataclass(frozen=True)
 class Ternary(Expr):
+    """``cond ? then : orelse``; messages point at the ``?``."""
+
     cond: Expr
     then: Expr
     orelse: Expr
@@ -120,6 +134,8 @@ class Ternary(Expr):
 
 @dataclass(frozen=True)
 class Call(Expr):
+    """``func(args)``: a built-in or temporal operator (``func_span`` is the name)."""
+
     func: str
     func_span: Span
     args: tuple[Expr, ...]
@@ -127,6 +143,8 @@ class Call(Expr):
 
 @dataclass(frozen=True)
 class Index(Expr):
+    """``target[index]``, a const list's element; messages point at the ``[``."""
+
     target: Expr
     index: Expr
 
@@ -193,29 +211,37 @@ class Literal(Node):
 
 @dataclass(frozen=True)
 class Stmt(Node):
-    pass
+    """A statement of an ``init`` or ``transition`` block, spanning to its ``;`` or ``}``."""
 
 
 @dataclass(frozen=True)
 class Assign(Stmt):
+    """``name = expr;`` (a var)."""
+
     name: str
     expr: Expr
 
 
 @dataclass(frozen=True)
 class Emit(Stmt):
+    """``output(expr);``."""
+
     output: str
     expr: Expr
 
 
 @dataclass(frozen=True)
 class Return(Stmt):
+    """``return "state";``; messages point at the state (``state_span``)."""
+
     state: str
     state_span: Span
 
 
 @dataclass(frozen=True)
 class If(Stmt):
+    """``if (cond) { then } else { orelse }`` (``else if`` nests an ``If`` in ``orelse``)."""
+
     cond: Expr
     then: tuple[Stmt, ...]
     orelse: tuple[Stmt, ...]
@@ -261,37 +287,47 @@ def map_stmts(stmts: Sequence[Stmt], fn: Callable[[Expr], Expr]) -> tuple[Stmt, 
 
 @dataclass(frozen=True)
 class Decl(Node):
-    pass
+    """A top-level declaration, spanning from its first token to its ``;`` or ``}``."""
 
 
 @dataclass(frozen=True)
 class NamedDecl(Decl):
+    """A declaration of a name; messages point at the name."""
+
     name: str
 
 
 @dataclass(frozen=True)
 class ProgramDecl(NamedDecl):
-    pass
+    """``program NAME;``."""
 
 
 @dataclass(frozen=True)
 class TickDecl(Decl):
+    """``tick MS;`` (``ms_span`` is the number)."""
+
     ms: float
     ms_span: Span
 
 
 @dataclass(frozen=True)
 class ConstDecl(NamedDecl):
+    """``const NAME = LITERAL;``."""
+
     value: Literal
 
 
 @dataclass(frozen=True)
 class StatesDecl(Decl):
+    """``states "a", "b", ...;``: each state with its span; messages point at the first."""
+
     states: tuple[tuple[str, Span], ...]
 
 
 @dataclass(frozen=True)
 class VarDecl(NamedDecl):
+    """``var NAME = LITERAL;``."""
+
     init: Literal
 
 
@@ -305,17 +341,17 @@ class TypedDecl(NamedDecl):
 
 @dataclass(frozen=True)
 class InputDecl(TypedDecl):
-    pass
+    """``input NAME: KIND;``."""
 
 
 @dataclass(frozen=True)
 class OutputDecl(TypedDecl):
-    pass
+    """``output NAME: TYPE;``."""
 
 
 @dataclass(frozen=True)
 class FeedbackDecl(TypedDecl):
-    pass
+    """``feedback NAME: KIND;``."""
 
 
 @dataclass(frozen=True)
@@ -329,18 +365,24 @@ class DistArg(Node):
 
 @dataclass(frozen=True)
 class Dist(Node):
+    """A hole's distribution, ``KIND(ARGS)``, spanning to its ``)``."""
+
     kind: str
     args: tuple[DistArg, ...]
 
 
 @dataclass(frozen=True)
 class HoleDecl(NamedDecl):
+    """``hole NAME ~ DIST [= LITERAL];``."""
+
     dist: Dist
     init: Literal | None
 
 
 @dataclass(frozen=True)
 class LetDecl(NamedDecl):
+    """``let NAME = EXPR;`` (or ``NAME = EXPR;`` at the top level)."""
+
     expr: Expr
 
 

@@ -640,7 +640,7 @@ class _Checker:
         if key not in self.temporal_keys and not ad.dynamic and dd.static:
             self.temporal_keys.add(key)
             self.temporal.append(
-                TemporalOp(len(self.temporal), f, e, arg, duration, at, frozenset(deps.holes))  # type: ignore[arg-type]
+                TemporalOp(len(self.temporal), f, e, arg, duration, at, frozenset(deps.holes))
             )
         return at, deps
 
@@ -724,7 +724,7 @@ def _static(
     with np.errstate(all="ignore"):
         if isinstance(e, ast.Unary):
             (x,) = args
-            return (not x) if e.op == "!" else float(-np.float64(x))  # type: ignore[arg-type]
+            return (not x) if e.op == "!" else float(-np.float64(x))
         if isinstance(e, ast.Ternary):
             cond, then, orelse = args
             return then if cond else orelse
@@ -732,7 +732,7 @@ def _static(
             a, b = args
             if e.op in ("&&", "||", "==", "!="):
                 return {"&&": bool(a and b), "||": bool(a or b), "==": a == b, "!=": a != b}[e.op]
-            x, y = np.float64(a), np.float64(b)  # type: ignore[arg-type]
+            x, y = np.float64(a), np.float64(b)
             ops = {
                 "+": np.add, "-": np.subtract, "*": np.multiply, "/": np.divide, "%": np.fmod,
                 "<": np.less, "<=": np.less_equal, ">": np.greater, ">=": np.greater_equal,

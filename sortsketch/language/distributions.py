@@ -31,6 +31,8 @@ class DistError(Exception):
 
 @dataclass(frozen=True)
 class Grid:
+    """A hole's values, their prior, and a number hole's range."""
+
     values: tuple[ast.Value, ...]
     prior: np.ndarray  # shape (len(values),), sums to 1
     low: float | None = None

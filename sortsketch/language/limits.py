@@ -37,6 +37,7 @@ from collections.abc import Iterator
 
 from sortsketch.errors import SketchError, SketchErrors, Span
 from sortsketch.language import ast
+from sortsketch.limits import MAX_GRID_POINTS
 
 MAX_SOURCE_BYTES = 1 << 18
 """The largest sketch file, in bytes (256 KiB; the bundled sketches are under 6 KB).
@@ -88,9 +89,13 @@ their product and is never allocated by the checker."""
 MAX_WINDOW_TICKS = 1_000_000_000
 """The longest temporal window, in ticks (at 100 ms a tick, about three years)."""
 
-MAX_GRID_POINTS = 20_000_000
-"""The largest joint hole grid (``Program.grid_size``) the vectorized engine is
-asked to evaluate: ``sortsketch check`` warns above it and ``repair`` refuses.
+MAX_GRID_POINT_TICKS = MAX_GRID_POINTS * 1000
+"""The largest ``grid_size * n_ticks`` of one engine run (about 8.5 GB, see below).
+
+:data:`MAX_GRID_POINTS` (:mod:`sortsketch.limits`, which bounds saved
+posteriors by it too) is the largest joint hole grid (``Program.grid_size``)
+the vectorized engine is asked to evaluate: ``sortsketch check`` warns above
+it and ``repair`` refuses.
 
 Measured (2026-12, this 24 GB machine) on the qa sketch with its holes' grids
 refined, on 1000 ticks of realistic inputs, one ``run`` and ``overlap``:
@@ -106,10 +111,7 @@ grid points distinct keys time    peak memory
 
 About 0.42 GB per million points per 1000 ticks, most of it the ``(U, T)``
 state codes of the distinct keys: 2e7 points take about 8.5 GB on 1000 ticks.
-Memory grows with the trace length too, hence :data:`MAX_GRID_POINT_TICKS`."""
-
-MAX_GRID_POINT_TICKS = MAX_GRID_POINTS * 1000
-"""The largest ``grid_size * n_ticks`` of one engine run (about 8.5 GB, see above)."""
+Memory grows with the trace length too, hence this second limit."""
 
 
 def _too_deep(span: Span) -> SketchError:
@@ -201,13 +203,13 @@ class _DepthWalk:
             else:
                 reach = depth
             if reach > MAX_DEPTH and best <= MAX_DEPTH:
-                self.errors.append(_too_deep(ast.caret(node)))  # type: ignore[attr-defined]
+                self.errors.append(_too_deep(ast.caret(node)))
                 best = reach
                 continue
             best = max(best, reach)
             if best > MAX_DEPTH:
                 continue
-            stack.extend((c, depth + 1) for c in ast.children(node))  # type: ignore[arg-type]
+            stack.extend((c, depth + 1) for c in ast.children(node))
         self.last_size = min(size, MAX_EXPANDED_NODES + 1)
         self.add_size(ast.caret(root))
         return best - base

@@ -70,7 +70,7 @@ def _span(item: Any) -> Span:
         return Span(
             item.line, item.column, item.end_line, item.end_column, item.start_pos, item.end_pos
         )
-    return item.span  # type: ignore[no-any-return]
+    return item.span
 
 
 def _number(token: Token) -> float:
@@ -84,9 +84,9 @@ def _number(token: Token) -> float:
 
 
 def _string(token: Token) -> str:
-    """A string literal's value: JSON escapes; other characters (a tab, say) as written.
+    r"""A string literal's value: JSON escapes; other characters (a tab, say) as written.
 
-    A lone UTF-16 surrogate (``"\\ud800"``) is refused: such a string cannot be
+    A lone UTF-16 surrogate (``"\ud800"``) is refused: such a string cannot be
     written as UTF-8, to a recording or a speech engine.
     """
     value = str(json.loads(str(token), strict=False))
@@ -130,12 +130,12 @@ class _ToAst(Transformer_NonRecursive[Token, tuple[ast.Decl, ...]]):
         bad = [x for x in items if x.const_name is not None]
         if bad:
             raise SketchError("list literals hold literals only, not names", bad[0].span.point)
-        value = tuple(x.value for x in items)
+        value = tuple(x.value for x in items if x.value is not None)  # no names: all kept
         if _list_depth(value) > MAX_LIST_DEPTH:
             raise SketchError(
                 f"list nested too deeply (more than {MAX_LIST_DEPTH} levels)", _span(c[0]).point
             )
-        return ast.Literal(_span(meta), value)  # type: ignore[arg-type]
+        return ast.Literal(_span(meta), value)
 
     def literal_name(self, meta: Meta, c: list[Any]) -> ast.Literal:
         return ast.Literal(_span(meta), None, const_name=str(c[0]))
@@ -315,10 +315,10 @@ def _token_text(token: Token) -> str:
 
 
 def check_source_size(source: str, filename: str = "<sketch>") -> None:
-    """Raise if ``source`` is too large, has too long a line or a line break but \\n.
+    r"""Raise if ``source`` is too large, has too long a line or a line break but \n.
 
     The line error shows no source line (it would be the over-long line).
-    Windows line ends (\\r\\n) are accepted.
+    Windows line ends (\r\n) are accepted.
     """
     if len(source) > MAX_SOURCE_BYTES or len(source.encode("utf-8", "replace")) > MAX_SOURCE_BYTES:
         raise SortsketchError(

@@ -162,6 +162,7 @@ class Program:
     types: Mapping[ast.NodeKey, AnyType] = field(compare=False)
 
     def hole(self, name: str) -> HoleSpec:
+        """The hole named ``name``; an unknown name is a :class:`UsageError`."""
         for h in self.holes:
             if h.name == name:
                 return h
@@ -222,8 +223,9 @@ class Program:
         return holes
 
     def admitting(self, holes: Mapping[str, ast.Value]) -> Program:
-        """This program with hole specs that admit ``holes`` as they are: the program to
-        run a recording's own holes on (see :meth:`bind_recorded`).
+        """This program with hole specs that admit ``holes`` as they are.
+
+        It is the program to run a recording's own holes on (see :meth:`bind_recorded`).
 
         A recording may hold values outside a hole's range or grid (an imported JS
         recording's ``±Number.MAX_VALUE``, a sketch whose grid changed since); the
@@ -244,8 +246,10 @@ class Program:
         return dataclasses.replace(self, holes=tuple(specs))
 
     def type_of(self, expr: ast.Expr) -> AnyType:
+        """``expr``'s type (every expression of a checked program has one)."""
         return self.types[ast.node_key(expr)]
 
     @property
     def grid_size(self) -> int:
+        """The number of points of the holes' joint grid."""
         return math.prod(len(h.grid) for h in self.holes)

@@ -14,19 +14,18 @@
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Collection, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
-from sortsketch.errors import SortsketchError, TraceFormatError, UsageError
+from sortsketch.engine.interpreter import window_ticks as engine_window_ticks
+from sortsketch.errors import SortsketchError, TraceFormatError
+from sortsketch.language.program import FeedbackKind
 from sortsketch.limits import MAX_CORRECTIONS
 from sortsketch.traces.recording import read_json_array, write_json_atomic
-
-FeedbackKind = Literal["back", "next"]
 
 DEFAULT_WINDOW_MS = 2000.0
 """The implicit correction's window (paper Alg. 1): how far back a "Next" tap corrects."""
@@ -52,16 +51,12 @@ def overlap(a: Sequence[str], b: Sequence[str]) -> float:
 
 
 def window_ticks(window_ms: float, tick_ms: float) -> int:
-    """The correction window in ticks, ``floor(window_ms / tick_ms + 0.5)`` (round half up).
+    """The correction window in ticks (:func:`sortsketch.engine.interpreter.window_ticks`).
 
     Raises:
         UsageError: a negative window or a non-positive tick.
     """
-    if not tick_ms > 0:
-        raise UsageError(f"the tick must be a positive number of ms, got {tick_ms}")
-    if not window_ms >= 0:
-        raise UsageError(f"the correction window must be >= 0 ms, got {window_ms}")
-    return math.floor(window_ms / tick_ms + 0.5)
+    return engine_window_ticks(window_ms, tick_ms, "the correction window", clamp=False)
 
 
 def fired_rows(

@@ -26,11 +26,12 @@ import warnings
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Any, get_args
 
 import numpy as np
 
 from sortsketch.errors import SortsketchError, TraceFormatError, UsageError
+from sortsketch.language.program import InputKind
 from sortsketch.limits import MAX_TICKS
 from sortsketch.traces.recording import Recording, StreamData, read_recording, ticks_before
 from sortsketch.traces.table import (
@@ -41,7 +42,6 @@ from sortsketch.traces.table import (
     state_column,
 )
 
-InputKind = Literal["number", "bool", "event"]
 INPUT_KINDS: tuple[str, ...] = get_args(InputKind)
 STATE_STREAM = "state"
 
