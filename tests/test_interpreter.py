@@ -28,6 +28,7 @@ from sortsketch.engine.interpreter import (
 )
 from sortsketch.errors import SketchRuntimeError, UsageError
 from sortsketch.language import Program, compile_source, load
+from sortsketch.language import program as program_module
 from sortsketch.language.ast import Value
 
 floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
@@ -373,3 +374,15 @@ def test_a_non_finite_duration_is_a_usage_error() -> None:
         window_ticks(math.inf, 100)
     with pytest.raises(UsageError, match="too long"):
         window_ticks(1e300, 100)
+
+
+def test_one_window_rounding_for_operators_and_corrections_a_negative_refused_when_asked() -> None:
+    from sortsketch.repair import corrections
+
+    assert window_ticks(-100, 100) == 0  # a temporal operator's negative duration: no window
+    with pytest.raises(UsageError, match="the correction window must be >= 0 ms, got -100"):
+        window_ticks(-100, 100, "the correction window", clamp=False)
+    with pytest.raises(UsageError, match="the tick must be a positive number of ms"):
+        window_ticks(100, 0)
+    assert corrections.window_ticks(250, 100) == window_ticks(250, 100) == 3
+    assert corrections.FeedbackKind is program_module.FeedbackKind
