@@ -148,66 +148,15 @@ def explain_tick(program: Program, run: ExplainedRun, tick: int) -> dict[str, An
 def names_in(e: ast.Expr) -> list[str]:
     """The names an expression reads, in source order, each once."""
     found: list[str] = []
-
-    def walk(x: ast.Expr) -> None:
-        if isinstance(x, ast.Name):
-            if x.id not in found:
-                found.append(x.id)
-        elif isinstance(x, ast.Unary):
-            walk(x.operand)
-        elif isinstance(x, ast.Binary):
-            walk(x.left)
-            walk(x.right)
-        elif isinstance(x, ast.Ternary):
-            walk(x.cond)
-            walk(x.then)
-            walk(x.orelse)
-        elif isinstance(x, ast.Call):
-            for a in x.args:
-                walk(a)
-        elif isinstance(x, ast.Index):
-            walk(x.target)
-            walk(x.index)
-
-    walk(e)
+    for x in ast.subexprs(e):
+        if isinstance(x, ast.Name) and x.id not in found:
+            found.append(x.id)
     return found
 
 
-def _leftmost(e: ast.Expr) -> tuple[int, int]:
-    """The source position of an expression's first character.
-
-    A binary node's span is its operator, so look through to its leftmost operand.
-    """
-    spots = [(e.span.line, e.span.column)]
-    if isinstance(e, ast.Binary | ast.Index):
-        spots.append(_leftmost(e.left if isinstance(e, ast.Binary) else e.target))
-    elif isinstance(e, ast.Ternary):
-        spots.append(_leftmost(e.cond))
-    return min(spots)
-
-
 def guard_text(program: Program, node: ast.If) -> str:
-    """The guard of an ``if`` as written: the source between ``if (`` and its matching ``)``."""
-    lines = program.source.splitlines()
-    line, column = _leftmost(node.cond)
-    offsets = [0]
-    for text in lines:
-        offsets.append(offsets[-1] + len(text) + 1)
-    source = "\n".join(lines)
-    pos = offsets[line - 1] + column - 1
-    # Back over the parentheses and blanks that open the guard, to the "if".
-    while pos > 0 and source[pos - 1] in " \t\n(":
-        pos -= 1
-    start = source.index("(", pos) + 1
-    depth = 0
-    for i in range(start, len(source)):
-        if source[i] == "(":
-            depth += 1
-        elif source[i] == ")":
-            if depth == 0:
-                return " ".join(source[start:i].split())
-            depth -= 1
-    return " ".join(source[start:].split())
+    """The guard of an ``if`` as written (cut from the source by its span), blanks collapsed."""
+    return " ".join(ast.source_text(node.cond, program.source).split())
 
 
 def plain(v: Any) -> Any:
