@@ -46,7 +46,7 @@ class Config:
     iterations: int = field(default=4, metadata={"help": "interactions per person"})
     seed: int = 0
     behaviours: tuple[str, ...] = field(default=tuple(BEHAVIOURS), metadata={
-        "help": "the behaviours to try: " + " ".join(BEHAVIOURS)})
+        "help": "the behaviours to try, alone and together", "choices": tuple(BEHAVIOURS)})
 
     def __post_init__(self) -> None:
         """Check the tasks and the behaviours' names (a UsageError names the known ones)."""
@@ -55,8 +55,9 @@ class Config:
 
 
 def quick(config: Config) -> Config:
-    """A run small enough for CI: one person, two iterations, every condition."""
-    return replace(config, people=1, iterations=2)
+    """A run small enough for CI: one person, two iterations, the first two behaviours
+    (so four conditions: none, each alone, both)."""
+    return replace(config, people=1, iterations=2, behaviours=config.behaviours[:2])
 
 
 def conditions(config: Config) -> dict[str, tuple[str, ...]]:

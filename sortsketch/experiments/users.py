@@ -3,7 +3,7 @@
 Each person is drawn from the task's scenario by :func:`person_scenario` (their
 own reaction delay, patience and sensor levels), interacts in the closed loop
 and is Bayes-repaired between interactions, as
-:func:`sortsketch.experiments.adaptation.adaptation` does; :func:`run_users`
+:func:`sortsketch.experiments.adaptation.adaptation` does; :func:`run`
 runs ``people`` of them per task on an executor and reports the mean and SD of
 the taps and of the paper's before/after overlaps per iteration.
 """
@@ -51,9 +51,11 @@ class Config:
     iterations: int = field(default=4, metadata={"help": "interactions per person"})
     seed: int = 0
     behaviours: tuple[str, ...] = field(default=(), metadata={
-        "help": "the people's behaviours to switch on (sortsketch.simulation.behaviours)"})
+        "help": "the people's behaviours to switch on (sortsketch.simulation.behaviours)",
+        "choices": ("go_along", "late", "early", "out_of_view", "noisy_room")})
     people_model: str = field(default="plain", metadata={
-        "help": "plain (the scenario's person) or paper (every behaviour the paper blames on)"})
+        "help": "plain (the scenario's person) or paper (every behaviour the paper blames on)",
+        "choices": ("plain", "paper")})
 
     def __post_init__(self) -> None:
         from sortsketch.simulation.behaviours import PEOPLE_MODELS, behaviours_of
