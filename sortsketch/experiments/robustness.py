@@ -1,0 +1,272 @@
+"""Robustness to wrong feedback (issue #15 item 5b): repair when people miss or mistake taps.
+
+Per task: the Fig. 5 test set (open-loop test traces,
+:func:`sortsketch.experiments.credit.test_overlap`); per run, one simulated
+person of the task's bundled scenario interacts with the sketch in the closed
+loop, from its initial holes (which miss transitions), ``iterations`` times,
+Bayes-repaired after each interaction from the implicit correction of its taps
+(as ``sortsketch session`` does). The person errs at a *level* ``p``: with
+probability ``p`` a due tap is not made (``miss``: they try again later),
+or the other button is tapped (``wrong``), or each of both at ``p / 2``
+(``both``): the scenario's ``[feedback] miss`` and ``wrong``. Each condition is
+repaired twice on the same people (the same seeds): with the paper's
+likelihood (ε = 0) and with the feedback-error likelihood at ``feedback_error``
+(:mod:`sortsketch.repair.robust`); the interactions differ as the robots do.
+
+Measured per iteration: the repaired holes' mean overlap on the test traces,
+and the taps the person made. The bar (issue #15): at 20 % the final overlap
+within 3 points of clean feedback.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from concurrent.futures import Executor
+from dataclasses import dataclass, field, replace
+from functools import partial
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from sortsketch.errors import UsageError
+from sortsketch.experiments import common
+from sortsketch.experiments.common import config_json, pyplot, run_jobs
+from sortsketch.repair.pipeline import engine_for, evidence_of, repair
+from sortsketch.repair.posterior import check_feedback_error
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+TASKS = ("storytelling", "neck", "qa")
+
+KINDS = ("miss", "wrong", "both")
+"""How the person errs: misses taps, taps the other button, or each at half the level."""
+
+BAR_LEVEL = 0.2
+BAR_POINTS = 0.03
+"""Issue #15's bar: at 20 % of taps missed or wrong, within 3 points of clean feedback."""
+
+
+@dataclass(frozen=True)
+class Config:
+    """The robustness table's setup: ``runs`` people per task and condition."""
+
+    tasks: tuple[str, ...] = field(default=TASKS, metadata={"help": "storytelling neck qa"})
+    levels: tuple[float, ...] = field(
+        default=(0.1, 0.2, 0.3),
+        metadata={"help": "error levels besides clean (0 excluded)", "low": 0.0, "high": 1.0},
+    )
+    kinds: tuple[str, ...] = field(default=("both",), metadata={
+        "help": "how the person errs: miss wrong both"})
+    feedback_error: float = field(
+        default=0.2,
+        metadata={"help": "ε of the robust arm (the paper's arm has 0)", "low": 0.0,
+                  "high": 0.99},
+    )
+    runs: int = field(default=8, metadata={"help": "simulated people per task and condition"})
+    iterations: int = field(default=5, metadata={"help": "sessions per person"})
+    test_traces: int = field(default=30, metadata={"help": "open-loop test traces per task"})
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "tasks", common.check_tasks("robustness", self.tasks, TASKS))
+        bad = [k for k in self.kinds if k not in KINDS]
+        if bad or not self.kinds:
+            raise UsageError(
+                f"experiment robustness: unknown kind '{(bad or [''])[0][:40]}' "
+                f"(kinds: {', '.join(KINDS)})"
+            )
+        for level in self.levels:
+            if isinstance(level, bool) or not isinstance(level, int | float) or not (
+                0 < level <= 1
+            ):
+                raise UsageError(
+                    f"experiment robustness: an error level must be in (0, 1], not {level!r}"
+                )
+        check_feedback_error(self.feedback_error)
+
+
+def quick(config: Config) -> Config:
+    """A run small enough for CI: the first task and kind at 20 %, two people, two
+    sessions, four test traces."""
+    return replace(config, tasks=config.tasks[:1], levels=(BAR_LEVEL,),
+                   kinds=config.kinds[:1], runs=2, iterations=2, test_traces=4)
+
+
+def conditions(config: Config) -> list[tuple[str, float]]:
+    """``(kind, level)`` per condition, clean first (``("clean", 0.0)``)."""
+    return [("clean", 0.0)] + [(k, float(p)) for p in config.levels for k in config.kinds]
+
+
+def condition_name(kind: str, level: float) -> str:
+    """``clean``, or ``wrong 20%`` and the like."""
+    return "clean" if kind == "clean" else f"{kind} {level * 100:g}%"
+
+
+def feedback_rates(kind: str, level: float) -> tuple[float, float]:
+    """``(miss, wrong)`` of the person for a condition."""
+    return {
+        "clean": (0.0, 0.0),
+        "miss": (level, 0.0),
+        "wrong": (0.0, level),
+        "both": (level / 2, level / 2),
+    }[kind]
+
+
+def one_run(
+    task: str, kind: str, level: float, feedback_error: float, iterations: int, seed: int
+) -> dict[str, Any]:
+    """One person's sessions in one condition, repaired with error rate ``feedback_error``:
+    per iteration the repaired holes' grid index and the taps made."""
+    from sortsketch.simulation.humans import sketch_for
+    from sortsketch.simulation.scenario import bundled_scenario
+    from sortsketch.simulation.user import SimulatedUser, run_closed_loop
+
+    program = sketch_for(task)
+    engine = engine_for(program)
+    rng = np.random.default_rng(seed)
+    miss, wrong = feedback_rates(kind, level)
+    scenario = replace(bundled_scenario(task, program), miss=miss, wrong=wrong)
+    holes = program.initial_holes()
+    posterior = None
+    out: dict[str, Any] = {"index": [], "taps": []}
+    for i in range(iterations):
+        user = SimulatedUser(scenario, rng, program.tick_ms, program=program)
+        run = run_closed_loop(program, user, holes)
+        evidence = evidence_of(program, run.inputs, run.n_ticks, label=f"{task} {i + 1}",
+                               states=run.states, holes=holes)
+        outcome = repair(program, [evidence.example], current=holes, prior=posterior,
+                         engine=engine, feedback_error=feedback_error)
+        posterior, holes = outcome.posterior, outcome.holes
+        out["index"].append(outcome.index)
+        out["taps"].append(run.taps)
+    return out
+
+
+def arms(config: Config) -> list[float]:
+    """The error rates ε repaired with: the paper's 0, and ``feedback_error`` if not 0."""
+    return [0.0] if config.feedback_error == 0 else [0.0, float(config.feedback_error)]
+
+
+def run(config: Config, executor: Executor | None = None, progress: bool = False) -> dict[str, Any]:
+    """Run the table; the ``results.json`` structure (per task, arm and condition: mean and
+    SD of the test overlap and the mean taps per iteration)."""
+    from sortsketch.experiments.credit import test_overlap
+
+    conds = conditions(config)
+    eps_arms = arms(config)
+    test_jobs = [
+        partial(test_overlap, t, [config.seed * 1_000_003 + 10_000 + i
+                                  for i in range(config.test_traces)])
+        for t in config.tasks
+    ]
+    keys = [(t, e, c, r) for t in config.tasks for e in eps_arms for c in conds
+            for r in range(config.runs)]
+    calls = [partial(one_run, t, c[0], c[1], e, config.iterations, config.seed * 7919 + r)
+             for t, e, c, r in keys]
+    jobs: list[Callable[[], Any]] = [*test_jobs, *calls]
+    done: list[Any] = run_jobs(jobs, executor, progress, desc="experiment robustness")
+    tests = dict(zip(config.tasks, done[: len(test_jobs)], strict=True))
+    runs: dict[tuple[str, float, str], list[dict[str, Any]]] = {}
+    for (t, e, c, _), result in zip(keys, done[len(test_jobs):], strict=True):
+        runs.setdefault((t, e, condition_name(*c)), []).append(result)
+    names = [condition_name(*c) for c in conds]
+    results: dict[str, Any] = {
+        "experiment": "robustness", "config": config_json(config), "conditions": names,
+        "arms": [f"eps={e:g}" for e in eps_arms], "tasks": {},
+    }
+    for t in config.tasks:
+        test = np.asarray(tests[t])
+        per: dict[str, Any] = {}
+        for e in eps_arms:
+            arm: dict[str, Any] = {}
+            for name in names:
+                rs = runs[(t, e, name)]
+                overl = np.array([[test[i] for i in r["index"]] for r in rs])
+                taps = np.array([r["taps"] for r in rs], dtype=np.float64)
+                arm[name] = {
+                    "overlap_mean": overl.mean(axis=0).tolist(),
+                    "overlap_sd": overl.std(axis=0).tolist(),
+                    "taps_mean": taps.mean(axis=0).tolist(),
+                }
+            per[f"eps={e:g}"] = arm
+        results["tasks"][t] = per
+    return results
+
+
+def _meets(final: float, clean: float) -> str:
+    return "meets" if final >= clean - BAR_POINTS else "short"
+
+
+def table(results: dict[str, Any]) -> str:
+    """Per task and condition, each arm's final overlap (± SD, gap to clean) and the taps
+    per iteration; then the issue's bar at 20 %."""
+    names: list[str] = results["conditions"]
+    arm_names: list[str] = results["arms"]
+    lines = [
+        "| task | person | " + " | ".join(f"{a}: final overlap (vs clean)" for a in arm_names)
+        + " | " + " | ".join(f"{a}: taps per iteration" for a in arm_names) + " |",
+        "| --- | --- | " + " | ".join("---" for _ in arm_names * 2) + " |",
+    ]
+    for task, per in results["tasks"].items():
+        for name in names:
+            cells, taps = [], []
+            for a in arm_names:
+                r = per[a][name]
+                clean = per[a]["clean"]["overlap_mean"][-1]
+                final = r["overlap_mean"][-1]
+                gap = "" if name == "clean" else f" ({final - clean:+.3f})"
+                cells.append(f"{final:.3f} ± {r['overlap_sd'][-1]:.3f}{gap}")
+                taps.append(", ".join(f"{x:.1f}" for x in r["taps_mean"]))
+            lines.append(f"| {task} | {name} | " + " | ".join(cells) + " | "
+                         + " | ".join(taps) + " |")
+    bar = [n for n in names if n.endswith(f" {BAR_LEVEL * 100:g}%")]
+    if bar:
+        lines += ["", f"At {BAR_LEVEL * 100:g} % (the bar: within {BAR_POINTS * 100:g} points "
+                  "of clean feedback, final iteration):", "",
+                  "| task | person | " + " | ".join(arm_names) + " |",
+                  "| --- | --- | " + " | ".join("---" for _ in arm_names) + " |"]
+        for task, per in results["tasks"].items():
+            for name in bar:
+                cells = []
+                for a in arm_names:
+                    clean = per[a]["clean"]["overlap_mean"][-1]
+                    final = per[a][name]["overlap_mean"][-1]
+                    cells.append(f"{final - clean:+.3f} ({_meets(final, clean)})")
+                lines.append(f"| {task} | {name} | " + " | ".join(cells) + " |")
+    n = results["config"]["runs"]
+    lines += ["", f"Cells: mean ± SD over {n} simulated people of the repaired holes' mean "
+              "overlap on the open-loop test traces (Fig. 5's measure) after the last "
+              "closed-loop session; in brackets the difference to clean feedback in the same "
+              "arm. Taps: the person's taps in each session (mean). eps=0: the paper's "
+              "likelihood; eps>0: the feedback-error likelihood (sortsketch.repair.robust)."]
+    return "\n".join(lines) + "\n"
+
+
+def figures(results: dict[str, Any]) -> dict[str, Figure]:
+    """``robustness.png``: final test overlap per condition and arm, one panel per task."""
+    plt = pyplot()
+    tasks = list(results["tasks"])
+    names: list[str] = results["conditions"]
+    arm_names: list[str] = results["arms"]
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.5 * len(tasks), 3.4), squeeze=False)
+    width = 0.8 / len(arm_names)
+    x = np.arange(len(names))
+    for ax, task in zip(axes[0], tasks, strict=True):
+        per = results["tasks"][task]
+        for k, a in enumerate(arm_names):
+            means = [per[a][n]["overlap_mean"][-1] for n in names]
+            sds = [per[a][n]["overlap_sd"][-1] for n in names]
+            ax.bar(x + (k - (len(arm_names) - 1) / 2) * width, means, width, yerr=sds,
+                   capsize=2, label=a, color=f"C{k}")
+        ax.axhline(per[arm_names[0]]["clean"]["overlap_mean"][-1] - BAR_POINTS, color="0.5",
+                   linestyle=":", label="clean - 3 points")
+        ax.set_xticks(x)
+        ax.set_xticklabels(names, rotation=45, fontsize=8, ha="right")
+        ax.set_ylim(0, 1.05)
+        ax.set_ylabel("final test overlap")
+        ax.set_title(task)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return {"robustness": fig}
+
