@@ -607,3 +607,17 @@ def test_the_paper_sensor_model_drops_pauses_dropouts_rooms_and_leaving_the_view
     with pytest.raises(SortsketchError, match=r"^unknown sensor model 'exact' \(models: paper, "
                                               r"realistic\)$"):
         with_sensor_model(scenario, "exact")
+
+
+def test_the_documented_people_settings_check_against_the_qa_sketch() -> None:
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "scenarios.md").read_text()
+    section = doc.index("### People as the paper saw them")
+    start = doc.index("```toml\n", section) + len("```toml\n")
+    settings = doc[start : doc.index("```", start)]
+    # the bundled Q&A scenario's own tables, with the documented ones instead of its [feedback]
+    own = bundled_scenario_text("qa").replace("version = 2", "version = 3")
+    own = own.replace("[feedback]\nreaction_ms = [700, 1500]\npatience_ms = [1500, 3000]\n", "")
+    scenario = parse_scenario(own + "\n" + settings, load("qa"), "docs/scenarios.md")
+    assert scenario.miss_of("back") == 0.3 and scenario.go_along == 0.5
+    assert scenario.out_of_view is not None and scenario.out_of_view.inputs == ("faceYawAngle",)
+    assert dict(scenario.jitter) == {"faceYawAngle": 5.0}
