@@ -7,13 +7,22 @@ Bayes-repaired from the implicit correction of the interaction just recorded.
 from the last), :func:`run` the experiment's shape around it; :func:`table`
 prints ours and ours beside the paper's Table I (:func:`adaptation_paper_table`),
 :func:`figures` draws both (``table1.png``).
+
+Beyond the paper (issue #15 5b): the same chain of interactions for ``runs``
+people (seeds), each repaired twice, without forgetting (λ = 1, the paper's
+Alg. 3) and with the forgetting factor ``forget`` (:func:`sortsketch.repair.posterior.forgotten`:
+the old posterior is flattened towards the sketch's prior before each update),
+printed beside the paper's Table I (:func:`forgetting_table`, ``forgetting.png``).
+``people_model`` switches on the people the paper describes
+(:mod:`sortsketch.simulation.behaviours`; its noisy room left out: the room is
+this experiment's variable).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from concurrent.futures import Executor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
 from typing import TYPE_CHECKING, Any
 
@@ -48,16 +57,29 @@ class Config:
         default=DEFAULT_WINDOW_MS,
         metadata={"help": "correction window W (ms)", "low": 0.0, "high": 3_600_000.0},
     )
+    forget: float = field(
+        default=0.5,
+        metadata={"help": "forgetting factor λ of the forgetting arm (the paper's: 1)",
+                  "low": 0.0, "high": 1.0},
+    )
+    runs: int = field(default=8, metadata={"help": "people (seeds) per arm"})
+    people_model: str = field(default="plain", metadata={
+        "help": "plain, or paper: the people of sortsketch.simulation.behaviours"})
 
     def __post_init__(self) -> None:
+        from sortsketch.simulation.behaviours import PEOPLE_MODELS
+
+        if self.people_model not in PEOPLE_MODELS:
+            raise UsageError(f"experiment adaptation: unknown people model "
+                             f"'{self.people_model[:40]}' (models: {', '.join(PEOPLE_MODELS)})")
         if self.noisy_from > self.iterations:
             raise UsageError(f"experiment adaptation: noisy_from {self.noisy_from} is past "
                              f"the last of {self.iterations} iterations")
 
 
 def quick(config: Config) -> Config:
-    """The same run: six interactions take seconds."""
-    return config
+    """The same Table I chain, and two people per arm."""
+    return replace(config, runs=min(config.runs, 2))
 
 
 def run(
@@ -65,23 +87,101 @@ def run(
 ) -> dict[str, Any]:
     """The interactions of :func:`adaptation` as one job; the ``results.json`` structure
     (``rows``: one per iteration)."""
-    (rows,) = run_jobs(
-        [partial(adaptation, config.iterations, config.noisy_from, config.seed,
-                 config.window_ms)],
-        executor, progress, desc="adaptation",
-    )
-    return {"experiment": "adaptation", "config": config_json(config), "rows": rows}
+    behaviours = people_behaviours(config.people_model)
+    arms = arm_forgets(config.forget)
+    chain = partial(adaptation, config.iterations, config.noisy_from, config.seed,
+                    config.window_ms, behaviours=behaviours)
+    keys = [(lam, r) for lam in arms for r in range(config.runs)]
+    people = [partial(adaptation, config.iterations, config.noisy_from,
+                      config.seed * 7919 + 1 + r, config.window_ms, lam, behaviours)
+              for lam, r in keys]
+    rows, *chains = run_jobs([chain, *people], executor, progress, desc="adaptation")
+    by_arm: dict[str, list[list[dict[str, Any]]]] = {}
+    for (lam, _), c in zip(keys, chains, strict=True):
+        by_arm.setdefault(arm_name(lam), []).append(c)
+    forgetting = {name: _arm_means(cs) for name, cs in by_arm.items()}
+    return {"experiment": "adaptation", "config": config_json(config), "rows": rows,
+            "forgetting": forgetting}
+
+
+def people_behaviours(people_model: str) -> tuple[str, ...]:
+    """The behaviours of ``people_model`` without the noisy room (the room is the variable)."""
+    from sortsketch.simulation.behaviours import PEOPLE_MODELS
+
+    return tuple(b for b in PEOPLE_MODELS[people_model] if b != "noisy_room")
+
+
+def arm_forgets(forget: float) -> list[float]:
+    """The arms' forgetting factors: the paper's 1, and ``forget`` if it is not 1."""
+    return [1.0] if forget == 1 else [1.0, float(forget)]
+
+
+def arm_name(forget: float) -> str:
+    """``no forgetting`` (λ = 1) or ``forget λ=0.5`` and the like."""
+    return "no forgetting" if forget == 1 else f"forget λ={forget:g}"
+
+
+def _arm_means(chains: Sequence[Sequence[dict[str, Any]]]) -> dict[str, Any]:
+    """Per iteration, the mean over the people of the taps and overlaps, and the room."""
+    out: dict[str, Any] = {"room": [r["room"] for r in chains[0]], "people": len(chains)}
+    for measure in ("taps", "overlap_before", "overlap_after", "truth_after"):
+        values = np.array([[r[measure] for r in c] for c in chains], dtype=np.float64)
+        out[measure] = values.mean(axis=0).tolist()
+        out[f"{measure}_sd"] = values.std(axis=0).tolist()
+    return out
 
 
 def table(results: dict[str, Any]) -> str:
     """Our measures (:func:`adaptation_table`), then ours beside the paper's Table I."""
     rows = results["rows"]
-    return (adaptation_table(rows) + "\nBeside the paper's Table I:\n\n"
+    text = (adaptation_table(rows) + "\nBeside the paper's Table I:\n\n"
             + adaptation_paper_table(rows))
+    if results.get("forgetting"):
+        text += ("\nWithout and with forgetting, beside the paper's Table I:\n\n"
+                 + forgetting_table(results))
+    return text
+
+
+def forgetting_table(results: dict[str, Any]) -> str:
+    """Per iteration: the paper's taps and overlap before, then each arm's (means over the
+    people), then the iterations each needed after the change."""
+    arms = results["forgetting"]
+    names = list(arms)
+    first = arms[names[0]]
+    head = "| iteration | room | paper: taps, before | " + " | ".join(
+        f"{n}: taps, before, vs truth after" for n in names) + " |"
+    lines = [head, "| --- | --- | --- | " + " | ".join("---" for _ in names) + " |"]
+    for i, room in enumerate(first["room"]):
+        has = i < len(PAPER_TABLE_I["taps"])
+        paper = (f"{PAPER_TABLE_I['taps'][i]:g}, {PAPER_TABLE_I['overlap_before'][i]:.3f}"
+                 if has else "")
+        cells = [f"{arms[n]['taps'][i]:.2f}, {arms[n]['overlap_before'][i]:.3f}, "
+                 f"{arms[n]['truth_after'][i]:.3f}" for n in names]
+        lines.append(f"| {i + 1} | {room} | {paper} | " + " | ".join(cells) + " |")
+    lines += ["", "| | paper | " + " | ".join(names) + " |",
+              "| --- | --- | " + " | ".join("---" for _ in names) + " |"]
+    noisy = [i for i, room in enumerate(first["room"]) if room == "noisy"]
+    quiet = [i for i, room in enumerate(first["room"]) if room == "quiet"]
+    paper_noisy = [i for i in noisy if i < len(PAPER_TABLE_I["taps"])]
+    lines.append("| taps after the change's first interaction | "
+                 f"{sum(PAPER_TABLE_I['taps'][i] for i in paper_noisy[1:]):g} | "
+                 + " | ".join(f"{sum(arms[n]['taps'][i] for i in noisy[1:]):.2f}"
+                              for n in names) + " |")
+    lines.append("| quiet room: taps | "
+                 f"{sum(PAPER_TABLE_I['taps'][i] for i in quiet if i < 6):g} | "
+                 + " | ".join(f"{sum(arms[n]['taps'][i] for i in quiet):.2f}"
+                              for n in names) + " |")
+    people = first["people"]
+    lines += ["", f"Means over {people} simulated people per arm (the same seeds in each arm). "
+              "Before: the old holes on the tap-free inputs against the corrected trace "
+              "(the paper's); vs truth after: the repaired holes against the person's own "
+              "wish. The paper's Table I is one person."]
+    return "\n".join(lines) + "\n"
 
 
 def adaptation(
-    iterations: int = 6, noisy_from: int = 3, seed: int = 0, window_ms: float = DEFAULT_WINDOW_MS
+    iterations: int = 6, noisy_from: int = 3, seed: int = 0, window_ms: float = DEFAULT_WINDOW_MS,
+    forget: float = 1.0, behaviours: Sequence[str] = (),
 ) -> list[dict[str, Any]]:
     """The behaviour-adaptation experiment (paper Table I) on the Q&A sketch.
 
@@ -93,23 +193,29 @@ def adaptation(
     (``overlap_before``, the paper's: on the inputs without the taps, see
     :func:`~sortsketch.repair.without_feedback`), of the recorded trace (which
     the taps already steered) and of the repaired holes' trace; and the
-    recorded and repaired traces against the user's own truth.
+    recorded and repaired traces against the user's own truth. ``forget``: the
+    repairs' forgetting factor λ (1: the paper's); ``behaviours``: switched on in
+    the person (:func:`~sortsketch.simulation.behaviours.with_behaviours`).
     """
     from sortsketch.engine.interpreter import run_trace
     from sortsketch.repair.corrections import overlap
     from sortsketch.repair.pipeline import evidence_of
-    from sortsketch.simulation.user import run_closed_loop, user_for_task
+    from sortsketch.simulation.behaviours import with_behaviours
+    from sortsketch.simulation.scenario import bundled_scenario
+    from sortsketch.simulation.user import SimulatedUser, run_closed_loop
 
     program = load("qa")
     engine = VectorizedEngine(program)
     posterior = None
     holes = program.initial_holes()
     rng = np.random.default_rng(seed)
+    scenario = with_behaviours(bundled_scenario("qa", program), program, behaviours)
     rows = []
     for i in range(iterations):
         room = NOISY_ROOM_DB if i >= noisy_from else QUIET_ROOM_DB
-        user = user_for_task(
-            "qa", rng, program.tick_ms, background_db=None if room is None else {"voiceLevel": room}
+        user = SimulatedUser(
+            scenario, rng, program.tick_ms, program=program,
+            background_db=None if room is None else {"voiceLevel": room},
         )
         run = run_closed_loop(program, user, holes)
         evidence = evidence_of(
@@ -117,7 +223,8 @@ def adaptation(
             holes=holes, window_ms=window_ms,
         )
         outcome = repair(
-            program, [evidence.example], current=holes, prior=posterior, engine=engine
+            program, [evidence.example], current=holes, prior=posterior, engine=engine,
+            forget=forget,
         )
         posterior = outcome.posterior
         ex = evidence.example
@@ -225,4 +332,40 @@ def figures(results: dict[str, Any]) -> dict[str, Figure]:
     for ax in (left, right):
         ax.legend(fontsize=7)
     fig.tight_layout()
-    return {"table1": fig}
+    out = {"table1": fig}
+    if results.get("forgetting"):
+        out["forgetting"] = forgetting_figure(results)
+    return out
+
+
+def forgetting_figure(results: dict[str, Any]) -> Figure:
+    """``forgetting.png``: taps and overlap before per iteration, each arm's mean beside the
+    paper's Table I; the loud room shaded."""
+    plt = pyplot()
+    arms = results["forgetting"]
+    first = next(iter(arms.values()))
+    its = np.arange(1, len(first["room"]) + 1)
+    paper_its = np.arange(1, len(PAPER_TABLE_I["taps"]) + 1)
+    fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.4))
+    noisy = [i + 1 for i, room in enumerate(first["room"]) if room == "noisy"]
+    width = 0.8 / (len(arms) + 1)
+    for ax in (left, right):
+        if noisy:
+            ax.axvspan(min(noisy) - 0.5, max(noisy) + 0.5, color="0.9", label="noisy room")
+        ax.set_xlabel("iteration")
+        ax.set_xticks(its)
+    right.bar(paper_its - 0.4 + width / 2, PAPER_TABLE_I["taps"], width, color="C7",
+              label="paper")
+    left.plot(paper_its, PAPER_TABLE_I["overlap_before"], "--x", color="C7", mew=2,
+              label="paper")
+    for k, (name, arm) in enumerate(arms.items()):
+        right.bar(its - 0.4 + width * (k + 1.5), arm["taps"], width, yerr=arm["taps_sd"],
+                  capsize=2, color=f"C{k}", label=name)
+        left.plot(its, arm["overlap_before"], "-o", color=f"C{k}", label=name)
+    left.set_ylabel("overlap before repair")
+    left.set_ylim(0, 1.05)
+    right.set_ylabel("corrective taps")
+    for ax in (left, right):
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
