@@ -49,9 +49,23 @@ def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
     return code, out, err
 
 
+class SteppingClock:
+    """A ``time`` stand-in whose ``perf_counter`` moves 1.5 s on every reading."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def perf_counter(self) -> float:
+        self.now += 1.5
+        return self.now
+
+
 def test_repair_json_has_the_documented_fields(
-    files: dict[str, Path], capsys: pytest.CaptureFixture[str]
+    files: dict[str, Path], capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    import sortsketch.repair.pipeline
+
+    monkeypatch.setattr(sortsketch.repair.pipeline, "time", SteppingClock())
     code, out, err = run(capsys, "repair", str(files["sketch"]), str(files["input"]),
                          "--target", str(files["target"]), "--method", "search", "--json")
     assert (code, err) == (0, "")
@@ -61,7 +75,7 @@ def test_repair_json_has_the_documented_fields(
     assert result["holes"] == {"above": True, "level": 1}
     assert result["overlap"] == [1.0]
     assert result["grid_size"] == 6
-    assert result["seconds"] >= 0
+    assert result["seconds"] == 1.5  # the scoring's time as the (stepping) clock read it
 
 
 def test_repair_bayes_saves_a_posterior_that_continues_as_a_prior(

@@ -4,7 +4,11 @@
 2. call every driver with its proxy and collect the sources;
 3. call ``main(sources)`` once;
 4. replicate each sink of ``main`` into the proxy of the driver of that name
-   (sinks without a driver are left unsubscribed);
+   (sinks without a driver are left unsubscribed): every sink is subscribed
+   first, what it emits held, and only then is each released into its proxy in
+   order (Cycle.js's ``replicateMany``, its issue #592). A sink emitting while
+   sinks are being wired reaches its driver, and whatever that driver's source
+   emits in answer reaches every sink of ``main``, whichever order they come in;
 5. return a ``dispose`` that stops the replication and disposes every source
    (closing ports, turning the arm's torque off), in reverse driver order.
 
@@ -15,6 +19,10 @@ sources made so far are disposed, last first, and the error propagates. No
 device is left open, and no worker thread is left inside a C library when the
 process exits (a daemon thread in OpenCV at exit aborts the process with
 "terminate called without an active exception").
+
+What a source emits while its driver is being called, before ``main`` has
+subscribed to it, is the driver's business: a hot stream loses it, so a driver
+emits on its scheduler (as every driver here does) or through a replaying stream.
 
 A driver is any callable taking its sink observable and returning its source
 (:class:`Driver`, typed by what its sink carries and what source it returns).
@@ -34,14 +42,16 @@ TypeScript does. The code reading a source names the protocol it relies on
 from __future__ import annotations
 
 import logging
+import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, Protocol, TypeVar, runtime_checkable
 
-from reactivex import Observable, Subject
-from reactivex.abc import SchedulerBase
+from reactivex import Notification, Observable, Subject
+from reactivex.abc import ObserverBase, SchedulerBase
 from reactivex.disposable import CompositeDisposable
+from reactivex.notification import OnCompleted, OnError, OnNext
 
 SinkT_contra = TypeVar("SinkT_contra", contravariant=True)
 SourceT_co = TypeVar("SourceT_co", covariant=True)
@@ -118,6 +128,46 @@ def dispose_sources(sources: Mapping[str, object]) -> BaseException | None:
     return first
 
 
+class _Held(ObserverBase[Any]):
+    """A sink's observer that holds what the sink emits until :meth:`release`.
+
+    Then it passes the held notifications to its proxy in order, and later ones
+    straight through (one emitted on another thread meanwhile waits its turn).
+    """
+
+    def __init__(self, proxy: Subject[Any]) -> None:
+        self._proxy = proxy
+        self._held: list[Notification[Any]] | None = []
+        self._lock = threading.Lock()
+
+    def _pass(self, notification: Notification[Any]) -> None:
+        with self._lock:
+            if self._held is not None:
+                self._held.append(notification)
+                return
+        notification.accept(self._proxy)
+
+    def on_next(self, value: Any) -> None:
+        self._pass(OnNext(value))
+
+    def on_error(self, error: Exception) -> None:
+        self._pass(OnError(error))
+
+    def on_completed(self) -> None:
+        self._pass(OnCompleted())
+
+    def release(self) -> None:
+        """Deliver what was held (and what arrives meanwhile), then stop holding."""
+        while True:
+            with self._lock:
+                batch = self._held or []
+                self._held = [] if batch else None
+            if not batch:
+                return
+            for notification in batch:
+                notification.accept(self._proxy)
+
+
 @dataclass
 class Running:
     """What :func:`run` returns: the sources (for inspection) and ``dispose``."""
@@ -152,9 +202,11 @@ def run(main: Callable[[dict[str, Any]], Mapping[str, Observable[Any]]],
         for name, driver in drivers.items():
             sources[name] = driver(proxies[name])
         sinks = main(sources)
-        for name, sink in sinks.items():
-            if name in proxies:
-                replication.add(sink.subscribe(proxies[name]))
+        held = {name: _Held(proxies[name]) for name in sinks if name in proxies}
+        for name, observer in held.items():
+            replication.add(sinks[name].subscribe(observer))
+        for observer in held.values():
+            observer.release()
     except BaseException:
         replication.dispose()
         dispose_sources(sources)
