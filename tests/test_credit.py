@@ -16,7 +16,6 @@ from sortsketch.repair.credit import (
     DelayPrior,
     credit_correction,
     delay_path,
-    delay_posterior,
     expected_overlap,
     load_delay_prior,
     observed_delays,
@@ -125,36 +124,12 @@ def test_a_tap_with_a_known_delay_moves_the_threshold_to_the_right_place() -> No
     assert repair(program, [window.example], method="search").holes["th"] < 14
 
 
-# A step: x is 0 until tick 10, then 5; the robot leaves "a" when x > th.
-STEP = RAMP.replace("uniform(0, 29, step=1) = 29", "categorical(1, 10) = 10").replace(
-    "program ramp", "program step"
-)
-
-
-def test_the_delay_posterior_finds_the_delay_the_sketch_can_explain() -> None:
-    # The only transition the sketch can make is at tick 10 (th = 1); the tap came at 14.
-    # Under delay 4 that program explains the trace exactly; under any other it cannot.
-    program = compile_source(STEP)
-    n = 20
-    x = np.where(np.arange(n) >= 10, 5.0, 0.0)
-    recorded = ["a"] * 14 + ["b"] * 6
-    engine = VectorizedEngine(program)
-    run = engine.run({"x": x, "nextTapped": np.zeros(n, dtype=bool)}, n)
-    broad = DelayPrior.broad(100.0)
-    post = delay_posterior(run, recorded, [("next", taps(n, 14))], broad.probs)
-    # (On 20 ticks, one tick wrong is a factor 0.95 ** 20 = 0.36: delay 4 takes over half.)
-    assert int(np.argmax(post)) == 4
-    assert post[4] > 0.5 and post[4] > 2 * max(post[3], post[5])
-    # No Next tap: the posterior is the prior.
-    none = delay_posterior(run, recorded, [("next", np.zeros(n, dtype=bool))], broad.probs)
-    assert none.tolist() == pytest.approx(broad.probs.tolist())
-
-
-def test_the_broad_prior_is_a_distribution_over_zero_to_four_seconds() -> None:
+def test_the_broad_prior_is_uniform_over_zero_to_four_seconds() -> None:
     prior = DelayPrior.broad(100.0)
     assert prior.max_ticks == 40
-    assert prior.probs.sum() == pytest.approx(1.0)
-    assert 900 <= prior.median_ms() <= 1100
+    assert prior.probs.tolist() == pytest.approx([1 / 41] * 41)
+    assert prior.median_ms() == 2000.0
+    assert prior.counts.sum() == pytest.approx(5.0)  # worth five taps
     updated = prior.updated([20, 20, 20, 20, 20, 20, 20, 20, 20, 20, 99])
     assert updated.taps == 11
     assert updated.median_ms() == 2000.0

@@ -6,9 +6,10 @@ person of the task's bundled scenario interacts in the closed loop with the
 sketch, from its initial holes (which miss transitions), ``iterations`` times;
 after each interaction the taps become the desired trace by a *feedback model*
 and the holes are Bayes-repaired (the posterior is the next prior). Models:
-Alg. 1 with each window of ``windows_ms`` (``window 2000`` is today's
-default), and credit assignment (:mod:`sortsketch.repair.credit`: the delay
-inferred per session, the delay prior refined across the run's sessions).
+Alg. 1 with each window of :data:`WINDOWS_MS` (``window 2000`` is today's
+default), and credit assignment (:mod:`sortsketch.repair.credit`) with the
+delay prior refined across the person's sessions (``credit``) or kept broad
+(``credit fixed``).
 Every model sees the same person (the same seed); the interactions differ as
 the robots do. Measured per iteration: the repaired holes' mean overlap on the
 test traces.
@@ -57,8 +58,10 @@ def quick(config: Config) -> Config:
 
 
 def models() -> list[str]:
-    """The feedback models compared, by name: ``window MS`` for each window, ``credit``."""
-    return [f"window {w}" for w in WINDOWS_MS] + ["credit"]
+    """The feedback models compared, by name: ``window MS`` for each window, ``credit``
+    (the delay prior refined across a person's sessions) and ``credit fixed`` (the broad
+    prior throughout)."""
+    return [f"window {w}" for w in WINDOWS_MS] + ["credit", "credit fixed"]
 
 
 def test_overlap(task: str, seeds: list[int]) -> list[float]:
@@ -75,7 +78,7 @@ def test_overlap(task: str, seeds: list[int]) -> list[float]:
 
 def one_run(task: str, model: str, iterations: int, seed: int) -> dict[str, Any]:
     """One person's sessions under one feedback model: per iteration the repaired holes'
-    grid index, the taps, and (credit) the session's inferred median delay in ms."""
+    grid index, the taps, and (credit) the delay prior's median before the session in ms."""
     from sortsketch.engine.interpreter import run_trace
     from sortsketch.simulation.humans import sketch_for
     from sortsketch.simulation.user import run_closed_loop, user_for_task
@@ -86,7 +89,8 @@ def one_run(task: str, model: str, iterations: int, seed: int) -> dict[str, Any]
     holes = program.initial_holes()
     posterior = None
     delays = DelayPrior.broad(program.tick_ms)
-    credit = model == "credit"
+    credit = model.startswith("credit")
+    refine = model == "credit"
     window = 0.0 if credit else float(model.split()[1])
     out: dict[str, Any] = {"index": [], "taps": [], "median_delay_ms": []}
     for i in range(iterations):
@@ -99,10 +103,9 @@ def one_run(task: str, model: str, iterations: int, seed: int) -> dict[str, Any]
         outcome = repair(program, [evidence.example], current=holes, prior=posterior,
                          engine=engine)
         posterior, holes = outcome.posterior, outcome.holes
-        if credit and evidence.delays is not None:
-            cdf = np.cumsum(evidence.delays)
-            out["median_delay_ms"].append(float(np.searchsorted(cdf, 0.5)) * program.tick_ms)
-            if outcome.verdict != "nothing to repair":
+        if credit:
+            out["median_delay_ms"].append(delays.median_ms())
+            if refine and outcome.verdict != "nothing to repair":
                 ex = evidence.example
                 repaired = run_trace(program, ex.inputs, ex.n_ticks, holes).states
                 delays = delays.updated(
@@ -143,7 +146,7 @@ def run(config: Config, executor: Executor | None = None, progress: bool = False
                 "overlap_sd": overl.std(axis=0).tolist(),
                 "taps_mean": taps.mean(axis=0).tolist(),
             }
-            if m == "credit":
+            if m.startswith("credit"):
                 per[m]["median_delay_ms"] = [r["median_delay_ms"] for r in runs[(t, m)]]
         results["tasks"][t] = per
     return results
@@ -168,15 +171,23 @@ def table(results: dict[str, Any]) -> str:
             cells = [f"{a:.3f} ± {s:.3f}" for a, s in
                      zip(per[m]["overlap_mean"], per[m]["overlap_sd"], strict=True)]
             lines.append(f"| {task} | {m} | " + " | ".join(cells) + " |")
-    lines += ["", "| task | W = 2 s, last iter | best fixed W | credit, last iter | credit vs best W |",
-              "| --- | --- | --- | --- | --- |"]
+    lines += ["", "| task | W = 2 s | best fixed W | credit | credit fixed | credit fixed vs best W |",
+              "| --- | --- | --- | --- | --- | --- |"]
+
+    def pair(r: dict[str, Any]) -> str:
+        return f"{r['overlap_mean'][0]:.3f} → {r['overlap_mean'][-1]:.3f}"
+
     for task, per in results["tasks"].items():
         best = best_window(per, names)
-        c, b = per["credit"]["overlap_mean"][-1], per[best]["overlap_mean"][-1]
+        gaps = [c - b for c, b in zip(per["credit fixed"]["overlap_mean"],
+                                      per[best]["overlap_mean"], strict=True)]
         lines.append(
-            f"| {task} | {per['window 2000']['overlap_mean'][-1]:.3f} | {best}: {b:.3f} | "
-            f"{c:.3f} | {c - b:+.3f} |"
+            f"| {task} | {pair(per['window 2000'])} | {best.replace('window ', 'W = ')} ms: "
+            f"{pair(per[best])} | {pair(per['credit'])} | {pair(per['credit fixed'])} | "
+            + ", ".join(f"{g:+.3f}" for g in gaps) + " |"
         )
+    lines += ["", "Summary cells: first → last iteration; the best fixed W is the one with the "
+              "highest last-iteration overlap; the last column is per iteration."]
     lines += ["", "Cells: mean ± SD over the runs of the repaired holes' mean overlap on the "
               "open-loop test traces (Fig. 5's measure), after each closed-loop session."]
     return "\n".join(lines) + "\n"
@@ -192,7 +203,7 @@ def figures(results: dict[str, Any]) -> dict[str, Figure]:
         per = results["tasks"][task]
         means = [per[m]["overlap_mean"][-1] for m in names]
         sds = [per[m]["overlap_sd"][-1] for m in names]
-        colours = ["tab:orange" if m == "credit" else "tab:blue" for m in names]
+        colours = ["tab:orange" if m.startswith("credit") else "tab:blue" for m in names]
         ax.bar(range(len(names)), means, yerr=sds, color=colours, capsize=3)
         ax.set_xticks(range(len(names)))
         ax.set_xticklabels([m.replace("window ", "W=") for m in names], rotation=45, fontsize=8)

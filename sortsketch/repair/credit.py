@@ -25,13 +25,22 @@ every grid point is scored from the vectorized engine's per-point traces once
 Alg. 1's reading (the run the wrong transition started is undone): the
 transition they blame is the recorded one, whose time is known.
 
+**Why the prior is broad and flat.** The taps alone do not say how long the
+person took: a sketch whose debounce window makes it late explains a Next tap
+as well as a timely one with a slower person. What breaks the tie is that a
+sketch cannot switch before its inputs change. A delay prior that reaches past
+the plausible delays (uniform over 0–4 s, :meth:`DelayPrior.broad`) asks for
+the transition earlier than it could be made, and the best grid point is then
+the one that switches as soon as the inputs allow, without the reward a fixed
+window gives a hair-trigger setting for switching on noise seconds earlier
+(the expected overlap of a too-early tick is at most its probability).
+
 **Refined from the taps** (:func:`observed_delays`, :meth:`DelayPrior.updated`):
 after a repair, each Next tap's delay is read off the repaired program's own
 trace (on the tap-free inputs): the ticks between its transition into ``b``
-and the tap. These counts update a Dirichlet over the delay grid, whose prior
-is broad (:meth:`DelayPrior.broad`: a log-normal over 0–4 s, median 1 s, worth
-:data:`PRIOR_WEIGHT` taps); the posterior predictive is the next session's
-delay distribution. It is saved beside the holes' posterior
+and the tap. These counts update a Dirichlet over the delay grid (the prior
+worth :data:`PRIOR_WEIGHT` taps); its posterior predictive is the next
+session's delay distribution. It is saved beside the holes' posterior
 (:func:`delay_path`, :func:`save_delay_prior`, :func:`load_delay_prior`).
 """
 
@@ -57,7 +66,6 @@ __all__ = [
     "PRIOR_WEIGHT",
     "DelayPrior",
     "credit_correction",
-    "delay_posterior",
     "delay_path",
     "expected_overlap",
     "expected_overlap_of_states",
@@ -68,10 +76,6 @@ __all__ = [
 
 MAX_DELAY_MS = 4000.0
 """The longest delay between the moment a person wanted a transition and their tap."""
-
-PRIOR_MEDIAN_MS = 1000.0
-PRIOR_SIGMA = 0.8
-"""The broad prior's log-normal: median 1 s, 95 % of its mass in about 0.2–4.8 s."""
 
 PRIOR_WEIGHT = 5.0
 """How many taps the broad prior counts for: a session's taps soon outweigh it."""
@@ -97,7 +101,8 @@ class DelayPrior:
 
     @classmethod
     def broad(cls, tick_ms: float) -> DelayPrior:
-        """The prior before any tap: a discretised log-normal over ``0 .. MAX_DELAY_MS``.
+        """The prior before any tap: uniform over ``0 .. MAX_DELAY_MS``, worth
+        :data:`PRIOR_WEIGHT` taps.
 
         Raises:
             UsageError: a non-positive tick.
@@ -105,11 +110,7 @@ class DelayPrior:
         if not (math.isfinite(tick_ms) and tick_ms > 0):
             raise UsageError(f"the tick must be a positive number of ms, got {tick_ms}")
         n = math.floor(MAX_DELAY_MS / tick_ms + 0.5) + 1
-        edges = (np.arange(n + 1, dtype=np.float64) - 0.5).clip(min=1e-9) * tick_ms
-        z = (np.log(edges) - math.log(PRIOR_MEDIAN_MS)) / (PRIOR_SIGMA * math.sqrt(2.0))
-        cdf = 0.5 * (1.0 + np.array([math.erf(v) for v in z]))
-        mass = np.diff(cdf) + 1e-6
-        return cls(float(tick_ms), PRIOR_WEIGHT * mass / mass.sum(), 0)
+        return cls(float(tick_ms), np.full(n, PRIOR_WEIGHT / n), 0)
 
     @property
     def probs(self) -> np.ndarray:
@@ -211,65 +212,6 @@ def credit_correction(
         for j, s in enumerate(survival.tolist(), start=1):
             soft[i - j] = s * b + (1.0 - s) * soft[i - j]
     return soft
-
-
-def delay_posterior(
-    run: GridRun,
-    states: Sequence[str],
-    feedback: Sequence[tuple[FeedbackKind, np.ndarray]],
-    prior: np.ndarray,
-) -> np.ndarray:
-    """The session's delay, inferred from how well the sketch can explain the taps under it.
-
-    The delay is not identified by the taps alone (a late program and a quick
-    person explain a Next tap as well as a timely program and a slow person),
-    but the sketch cannot make any transition at any time: its transitions
-    follow its inputs. So each delay ``delta`` (shared by the session's Next
-    taps) is scored by the best fit any grid point reaches against the desired
-    trace it implies, ``F(delta) = max_theta overlap(theta, o(delta))``, read
-    as a per-tick agreement probability: ``p(delta | taps) ∝ prior(delta) *
-    F(delta) ** T``. One engine run serves every delay: the desired traces
-    differ only inside the taps' windows (disjoint: each lies in the recorded
-    run the tap ended), where matches are cumulative sums over ``(U, L)``.
-
-    Args:
-        run: the grid's traces on the session's scoring (tap-free) inputs.
-        states: the recorded state per tick, length ``T``.
-        feedback: ``(kind, fired)`` per feedback input.
-        prior: the delay prior over ``0 .. D`` ticks, shape ``(D + 1,)``.
-
-    Returns:
-        The posterior over ``0 .. D`` ticks, shape ``(D + 1,)``; the prior
-        itself when there is no Next tap.
-    """
-    p = np.asarray(prior, dtype=np.float64)
-    taps = [(i, k) for i, k in _tap_changes(states, feedback) if k == "next"]
-    n_keys, n_ticks = run.states.shape
-    if not taps or not n_ticks or not n_keys:
-        return p / p.sum()
-    names = run.program.states
-    base_soft = credit_correction(names, states, feedback, np.array([1.0]))
-    base = np.argmax(base_soft, axis=1)  # o(0): every tap's window empty
-    codes = run.states.astype(np.int64)
-    matches = np.count_nonzero(codes == base, axis=1).astype(np.float64)  # (U,)
-    gain = np.zeros((n_keys, len(p)))  # (U, D + 1): extra matches at each delay
-    for i, _ in taps:
-        reach = min(i - _run_start(states, i), len(p) - 1)
-        if reach < 1:
-            continue
-        b = names.index(states[i])
-        window = codes[:, i - reach : i][:, ::-1]  # (U, reach): ticks i-1, i-2, ...
-        delta = (window == b).astype(np.int64) - (window == base[i - reach : i][::-1])
-        cum = np.cumsum(delta, axis=1)  # (U, reach): the change at delays 1 .. reach
-        gain[:, 1 : reach + 1] += cum
-        gain[:, reach + 1 :] += cum[:, -1:]
-    best = (matches[:, None] + gain).max(axis=0) / n_ticks  # (D + 1,)
-    with np.errstate(divide="ignore"):
-        log_post = np.log(p) + n_ticks * np.log(best)
-    if not np.isfinite(log_post).any():
-        return p / p.sum()
-    w = np.exp(log_post - log_post.max())
-    return w / w.sum()
 
 
 def expected_overlap(run: GridRun, soft: np.ndarray) -> np.ndarray:

@@ -72,7 +72,7 @@ from sortsketch.repair.corrections import (
     load_corrections,
     window_ticks,
 )
-from sortsketch.repair.credit import DelayPrior, credit_correction, delay_posterior
+from sortsketch.repair.credit import DelayPrior, credit_correction
 from sortsketch.repair.particles import (
     FactorPosterior,
     is_factored,
@@ -236,7 +236,8 @@ def evidence_of(
             in (see :func:`~sortsketch.repair.without_feedback` for why not).
         feedback_model: ``"window"`` (Alg. 1 with ``window_ms``) or
             ``"credit"`` (a soft desired trace marginalising each Next tap's
-            delay over ``delays``, default the broad prior; ``window_ms`` unused).
+            delay over ``delays``, default the broad prior; ``window_ms`` unused;
+            see :mod:`sortsketch.repair.credit`).
         delays: the delay prior for ``"credit"``.
     """
     if feedback_model not in FEEDBACK_MODELS:
@@ -262,7 +263,7 @@ def evidence_of(
         example = Example(dict(inputs), n_ticks, list(target))
     elif feedback_model == "credit":
         scored = dict(inputs) if keep_feedback else without_feedback(program, dict(inputs))
-        probs = session_delays(program, recorded, inputs, scored, delays)
+        probs = session_delays(program, delays)
         soft = correct_credit(program, recorded, inputs, probs, corrections)
         likely = [program.states[k] for k in np.argmax(soft, axis=1).tolist()]
         example = Example(scored, n_ticks, likely, soft, recorded)
@@ -275,17 +276,9 @@ def evidence_of(
     return Evidence(label, example, recorded, bound, taps, feedback_of(program, inputs))
 
 
-def session_delays(
-    program: Program,
-    recorded: Sequence[str],
-    inputs: Mapping[str, np.ndarray],
-    scored: Mapping[str, np.ndarray],
-    delays: DelayPrior | None = None,
-) -> np.ndarray:
-    """This trace's delay distribution, shape ``(D + 1,)``: ``delays`` (default the broad
-    prior) updated by how well the grid explains the taps under each delay
-    (:func:`~sortsketch.repair.credit.delay_posterior`, one engine run on the ``scored``
-    inputs); the prior alone past the exhaustive budget, where the grid is not run whole.
+def session_delays(program: Program, delays: DelayPrior | None = None) -> np.ndarray:
+    """The delay distribution a trace's taps are read with, shape ``(D + 1,)``: ``delays``'
+    predictive, or the broad prior's.
 
     Raises:
         UsageError: the prior counts ticks of another length than the sketch's.
@@ -296,13 +289,7 @@ def session_delays(
             f"the delay prior counts ticks of {prior.tick_ms:g} ms, {program.name} ticks "
             f"every {program.tick_ms:g} ms"
         )
-    feedback = feedback_of(program, inputs)
-    if not any(np.any(row) for _, row in feedback):
-        return prior.probs
-    if choose_algorithm(program) != "exhaustive":
-        return prior.probs
-    run = engine_for(program).run(dict(scored), len(recorded))
-    return delay_posterior(run, recorded, feedback, prior.probs)
+    return prior.probs
 
 
 def load_evidence(
