@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,7 @@ from typing import Any
 from sortsketch.behaviour.folder import Behaviour, write_holes
 from sortsketch.jsonvalues import json_value
 from sortsketch.language import Program
+from sortsketch.repair.pipeline import Evidence, Outcome
 from sortsketch.review.errors import ReviewRequestError
 from sortsketch.review.plots import segments
 from sortsketch.review.recordings import Entry, Recordings, evidence
@@ -64,7 +66,6 @@ def repair_recordings(
         ReviewRequestError: an unknown method, a bad list of names, or
             recordings of different sketches.
     """
-    from sortsketch.engine.interpreter import run_trace
     from sortsketch.repair.pipeline import METHODS
     from sortsketch.repair.pipeline import repair as repair_holes
 
@@ -84,21 +85,6 @@ def repair_recordings(
         current=found[-1].holes,
         history={"inputs": [e.name for e in entries], "method": method},
     )
-    per_recording = []
-    for ev, before, after in zip(found, outcome.overlap_before, outcome.overlap_after,
-                                 strict=True):
-        ex = ev.example
-        new = run_trace(
-            program.admitting(outcome.holes), ex.inputs, ex.n_ticks, outcome.holes
-        ).states
-        per_recording.append(
-            {
-                "name": ev.label,
-                "overlap_before": before,
-                "overlap_after": after,
-                "repaired": segments(new),
-            }
-        )
     summary = {
         "program": program.name,
         "method": method,
@@ -113,12 +99,36 @@ def repair_recordings(
             for h in program.holes
         ],
         "marginals": outcome.marginals(program),
-        "recordings": per_recording,
+        "recordings": _per_recording(program, found, outcome),
         "grid_size": outcome.grid_size,
         "seconds": outcome.seconds,
     }
     posterior = outcome.posterior if outcome.verdict != "nothing to repair" else None
     return RepairResult(program, dict(outcome.holes), posterior, summary)
+
+
+def _per_recording(
+    program: Program, found: Sequence[Evidence], outcome: Outcome
+) -> list[dict[str, Any]]:
+    """Per recording: overlap before and after, and the band the repaired holes give."""
+    from sortsketch.engine.interpreter import run_trace
+
+    out = []
+    for ev, before, after in zip(found, outcome.overlap_before, outcome.overlap_after,
+                                 strict=True):
+        ex = ev.example
+        new = run_trace(
+            program.admitting(outcome.holes), ex.inputs, ex.n_ticks, outcome.holes
+        ).states
+        out.append(
+            {
+                "name": ev.label,
+                "overlap_before": before,
+                "overlap_after": after,
+                "repaired": segments(new),
+            }
+        )
+    return out
 
 
 def save_repair(
