@@ -101,19 +101,25 @@ def test_the_adaptation_table_puts_the_papers_table_i_beside_ours():
     assert lines[8] == "| 7 | noisy | 0.5000 | 0.9000 | 1 |"  # past the paper's six
 
 
-def test_experiment_adaptation_prints_and_writes_the_paper_columns(tmp_path, capsys):
+def test_experiment_adaptation_writes_the_paper_columns_and_table1_png(tmp_path, capsys):
     out = tmp_path / "adapt"
-    assert main(["experiment", "adaptation", "--out", str(out)]) == 0
+    assert main(["experiment", "adaptation", "--runs", "1", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "| 1 | quiet |" in printed and "[0.3312]" in printed and "[0.1790]" in printed
-    assert "[0.3312]" in (out / "adaptation.md").read_text()
-    rows = json.loads((out / "adaptation.json").read_text())
-    assert [r["room"] for r in rows] == ["quiet"] * 3 + ["noisy"] * 3
+    assert "[0.3312]" in (out / "results.md").read_text()
+    results = json.loads((out / "results.json").read_text())
+    assert [r["room"] for r in results["rows"]] == ["quiet"] * 3 + ["noisy"] * 3
+    assert results["config"] == {"iterations": 6, "noisy_from": 3, "seed": 0,
+                                 "window_ms": 2000.0, "forget": 0.5, "runs": 1,
+                                 "people_model": "plain"}
+    assert list(results["forgetting"]) == ["no forgetting", "forget λ=0.5"]
+    assert (out / "table1.png").read_bytes()[:8] == PNG
+
+
+# Fig. 6 ---------------------------------------------------------------------------
 
 
 def test_a_person_drawn_from_a_scenario_has_their_own_delays_and_levels_inside_its_ranges():
-    import numpy as np
-
     from sortsketch.simulation.humans import sketch_for
     from sortsketch.simulation.scenario import bundled_scenario
 

@@ -57,7 +57,8 @@ class Config:
         metadata={"help": "error levels besides clean (0 excluded)", "low": 0.0, "high": 1.0},
     )
     kinds: tuple[str, ...] = field(default=("both",), metadata={
-        "help": "how the person errs: miss wrong both"})
+        "help": "how the person errs: miss, wrong, or both (each at half the level)",
+        "choices": KINDS})
     feedback_error: float = field(
         default=0.2,
         metadata={"help": "ε of the robust arm (the paper's arm has 0)", "low": 0.0,
