@@ -22,6 +22,8 @@ Structure, from the stream side to the wire:
   the small hardware interface the worker calls; ``DynamixelBus`` implements it with
   the real ``dynamixel_sdk`` and a PortHandler that opens the port exclusively, so
   a second driver on the same port fails with ``ArmPortError``.
+* :mod:`sortsketch.drivers.arm_jobs` holds the servo procedures the worker runs
+  (connect and set up, goals, reads, torque off, release).
 * :mod:`sortsketch.drivers.arm_config` validates the settings eagerly.
 
 Torque off, always: :meth:`ArmDriver.dispose` (idempotent) sends torque-off to
@@ -41,12 +43,10 @@ A driver does not install signal handlers itself.
 from __future__ import annotations
 
 import atexit
-import contextlib
 import logging
 import threading
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future
-from dataclasses import dataclass
 from functools import partial
 from typing import Any, Protocol
 
@@ -65,7 +65,6 @@ from sortsketch.drivers.arm_bus import (
     DEFAULT_LATENCY_MS,
     MAX_SERVO_VELOCITY,
     MECHANICAL_RANGE,
-    PROFILE_ACCELERATION,
     RAD_PER_TICK,
     ArmPortError,
     DynamixelBus,
@@ -86,18 +85,11 @@ from sortsketch.drivers.arm_config import (
     validate,
     validate_latency,
 )
+from sortsketch.drivers.arm_jobs import ArmJobs, Connected
 from sortsketch.drivers.arm_trajectory import GESTURES, TrajectoryPlanner, gesture_commands
 from sortsketch.drivers.arm_worker import BusWorker
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class _Connected:
-    """Outcome of a (re)connect job: present positions and per-servo setup failures."""
-
-    positions: dict[int, float]
-    faults: dict[int, str]
 
 
 class ArmSource(Protocol):
@@ -139,7 +131,8 @@ class ArmDriver:
         self._errors: Subject[str] = Subject()
         self._lock = threading.RLock()
         self._worker = BusWorker(f"arm-bus {config.port}")
-        self._bus: ServoBus = config.port_factory(config.port, config.baudrate)
+        self._jobs = ArmJobs(config.port_factory(config.port, config.baudrate), config.ids,
+                             config.max_velocity)
         self._inflight: dict[str, Future[Any]] = {}
         self._state = "new"
         self._servos: dict[int, str] = {servo_id: "unknown" for servo_id in config.ids}
@@ -177,7 +170,7 @@ class ArmDriver:
             ArmPortError: the port is missing or held by another process.
         """
         self._worker.start()
-        connecting = self._worker.submit(self._connect)
+        connecting = self._worker.submit(self._jobs.connect)
         try:
             connected = connecting.result()
         except BaseException:
@@ -239,7 +232,8 @@ class ArmDriver:
         atexit.unregister(self.dispose)
         if self._worker.alive:
             try:
-                self._worker.submit(self._release).result(timeout=5.0)
+                answering = [i for i, health in self._servos.items() if health == "ok"]
+                self._worker.submit(partial(self._jobs.release, answering)).result(timeout=5.0)
             except Exception as error:  # noqa: BLE001 (dispose must not raise)
                 log.error("arm: torque off failed: %s", error)
             self._worker.stop(timeout=1.0)
@@ -247,53 +241,6 @@ class ArmDriver:
         self._positions.on_completed()
         if self._own_scheduler is not None:
             self._own_scheduler.dispose()
-
-    # Jobs: run on the worker thread, talk to the bus, return outcomes.
-
-    def _connect(self) -> _Connected:
-        bus = self._bus
-        bus.open()
-        faults: dict[int, str] = {}
-        for servo_id in self.config.ids:
-            try:
-                self._set_up(servo_id)
-            except (ServoNoReplyError, ServoRefusedError) as error:
-                faults[servo_id] = str(error)
-        answering = [i for i in self.config.ids if i not in faults]
-        replies = bus.sync_read(ADDR_PRESENT_POSITION, 4, answering) if answering else {}
-        positions = {servo_id: ticks_to_rad(value) for servo_id, (value, _) in replies.items()}
-        return _Connected(positions, faults)
-
-    def _set_up(self, servo_id: int) -> None:
-        """Ping one servo, write its motion profile, turn its torque on."""
-        self._bus.ping(servo_id)
-        self._bus.write(servo_id, ADDR_PROFILE_ACCELERATION, 4, PROFILE_ACCELERATION)
-        profile_velocity = velocity_units(self.config.max_velocity * 1.2)
-        self._bus.write(servo_id, ADDR_PROFILE_VELOCITY, 4, profile_velocity)
-        self._bus.write(servo_id, ADDR_TORQUE_ENABLE, 1, 1)
-
-    def _write_goal(self, goal: dict[int, int]) -> None:
-        self._bus.sync_write(ADDR_GOAL_POSITION, 4, goal)
-
-    def _read_present(self) -> dict[int, tuple[int, int]]:
-        return self._bus.sync_read(ADDR_PRESENT_POSITION, 4, self.config.ids)
-
-    def _torque_off(self) -> None:
-        self._bus.sync_write(ADDR_TORQUE_ENABLE, 1, {servo_id: 0 for servo_id in self.config.ids})
-
-    def _release(self) -> None:
-        """Torque off (one broadcast, then confirmed per answering servo) and close."""
-        try:
-            if self._bus.is_open:
-                self._torque_off()
-                for servo_id, health in self._servos.items():
-                    if health == "ok":
-                        with contextlib.suppress(ServoNoReplyError, ServoRefusedError):
-                            self._bus.write(servo_id, ADDR_TORQUE_ENABLE, 1, 0)
-        except PortLostError as error:
-            log.warning("arm: port lost during torque off: %s", error)
-        finally:
-            self._bus.close()
 
     # Stream side: runs on the scheduler.
 
@@ -319,14 +266,14 @@ class ArmDriver:
                 return
             self._report(f"arm: gesture stream failed ({error}); torque off")
             if self._state == "connected":
-                self._inflight.setdefault("torque_off", self._worker.submit(self._torque_off))
+                self._inflight.setdefault("torque_off", self._worker.submit(self._jobs.torque_off))
 
     def _send_goal(self) -> None:
         if self._state != "connected" or not self._goal_dirty or "write" in self._inflight:
             return
         goal = {servo_id: rad_to_ticks(angle) for servo_id, angle in self._commanded.items()}
         self._goal_dirty = False
-        self._inflight["write"] = self._worker.submit(lambda: self._write_goal(goal))
+        self._inflight["write"] = self._worker.submit(partial(self._jobs.write_goal, goal))
 
     def _schedule_tick(self, t0: float, k: int) -> None:
         """Tick ``k`` at ``t0 + k / control_hz``: absolute times, so no drift accumulates."""
@@ -357,7 +304,7 @@ class ArmDriver:
                 and "read" not in self._inflight
             ):
                 self._ticks_since_read = 0
-                self._inflight["read"] = self._worker.submit(self._read_present)
+                self._inflight["read"] = self._worker.submit(self._jobs.read_present)
 
     def _collect(self, kind: str, future: Future[Any]) -> None:
         error = future.exception()
@@ -373,7 +320,7 @@ class ArmDriver:
     def _on_connected(self, future: Future[Any]) -> None:
         error = future.exception()
         if error is not None:
-            self._worker.submit(self._bus.close)
+            self._worker.submit(self._jobs.close)
             delay = min(self.config.backoff_initial * 2**self._attempts, self.config.backoff_max)
             self._report(
                 f"arm: reconnect attempt {self._attempts} to {self.config.port} failed "
@@ -381,7 +328,7 @@ class ArmDriver:
             )
             self._schedule_reconnect(delay)
             return
-        connected: _Connected = future.result()
+        connected: Connected = future.result()
         if self._state == "reconnecting":
             self._reconnects += 1
             log.info("arm: reconnected to %s after %d attempt(s)", self.config.port, self._attempts)
@@ -407,7 +354,7 @@ class ArmDriver:
         self._inflight.pop("read", None)
         self._inflight.pop("write", None)
         self._goal_dirty = True
-        self._worker.submit(self._bus.close)
+        self._worker.submit(self._jobs.close)
         self._schedule_reconnect(self.config.backoff_initial)
 
     def _schedule_reconnect(self, delay: float) -> None:
@@ -418,7 +365,7 @@ class ArmDriver:
                 if self._state != "reconnecting":
                     return
                 self._attempts += 1
-                self._inflight["connect"] = self._worker.submit(self._connect)
+                self._inflight["connect"] = self._worker.submit(self._jobs.connect)
 
         self._reconnect_timer.disposable = self._scheduler.schedule_relative(delay, attempt)
 
@@ -442,7 +389,7 @@ class ArmDriver:
                     self._goal_dirty = True
                     kind = f"setup of servo {servo_id}"
                     if kind not in self._inflight:
-                        self._inflight[kind] = self._worker.submit(partial(self._set_up, servo_id))
+                        self._inflight[kind] = self._worker.submit(partial(self._jobs.set_up, servo_id))
         positions = {servo_id: ticks_to_rad(value) for servo_id, (value, _) in replies.items()}
         if positions:
             self._present.update(positions)

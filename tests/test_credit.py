@@ -207,3 +207,55 @@ def test_window_evidence_is_unchanged_and_credit_evidence_keeps_its_delays() -> 
     with pytest.raises(UsageError, match="window or credit"):
         evidence_of(program, inputs, n, label="x", states=recorded,
                     feedback_model="guess")  # type: ignore[arg-type]
+
+
+RECORDING = os.path.join(os.path.dirname(__file__), "..", "recordings",
+                         "storytelling-sim-seed1.jsonl")
+
+
+def test_repair_with_credit_saves_the_refined_delays_beside_the_posterior_and_reads_them(
+    tmp_path, capsys
+) -> None:
+    from sortsketch.cli import main
+
+    first = tmp_path / "p1.npz"
+    argv = ["repair", "storytelling", RECORDING, "--feedback-model", "credit"]
+    assert main([*argv, "--save-posterior", str(first)]) == 0
+    out = capsys.readouterr().out
+    saved = load_delay_prior(delay_path(first), tick_ms=100.0)
+    assert saved.taps > 0  # the recording's Next taps, explained by the repaired holes
+    assert f"saved to {delay_path(first)}" in out
+    assert f"median {saved.median_ms():g} ms over {saved.taps} taps" in out
+    # The next repair starts from the delays beside its --prior, and counts on.
+    second = tmp_path / "p2.npz"
+    assert main([*argv, "--prior", str(first), "--save-posterior", str(second)]) == 0
+    assert capsys.readouterr().out.startswith("repaired storytelling")
+    again = load_delay_prior(delay_path(second), tick_ms=100.0)
+    assert again.taps > saved.taps
+    assert np.all(again.counts >= saved.counts)
+
+
+def test_repair_with_credit_differs_from_the_window_on_the_same_recording(capsys) -> None:
+    from sortsketch.cli import main
+
+    assert main(["repair", "storytelling", RECORDING, "--json"]) == 0
+    window = json.loads(capsys.readouterr().out)
+    assert main(["repair", "storytelling", RECORDING, "--json", "--feedback-model",
+                 "credit"]) == 0
+    credit = json.loads(capsys.readouterr().out)
+    assert window["verdict"] == credit["verdict"] == "repaired"
+    assert window["overlap"] != credit["overlap"]  # scored against other desired traces
+
+
+def test_repair_with_a_bad_delay_file_is_one_line_and_exit_2(tmp_path, capsys) -> None:
+    from sortsketch.cli import main
+
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"format": "sortsketch-delays", "version": 1, "tick_ms": 100}')
+    argv = ["repair", "storytelling", RECORDING, "--feedback-model", "credit"]
+    assert main([*argv, "--delays", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith(f"{bad}: \"taps\" must be a whole number >= 0")
+    assert "\n" not in err and "Traceback" not in err
+    assert main(["repair", "storytelling", RECORDING, "--delays", str(bad)]) == 2
+    assert "--delays needs --feedback-model credit" in capsys.readouterr().err

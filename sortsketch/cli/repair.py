@@ -51,6 +51,8 @@ def _evidence_args(program: Program, args: argparse.Namespace) -> list[Any]:
             without=args.without,
             keep_feedback=getattr(args, "keep_feedback", False),
             holes=overrides or None,
+            feedback_model=getattr(args, "feedback_model", "window"),
+            delays=getattr(args, "delay_prior", None),
         )
         for i, path in enumerate(inputs)
     ]
@@ -84,6 +86,7 @@ def cmd_repair(args: argparse.Namespace) -> int:
     from sortsketch.repair.pipeline import repair_files
 
     program = load(args.sketch)
+    args.delay_prior = _delay_prior(program, args)
     evidence = _evidence_args(program, args)
     outcome = repair_files(
         program,
@@ -94,6 +97,7 @@ def cmd_repair(args: argparse.Namespace) -> int:
         algorithm=args.algorithm,
         max_grid=args.max_grid,
     )
+    delays_saved = _save_delays(program, args, evidence, outcome)
     if args.json:
         print_json(
             {
@@ -130,7 +134,44 @@ def cmd_repair(args: argparse.Namespace) -> int:
         print(f"  {name:<{width}}  {fmt_value(outcome.old[name]):>8} -> {fmt_value(value):<8}{mark}")
     for ev, b, a in zip(evidence, outcome.overlap_before, outcome.overlap_after, strict=True):
         print(f"  overlap {ev.label}: {b:.3f} -> {a:.3f}")
+    if delays_saved is not None:
+        print(f"  delays: median {delays_saved[0].median_ms():g} ms over "
+              f"{delays_saved[0].taps} taps, saved to {delays_saved[1]}")
     return 0
+
+
+def _delay_prior(program: Program, args: argparse.Namespace) -> Any:
+    """``--feedback-model credit``'s delay prior: ``--delays FILE``, else the one beside
+    ``--prior`` if there is one, else ``None`` (the broad prior)."""
+    if args.feedback_model != "credit":
+        if args.delays is not None:
+            raise UsageError("--delays needs --feedback-model credit")
+        return None
+    import os
+
+    from sortsketch.repair.credit import delay_path, load_delay_prior
+
+    path = args.delays
+    if path is None and args.prior is not None and os.path.lexists(delay_path(args.prior)):
+        path = delay_path(args.prior)
+    return None if path is None else load_delay_prior(path, program.tick_ms)
+
+
+def _save_delays(program: Program, args: argparse.Namespace, evidence: list[Any],
+                 outcome: Any) -> Any:
+    """With credit and ``--save-posterior FILE``, the delay prior refined by the repaired
+    holes, saved beside it (``FILE.delays.json``); ``(prior, path)`` or ``None``."""
+    if args.feedback_model != "credit" or args.save_posterior is None:
+        return None
+    if outcome.verdict == "nothing to repair":
+        return None
+    from sortsketch.repair.credit import delay_path, save_delay_prior
+    from sortsketch.repair.pipeline import refine_delays
+
+    refined = refine_delays(program, evidence, outcome.holes, args.delay_prior)
+    path = delay_path(args.save_posterior)
+    save_delay_prior(path, refined)
+    return refined, path
 
 
 def cmd_apply(args: argparse.Namespace) -> int:
@@ -173,6 +214,12 @@ def register(sub: Any) -> None:
                    help="programmer corrections (JSON) per INPUT, on top of the implicit ones")
     p.add_argument("--prior", metavar="FILE", help="a saved posterior to start from")
     p.add_argument("--save-posterior", metavar="FILE")
+    p.add_argument("--feedback-model", choices=("window", "credit"), default="window",
+                   help="how a Next tap becomes a desired trace: Alg. 1's --window-ms "
+                   "(default), or credit assignment over the person's delay")
+    p.add_argument("--delays", metavar="FILE", help="credit: the delay prior to start from "
+                   "(default: the one beside --prior, else uniform over 0-4 s); the refined "
+                   "one is saved beside --save-posterior as FILE.delays.json")
     p.add_argument("--algorithm", choices=("auto", "exhaustive", "coordinate"), default="auto",
                    help="exhaustive (exact) up to --max-grid points, coordinate ascent beyond "
                    "(auto, the default), or either one forced")

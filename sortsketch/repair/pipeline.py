@@ -72,7 +72,7 @@ from sortsketch.repair.corrections import (
     load_corrections,
     window_ticks,
 )
-from sortsketch.repair.credit import DelayPrior, credit_correction
+from sortsketch.repair.credit import DelayPrior, credit_correction, observed_delays
 from sortsketch.repair.particles import (
     FactorPosterior,
     is_factored,
@@ -290,6 +290,25 @@ def session_delays(program: Program, delays: DelayPrior | None = None) -> np.nda
             f"every {program.tick_ms:g} ms"
         )
     return prior.probs
+
+
+def refine_delays(
+    program: Program,
+    evidence: Sequence[Evidence],
+    holes: Mapping[str, Value],
+    delays: DelayPrior | None = None,
+) -> DelayPrior:
+    """``delays`` (default the broad prior) updated by the delays the repaired ``holes``
+    explain the evidence's Next taps with (:func:`~sortsketch.repair.credit.observed_delays`,
+    each trace run on its scoring inputs)."""
+    prior = delays or DelayPrior.broad(program.tick_ms)
+    runnable = program.admitting(holes)
+    seen: list[int] = []
+    for e in evidence:
+        ex = e.example
+        repaired = run_trace(runnable, ex.inputs, ex.n_ticks, dict(holes)).states
+        seen += observed_delays(e.recorded, e.feedback, repaired, prior.max_ticks)
+    return prior.updated(seen)
 
 
 def load_evidence(
