@@ -9,6 +9,7 @@ the ``if`` branches taken with their guards' text and the values they read.
 from __future__ import annotations
 
 import threading
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -99,36 +100,7 @@ def explain_tick(program: Program, run: ExplainedRun, tick: int) -> dict[str, An
         raise ReviewRequestError(f"tick {tick} is outside 0..{len(run.ticks) - 1}")
     holes = run.holes
     before, vars_before, row, result = run.ticks[tick]
-
-    def lookup(n: str) -> tuple[str, Any]:
-        if n == "curState":
-            return "state", before
-        if n in result.lets:
-            return "let", result.lets[n]
-        if n in row:
-            return "input", row[n]
-        if n in holes:
-            return "hole", holes[n]
-        if n in vars_before:
-            return "var", vars_before[n]
-        if n in program.consts:
-            return "const", program.consts[n]
-        return "name", None
-
-    branches = []
-    for node, taken in result.branches:
-        terms = []
-        for n in names_in(node.cond):
-            kind, value = lookup(n)
-            terms.append({"name": n, "kind": kind, "value": plain(value)})
-        branches.append(
-            {
-                "line": node.span.line,
-                "guard": guard_text(program, node),
-                "held": taken == 0,
-                "terms": terms,
-            }
-        )
+    branches = _branches(program, run, tick)
     fired = fired_edge(program, before, result.state,
                        [(n.span.line, n.span.column, taken) for n, taken in result.branches])
     return {
@@ -143,6 +115,37 @@ def explain_tick(program: Program, run: ExplainedRun, tick: int) -> dict[str, An
         "branches": branches,
         "outputs": [{"output": n, "value": plain(v)} for n, v in result.outputs],
     }
+
+
+def _branches(program: Program, run: ExplainedRun, tick: int) -> list[dict[str, Any]]:
+    """The ``if`` branches taken on ``tick``: line, guard text, held, and each name read.
+
+    A name is looked up as the interpreter resolves it: ``curState``, a let, an
+    input, a hole, a var (as the tick started), a const.
+    """
+    before, vars_before, row, result = run.ticks[tick]
+    scopes: list[tuple[str, Mapping[str, Any]]] = [
+        ("let", result.lets), ("input", row), ("hole", run.holes), ("var", vars_before),
+        ("const", program.consts),
+    ]
+
+    def term(n: str) -> dict[str, Any]:
+        if n == "curState":
+            return {"name": n, "kind": "state", "value": plain(before)}
+        for kind, values in scopes:
+            if n in values:
+                return {"name": n, "kind": kind, "value": plain(values[n])}
+        return {"name": n, "kind": "name", "value": None}
+
+    return [
+        {
+            "line": node.span.line,
+            "guard": guard_text(program, node),
+            "held": taken == 0,
+            "terms": [term(n) for n in names_in(node.cond)],
+        }
+        for node, taken in result.branches
+    ]
 
 
 def names_in(e: ast.Expr) -> list[str]:
