@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from sortsketch.cli import main
 from sortsketch.errors import UsageError
 from sortsketch.language import compile_source
 from sortsketch.repair import Example
-from sortsketch.repair.pipeline import evidence_of, repair
-from sortsketch.repair.posterior import Posterior
+from sortsketch.repair.pipeline import evidence_of, repair, settings_for
+from sortsketch.repair.posterior import Posterior, load_posterior
 from sortsketch.repair.robust import one_hot, with_feedback_error
 
 THREE = """program three;
@@ -85,3 +89,70 @@ def test_an_error_rate_out_of_range_is_a_usage_error(eps: float) -> None:
 def test_one_hot_names_an_unknown_state() -> None:
     with pytest.raises(ValueError, match="'mid' is not one of"):
         one_hot(PROGRAM.states, ["lo", "mid"])
+
+
+# The flags and the saved settings, the way a user runs them ------------------------------
+
+TINY = """program tiny;
+tick 100;
+states "lo", "hi";
+input x: number;
+hole above ~ bernoulli(0.3);
+hole level ~ categorical(1: 1, 2: 2, 3: 1);
+transition {
+  if (above ? x > level : x < level) { return "hi"; }
+  return "lo";
+}
+"""
+TINY_X = [0.0, 1.5, 2.5, 3.5, 2.5, 0.5, 1.5, 3.5]
+TINY_TARGET = ["lo", "hi", "hi", "hi", "hi", "lo", "hi", "hi"]
+
+
+def test_repair_saves_the_settings_and_the_next_repair_goes_on_with_them(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    sketch = tmp_path / "tiny.sks"
+    sketch.write_text(TINY, encoding="utf-8")
+    data = tmp_path / "in.csv"
+    data.write_text("x\n" + "".join(f"{v}\n" for v in TINY_X), encoding="utf-8")
+    target = tmp_path / "target.json"
+    target.write_text(json.dumps(TINY_TARGET), encoding="utf-8")
+    post = tmp_path / "p.npz"
+    base = ["repair", str(sketch), str(data), "--target", str(target)]
+    assert main([*base, "--forget", "0.5", "--feedback-error", "0.1",
+                 "--save-posterior", str(post)]) == 0
+    first = load_posterior(post)
+    assert first.settings == {"forget": 0.5, "feedback_error": 0.1}
+    # no flags: the file's settings go on
+    assert main([*base, "--prior", str(post), "--save-posterior", str(post)]) == 0
+    second = load_posterior(post)
+    assert second.history[-1]["forget"] == 0.5 and second.settings == first.settings
+    # a flag overrides the file: λ = 1 is the paper's again, and nothing is recorded for it
+    assert main([*base, "--prior", str(post), "--forget", "1", "--save-posterior", str(post)]) == 0
+    third = load_posterior(post)
+    assert "forget" not in third.history[-1]
+    assert third.settings == {"feedback_error": 0.1}
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize(
+    ("flag", "value", "message"),
+    [("--forget", "1.5", "argument --forget: 1.5 is outside [0, 1]"),
+     ("--feedback-error", "1", "argument --feedback-error: 1 is outside [0, 0.99]"),
+     ("--forget", "nan", "argument --forget: nan is outside [0, 1]")],
+)
+def test_out_of_range_flags_are_one_line_and_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], flag: str, value: str, message: str
+) -> None:
+    assert main(["repair", "qa", str(tmp_path / "x.csv"), flag, value]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert message in err[-1] and "Traceback" not in "\n".join(err)
+
+
+def test_settings_for_takes_the_flag_then_the_file_then_the_default() -> None:
+    prior = Posterior.prior_of(PROGRAM, np.array([0.25, 0.5, 0.25]))
+    assert settings_for(None) == (1.0, 0.0)
+    assert settings_for(prior) == (1.0, 0.0)  # a file written before settings existed
+    prior.settings = {"forget": 0.7}
+    assert settings_for(prior) == (0.7, 0.0)
+    assert settings_for(prior, forget=0.2, feedback_error=0.3) == (0.2, 0.3)

@@ -21,6 +21,7 @@ __all__ = [
     "SECONDS",
     "SEED",
     "WINDOW_MS",
+    "add_robust_flags",
     "add_set_flag",
     "add_window_flag",
     "add_without_flag",
@@ -118,6 +119,30 @@ def add_window_flag(p: argparse.ArgumentParser) -> None:
         default=DEFAULT_WINDOW_MS,
         metavar="MS",
         help=f"how far back a Next tap corrects (default {DEFAULT_WINDOW_MS:g}, the paper's)",
+    )
+
+
+FORGET = bounded(float, 0, 1)
+"""The forgetting factor λ: from 0 (forget every past trace) to 1 (the paper's)."""
+
+FEEDBACK_ERROR = bounded(float, 0, 0.99)
+"""The feedback-error rate ε: from 0 (the paper's) to 0.99 (a tap says almost nothing)."""
+
+
+def add_robust_flags(p: argparse.ArgumentParser) -> None:
+    """``--forget LAMBDA`` and ``--feedback-error EPS`` (see :func:`sortsketch.repair.pipeline.repair`);
+    ``None`` when not given: the saved posterior's own settings, else the paper's."""
+    p.add_argument(
+        "--forget", type=FORGET, default=None, metavar="LAMBDA",
+        help="forgetting factor in [0, 1]: before each update the posterior is flattened "
+        "towards the sketch's prior (prior^LAMBDA x sketch prior^(1-LAMBDA)), so old traces "
+        "fade after a change (default: what the prior's file records, else 1, the paper's)",
+    )
+    p.add_argument(
+        "--feedback-error", type=FEEDBACK_ERROR, default=None, metavar="EPS",
+        help="rate in [0, 0.99] at which a tap is taken to be wrong: the likelihood is "
+        "(1-EPS) x overlap with the corrected trace + EPS x overlap with the recorded one "
+        "(default: what the prior's file records, else 0, the paper's)",
     )
 
 

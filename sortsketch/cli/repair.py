@@ -8,6 +8,7 @@ import sys
 from typing import Any
 
 from sortsketch.cli.flags import (
+    add_robust_flags,
     add_set_flag,
     add_window_flag,
     add_without_flag,
@@ -96,6 +97,8 @@ def cmd_repair(args: argparse.Namespace) -> int:
         save_path=args.save_posterior,
         algorithm=args.algorithm,
         max_grid=args.max_grid,
+        forget=args.forget,
+        feedback_error=args.feedback_error,
     )
     delays_saved = _save_delays(program, args, evidence, outcome)
     if args.json:
@@ -233,6 +236,7 @@ def register(sub: Any) -> None:
         help="score candidates with the feedback taps still in the inputs (default: removed "
         "when the target is the implicit correction)",
     )
+    add_robust_flags(p)
     add_set_flag(p)
     add_without_flag(p)
     p.add_argument("--json", action="store_true")

@@ -887,6 +887,22 @@ def load_prior(program: Program, path: str | os.PathLike[str]) -> AnyPosterior:
     return posterior
 
 
+def settings_for(
+    prior: AnyPosterior | None, forget: float | None = None, feedback_error: float | None = None
+) -> tuple[float, float]:
+    """``(λ, ε)`` for the next update: each as given, else as ``prior`` records it, else the
+    default (1 and 0, the paper's). Callers that keep a posterior across repairs (the
+    session loop, ``repair --prior``) use this, so a saved posterior goes on as it was made.
+
+    Raises:
+        UsageError: a value out of range.
+    """
+    lam = forget if forget is not None else (prior.forget if prior is not None else FORGET_DEFAULT)
+    eps = feedback_error if feedback_error is not None else (
+        prior.feedback_error if prior is not None else FEEDBACK_ERROR_DEFAULT)
+    return check_forget(lam), check_feedback_error(eps)
+
+
 def repair_files(
     program: Program,
     evidence: Sequence[Evidence],
@@ -898,13 +914,17 @@ def repair_files(
     engine: VectorizedEngine | None = None,
     algorithm: Algorithm = "auto",
     max_grid: int | None = None,
+    forget: float | None = None,
+    feedback_error: float | None = None,
 ) -> Outcome:
     """:func:`repair` with the prior read from and the posterior saved to files.
 
     The current holes default to those of the newest trace that records them.
     When ``save_path`` names the prior's file, the read-update-write holds a
     lock on it, so concurrent repairs of one posterior both count. Nothing is
-    written when there is nothing to repair.
+    written when there is nothing to repair. ``forget`` and ``feedback_error``
+    (see :func:`repair`) default to those the prior's file records
+    (:func:`settings_for`), so a posterior goes on as it was made.
     """
     if save_path is not None and method != "bayes":
         raise UsageError("saving a posterior needs --method bayes")
@@ -916,8 +936,10 @@ def repair_files(
     examples = [e.example for e in evidence]
 
     def run(prior: AnyPosterior | None) -> Outcome:
+        lam, eps = settings_for(prior, forget, feedback_error)
         return repair(program, examples, method=method, current=current, prior=prior,
-                      engine=engine, history=history, algorithm=algorithm, max_grid=max_grid)
+                      engine=engine, history=history, algorithm=algorithm, max_grid=max_grid,
+                      forget=lam, feedback_error=eps)
 
     if save_path is None:
         return run(load_prior(program, prior_path) if prior_path is not None else None)
