@@ -259,3 +259,35 @@ def test_repair_with_a_bad_delay_file_is_one_line_and_exit_2(tmp_path, capsys) -
     assert "\n" not in err and "Traceback" not in err
     assert main(["repair", "storytelling", RECORDING, "--delays", str(bad)]) == 2
     assert "--delays needs --feedback-model credit" in capsys.readouterr().err
+
+
+def test_the_experiment_config_refuses_unknown_people_and_tasks() -> None:
+    from sortsketch.experiments import credit as experiment
+
+    assert experiment.Config().people == ("plain", "noisy")
+    with pytest.raises(UsageError, match="unknown people 'calm'"):
+        experiment.Config(people=("calm",))
+    with pytest.raises(UsageError, match="unknown task 'chess'"):
+        experiment.Config(tasks=("chess",))
+    small = experiment.quick(experiment.Config())
+    assert (small.runs, small.iterations, small.test_traces) == (2, 2, 4)
+
+
+def test_the_experiment_table_compares_credit_with_the_best_window() -> None:
+    from sortsketch.experiments import credit as experiment
+
+    names = experiment.models()
+    assert names[-2:] == ["credit", "credit fixed"] and "window 2000" in names
+
+    def cell(first: float, last: float) -> dict[str, list[float]]:
+        return {"overlap_mean": [first, last], "overlap_sd": [0.0, 0.0], "taps_mean": [1, 0]}
+
+    per = {m: cell(0.5, 0.5) for m in names}
+    per["window 1500"] = cell(0.8, 0.9)
+    per["credit"] = cell(0.85, 0.95)
+    results = {"models": names, "people": {"plain": {"neck": per}}}
+    assert experiment.best_window(per, names) == "window 1500"
+    text = experiment.table(results)
+    assert ("| plain | neck | 0.500 → 0.500 | W = 1500 ms: 0.800 → 0.900 | 0.850 → 0.950 | "
+            "0.500 → 0.500 | +0.050, +0.050 |") in text
+    assert set(experiment.figures(results)) == {"credit"}

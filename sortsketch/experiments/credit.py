@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from sortsketch.errors import UsageError
 from sortsketch.experiments import common
 from sortsketch.experiments.common import config_json, pyplot, run_jobs
 from sortsketch.repair.credit import DelayPrior, observed_delays
@@ -37,6 +38,11 @@ TASKS = ("storytelling", "neck", "qa")
 
 WINDOWS_MS = (0, 500, 1000, 1500, 2000, 3000)
 
+PEOPLE: dict[str, tuple[str, ...]] = {"plain": (), "noisy": ("late", "early")}
+"""The people: the scenario's as written, or with noisy taps (half of them 1-3 s late, half
+of the Next taps 0-0.5 s after the wish changed: :mod:`sortsketch.simulation.behaviours`),
+the closed-loop analogue of the paper's noisy corrections."""
+
 
 @dataclass(frozen=True)
 class Config:
@@ -47,9 +53,16 @@ class Config:
     iterations: int = field(default=3, metadata={"help": "sessions per person"})
     test_traces: int = field(default=30, metadata={"help": "open-loop test traces per task"})
     seed: int = 0
+    people: tuple[str, ...] = field(default=tuple(PEOPLE), metadata={
+        "help": "plain noisy", "choices": tuple(PEOPLE)})
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "tasks", common.check_tasks("credit", self.tasks, TASKS))
+        bad = [c for c in self.people if c not in PEOPLE] or ([] if self.people else ["(none)"])
+        if bad:
+            raise UsageError(f"experiment credit: unknown people '{bad[0]}' "
+                             f"(people: {', '.join(PEOPLE)})")
+        object.__setattr__(self, "people", tuple(self.people))
 
 
 def quick(config: Config) -> Config:
@@ -76,14 +89,18 @@ def test_overlap(task: str, seeds: list[int]) -> list[float]:
     return (total / len(seeds)).tolist()
 
 
-def one_run(task: str, model: str, iterations: int, seed: int) -> dict[str, Any]:
+def one_run(task: str, model: str, iterations: int, seed: int,
+            people: str = "plain") -> dict[str, Any]:
     """One person's sessions under one feedback model: per iteration the repaired holes'
     grid index, the taps, and (credit) the delay prior's median before the session in ms."""
     from sortsketch.engine.interpreter import run_trace
+    from sortsketch.simulation.behaviours import with_behaviours
     from sortsketch.simulation.humans import sketch_for
-    from sortsketch.simulation.user import run_closed_loop, user_for_task
+    from sortsketch.simulation.scenario import bundled_scenario
+    from sortsketch.simulation.user import SimulatedUser, run_closed_loop
 
     program = sketch_for(task)
+    scenario = with_behaviours(bundled_scenario(task, program), program, PEOPLE[people])
     engine = engine_for(program)
     rng = np.random.default_rng(seed)
     holes = program.initial_holes()
@@ -94,7 +111,8 @@ def one_run(task: str, model: str, iterations: int, seed: int) -> dict[str, Any]
     window = 0.0 if credit else float(model.split()[1])
     out: dict[str, Any] = {"index": [], "taps": [], "median_delay_ms": []}
     for i in range(iterations):
-        run = run_closed_loop(program, user_for_task(task, rng, program.tick_ms), holes)
+        user = SimulatedUser(scenario, rng, program.tick_ms, program=program)
+        run = run_closed_loop(program, user, holes)
         evidence = evidence_of(
             program, run.inputs, run.n_ticks, label=f"{task} {i + 1}", states=run.states,
             holes=holes, window_ms=window, feedback_model="credit" if credit else "window",
@@ -125,30 +143,35 @@ def run(config: Config, executor: Executor | None = None, progress: bool = False
                                   for i in range(config.test_traces)])
         for t in config.tasks
     ]
-    keys = [(t, m, r) for t in config.tasks for m in names for r in range(config.runs)]
-    run_calls = [partial(one_run, t, m, config.iterations, config.seed * 7919 + r)
-                 for t, m, r in keys]
+    keys = [(c, t, m, r) for c in config.people for t in config.tasks for m in names
+            for r in range(config.runs)]
+    run_calls = [partial(one_run, t, m, config.iterations, config.seed * 7919 + r, c)
+                 for c, t, m, r in keys]
     jobs: list[Callable[[], Any]] = [*test_jobs, *run_calls]
     done: list[Any] = run_jobs(jobs, executor, progress, desc="experiment credit")
     tests = dict(zip(config.tasks, done[: len(test_jobs)], strict=True))
-    runs: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    for (t, m, _), result in zip(keys, done[len(test_jobs):], strict=True):
-        runs.setdefault((t, m), []).append(result)
-    results: dict[str, Any] = {"config": config_json(config), "models": names, "tasks": {}}
-    for t in config.tasks:
-        test = np.asarray(tests[t])
-        per: dict[str, Any] = {}
-        for m in names:
-            overl = np.array([[test[i] for i in r["index"]] for r in runs[(t, m)]])
-            taps = np.array([r["taps"] for r in runs[(t, m)]], dtype=np.float64)
-            per[m] = {
-                "overlap_mean": overl.mean(axis=0).tolist(),
-                "overlap_sd": overl.std(axis=0).tolist(),
-                "taps_mean": taps.mean(axis=0).tolist(),
-            }
-            if m.startswith("credit"):
-                per[m]["median_delay_ms"] = [r["median_delay_ms"] for r in runs[(t, m)]]
-        results["tasks"][t] = per
+    runs: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
+    for (c, t, m, _), result in zip(keys, done[len(test_jobs):], strict=True):
+        runs.setdefault((c, t, m), []).append(result)
+    results: dict[str, Any] = {"experiment": "credit", "config": config_json(config),
+                               "models": names, "people": {}}
+    for c in config.people:
+        results["people"][c] = {}
+        for t in config.tasks:
+            test = np.asarray(tests[t])
+            per: dict[str, Any] = {}
+            for m in names:
+                got = runs[(c, t, m)]
+                overl = np.array([[test[i] for i in r["index"]] for r in got])
+                taps = np.array([r["taps"] for r in got], dtype=np.float64)
+                per[m] = {
+                    "overlap_mean": overl.mean(axis=0).tolist(),
+                    "overlap_sd": overl.std(axis=0).tolist(),
+                    "taps_mean": taps.mean(axis=0).tolist(),
+                }
+                if m.startswith("credit"):
+                    per[m]["median_delay_ms"] = [r["median_delay_ms"] for r in got]
+            results["people"][c][t] = per
     return results
 
 
@@ -159,56 +182,67 @@ def best_window(per: dict[str, Any], names: list[str]) -> str:
 
 
 def table(results: dict[str, Any]) -> str:
-    """Mean ± SD test overlap per task, model and iteration; then credit against the best W."""
+    """Mean ± SD test overlap per people, task, model and iteration; then credit against
+    W = 2 s and the best fixed W."""
     names = results["models"]
-    n = len(next(iter(results["tasks"].values()))[names[0]]["overlap_mean"])
+    first = next(iter(results["people"].values()))
+    n = len(next(iter(first.values()))[names[0]]["overlap_mean"])
     lines = [
-        "| task | feedback model | " + " | ".join(f"iter {i + 1}" for i in range(n)) + " |",
-        "| --- | --- | " + " | ".join("---" for _ in range(n)) + " |",
+        "| people | task | feedback model | "
+        + " | ".join(f"iter {i + 1}" for i in range(n)) + " |",
+        "| --- | --- | --- | " + " | ".join("---" for _ in range(n)) + " |",
     ]
-    for task, per in results["tasks"].items():
-        for m in names:
-            cells = [f"{a:.3f} ± {s:.3f}" for a, s in
-                     zip(per[m]["overlap_mean"], per[m]["overlap_sd"], strict=True)]
-            lines.append(f"| {task} | {m} | " + " | ".join(cells) + " |")
-    lines += ["", "| task | W = 2 s | best fixed W | credit | credit fixed | credit fixed vs best W |",
-              "| --- | --- | --- | --- | --- | --- |"]
+    for c, tasks in results["people"].items():
+        for task, per in tasks.items():
+            for m in names:
+                cells = [f"{a:.3f} ± {s:.3f}" for a, s in
+                         zip(per[m]["overlap_mean"], per[m]["overlap_sd"], strict=True)]
+                lines.append(f"| {c} | {task} | {m} | " + " | ".join(cells) + " |")
+    lines += ["", "| people | task | W = 2 s | best fixed W | credit | credit fixed | "
+              "credit vs best W |", "| --- | --- | --- | --- | --- | --- | --- |"]
 
     def pair(r: dict[str, Any]) -> str:
         return f"{r['overlap_mean'][0]:.3f} → {r['overlap_mean'][-1]:.3f}"
 
-    for task, per in results["tasks"].items():
-        best = best_window(per, names)
-        gaps = [c - b for c, b in zip(per["credit fixed"]["overlap_mean"],
-                                      per[best]["overlap_mean"], strict=True)]
-        lines.append(
-            f"| {task} | {pair(per['window 2000'])} | {best.replace('window ', 'W = ')} ms: "
-            f"{pair(per[best])} | {pair(per['credit'])} | {pair(per['credit fixed'])} | "
-            + ", ".join(f"{g:+.3f}" for g in gaps) + " |"
-        )
-    lines += ["", "Summary cells: first → last iteration; the best fixed W is the one with the "
-              "highest last-iteration overlap; the last column is per iteration."]
+    for c, tasks in results["people"].items():
+        for task, per in tasks.items():
+            best = best_window(per, names)
+            gaps = [a - b for a, b in zip(per["credit"]["overlap_mean"],
+                                          per[best]["overlap_mean"], strict=True)]
+            lines.append(
+                f"| {c} | {task} | {pair(per['window 2000'])} | "
+                f"{best.replace('window ', 'W = ')} ms: {pair(per[best])} | "
+                f"{pair(per['credit'])} | {pair(per['credit fixed'])} | "
+                + ", ".join(f"{g:+.3f}" for g in gaps) + " |"
+            )
     lines += ["", "Cells: mean ± SD over the runs of the repaired holes' mean overlap on the "
-              "open-loop test traces (Fig. 5's measure), after each closed-loop session."]
+              "open-loop test traces (Fig. 5's measure), after each closed-loop session. "
+              "Summary: first → last iteration; the best fixed W has the highest "
+              "last-iteration overlap; the last column is per iteration."]
     return "\n".join(lines) + "\n"
 
 
 def figures(results: dict[str, Any]) -> dict[str, Figure]:
-    """``credit.png``: last-iteration test overlap per model, one panel per task."""
+    """``credit.png``: last-iteration test overlap per model; a row per people, a column
+    per task."""
     plt = pyplot()
-    tasks = list(results["tasks"])
+    people = list(results["people"])
+    tasks = list(results["people"][people[0]])
     names = results["models"]
-    fig, axes = plt.subplots(1, len(tasks), figsize=(4 * len(tasks), 3.2), squeeze=False)
-    for ax, task in zip(axes[0], tasks, strict=True):
-        per = results["tasks"][task]
-        means = [per[m]["overlap_mean"][-1] for m in names]
-        sds = [per[m]["overlap_sd"][-1] for m in names]
-        colours = ["tab:orange" if m.startswith("credit") else "tab:blue" for m in names]
-        ax.bar(range(len(names)), means, yerr=sds, color=colours, capsize=3)
-        ax.set_xticks(range(len(names)))
-        ax.set_xticklabels([m.replace("window ", "W=") for m in names], rotation=45, fontsize=8)
-        ax.set_ylim(0, 1.05)
-        ax.set_title(task)
-        ax.set_ylabel("test overlap, last iteration")
+    fig, axes = plt.subplots(len(people), len(tasks), figsize=(4 * len(tasks), 3.2 * len(people)),
+                             squeeze=False)
+    for row, c in zip(axes, people, strict=True):
+        for ax, task in zip(row, tasks, strict=True):
+            per = results["people"][c][task]
+            means = [per[m]["overlap_mean"][-1] for m in names]
+            sds = [per[m]["overlap_sd"][-1] for m in names]
+            colours = ["tab:orange" if m.startswith("credit") else "tab:blue" for m in names]
+            ax.bar(range(len(names)), means, yerr=sds, color=colours, capsize=3)
+            ax.set_xticks(range(len(names)))
+            ax.set_xticklabels([m.replace("window ", "W=") for m in names], rotation=45,
+                               fontsize=8)
+            ax.set_ylim(0, 1.05)
+            ax.set_title(f"{task} ({c} people)")
+            ax.set_ylabel("test overlap, last iteration")
     fig.tight_layout()
     return {"credit": fig}
