@@ -271,6 +271,7 @@ def test_the_experiment_config_refuses_unknown_people_and_tasks() -> None:
         experiment.Config(tasks=("chess",))
     small = experiment.quick(experiment.Config())
     assert (small.runs, small.iterations, small.test_traces) == (2, 2, 4)
+    assert small.people == ("plain",)
 
 
 def test_the_experiment_table_compares_credit_with_the_best_window() -> None:

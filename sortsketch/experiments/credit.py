@@ -66,8 +66,9 @@ class Config:
 
 
 def quick(config: Config) -> Config:
-    """A run small enough for CI: two people, two sessions, four test traces."""
-    return replace(config, runs=2, iterations=2, test_traces=4)
+    """A run small enough for CI: two people of the first kind, two sessions, four test
+    traces."""
+    return replace(config, runs=2, iterations=2, test_traces=4, people=config.people[:1])
 
 
 def models() -> list[str]:
