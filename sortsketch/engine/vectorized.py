@@ -279,37 +279,16 @@ class VectorizedEngine:
     def _run(
         self, inputs: Mapping[str, np.ndarray], n_ticks: int, memo: SignalMemo | None
     ) -> GridRun:
+        """:meth:`run`, a bad list index raised as :class:`BadIndexError` (its grid point)."""
         static = StaticSignals(self.program, self.grid, self.codes, inputs, n_ticks, memo)
         n_points = self.grid.size
-        full = self.grid.shape
         # the interpreter evaluates every let and every temporal argument at every tick
         for name in self.program.let_order:
             if not self.program.lets[name].dynamic:
                 static.check_always(self.program.lets[name].expr)
         for op in self.program.temporal:
             static.check_always(op.arg)
-        guards: list[_Guard] = []
-        for e in self._guards:
-            arr = static.eval(e)
-            bad = static.poison(e)
-            if bad is not None:
-                shape = np.broadcast_shapes(arr.shape, bad.shape)
-                arr, bad = np.broadcast_to(arr, shape), np.broadcast_to(bad, shape)
-            hole_axes = self.analysis.holes(e) and arr.ndim > 1
-            axes = arr.shape[:-1] if hole_axes else (1,) * len(full)
-            flat = arr.reshape(-1, arr.shape[-1]) if arr.ndim > 1 else arr.reshape(1, -1)
-            table, ids = _unique_rows(flat)
-            poison_table = None
-            if bad is not None:
-                flat_bad = bad.reshape(flat.shape)
-                _, bad_ids = _unique_rows(flat_bad)
-                _, first, ids = np.unique(
-                    ids * (int(bad_ids.max()) + 1) + bad_ids, return_index=True, return_inverse=True
-                )
-                ids = ids.reshape(-1)
-                table, poison_table = flat[first], flat_bad[first]
-            ids_full = np.broadcast_to(ids.reshape(axes), full).reshape(-1) if full else ids
-            guards.append(_Guard(e, ids_full, table, poison_table))
+        guards = [self._tabulate(static, e) for e in self._guards]
         key = np.zeros(n_points, dtype=np.int64)
         radix = 1
         for g in guards:
@@ -342,6 +321,30 @@ class VectorizedEngine:
                 assert e.row is not None
                 raise BadIndexError(index=int(reps[e.row])) from None
         return GridRun(self.program, self.grid, inverse.reshape(-1), states)
+
+    def _tabulate(self, static: StaticSignals, e: ast.Expr) -> _Guard:
+        """Guard ``e``'s distinct traces (with where each reads a bad index) and each point's."""
+        full = self.grid.shape
+        arr = static.eval(e)
+        bad = static.poison(e)
+        if bad is not None:
+            shape = np.broadcast_shapes(arr.shape, bad.shape)
+            arr, bad = np.broadcast_to(arr, shape), np.broadcast_to(bad, shape)
+        hole_axes = self.analysis.holes(e) and arr.ndim > 1
+        axes = arr.shape[:-1] if hole_axes else (1,) * len(full)
+        flat = arr.reshape(-1, arr.shape[-1]) if arr.ndim > 1 else arr.reshape(1, -1)
+        table, ids = _unique_rows(flat)
+        poison_table = None
+        if bad is not None:
+            flat_bad = bad.reshape(flat.shape)
+            _, bad_ids = _unique_rows(flat_bad)
+            _, first, ids = np.unique(
+                ids * (int(bad_ids.max()) + 1) + bad_ids, return_index=True, return_inverse=True
+            )
+            ids = ids.reshape(-1)
+            table, poison_table = flat[first], flat_bad[first]
+        ids_full = np.broadcast_to(ids.reshape(axes), full).reshape(-1) if full else ids
+        return _Guard(e, ids_full, table, poison_table)
 
     def _use_kernel(self, guards: Sequence[_Guard], work: int) -> bool:
         if self.fsm == "numpy" or any(g.poison is not None for g in guards):

@@ -26,7 +26,7 @@ import numpy as np
 
 from sortsketch.errors import SketchError, SketchErrors, Span
 from sortsketch.language import ast
-from sortsketch.language.distributions import DistError, default_init, make_grid
+from sortsketch.language.distributions import DistError, Grid, default_init, make_grid
 from sortsketch.language.limits import MAX_TOTAL_GRID_VALUES, MAX_WINDOW_TICKS, first_errors
 from sortsketch.language.program import (
     AnyType,
@@ -145,92 +145,22 @@ class _Checker:
         return None
 
     def run(self) -> Program:
+        """Check every declaration, then the lets and blocks; the program, or raise."""
         decls = self.sketch.decls
-        name = "sketch"
-        tick = 100.0
-        seen: dict[str, Span] = {}
-        blocks: dict[str, tuple[ast.Stmt, ...]] = {}
-        for d in decls:
-            kw = _keyword(d)
-            if kw in ("program", "tick", "states", "init", "transition"):
-                if kw in seen:
-                    first = seen[kw]
-                    self.error(
-                        f"'{kw}' is declared twice (first at {first.line}:{first.column})", ast.caret(d)
-                    )
-                    continue
-                seen[kw] = ast.caret(d)
-            if isinstance(d, ast.ProgramDecl):
-                name = d.name
-            elif isinstance(d, ast.TickDecl):
-                if not (d.ms > 0 and math.isfinite(d.ms)):
-                    self.error(
-                        f"the tick must be a finite positive number of ms, not {d.ms:g}", ast.caret(d)
-                    )
-                else:
-                    tick = d.ms
-            elif isinstance(d, ast.StatesDecl):
-                for state, span in d.states:
-                    if state in self.states:
-                        self.error(f"state \"{state}\" is listed twice", span)
-                    else:
-                        self.states.append(state)
-            elif isinstance(d, ast.BlockDecl):
-                blocks[d.keyword] = d.body
-        self.tick_ms = tick
-        if "states" not in seen:
-            self.error("the program has no 'states' declaration", Span(1, 1))
-        if "transition" not in seen:
-            self.error("the program has no 'transition' block", Span(1, 1))
-
+        name, blocks = self.check_singletons(decls)
         # consts first, in source order (a const may name an earlier const)
         for d in decls:
             if isinstance(d, ast.ConstDecl) and self.declare(d.name, "const", ast.caret(d)):
-                value = self.resolve_literal(d.value)
-                if value is None:
-                    continue
-                t = _literal_type(value)
-                if t is None:
-                    self.error("a list constant needs one or more values of one type", ast.caret(d.value))
-                    continue
-                self.consts[d.name] = value
-                self.const_types[d.name] = t
+                self.check_const(d)
         for d in decls:
-            if isinstance(d, ast.InputDecl) and self.declare(d.name, "input", ast.caret(d)):
-                if d.kind not in _INPUT_KINDS:
-                    self.error(
-                        f"unknown input kind '{d.kind}' (use number, bool or event)", d.kind_span
-                    )
-                else:
-                    self.inputs[d.name] = d.kind  # type: ignore[assignment]
-            elif isinstance(d, ast.OutputDecl) and self.declare(d.name, "output", ast.caret(d)):
-                if d.kind not in _OUTPUT_TYPES:
-                    self.error(
-                        f"unknown output type '{d.kind}' (use number, bool or string)", d.kind_span
-                    )
-                else:
-                    self.outputs[d.name] = d.kind  # type: ignore[assignment]
-            elif isinstance(d, ast.VarDecl) and self.declare(d.name, "var", ast.caret(d)):
-                value = self.resolve_literal(d.init)
-                if value is None:
-                    continue
-                if isinstance(value, tuple):
-                    self.error("a var holds a number, bool or string, not a list", ast.caret(d.init))
-                    continue
-                self.vars[d.name] = (_literal_type(value), value)  # type: ignore[assignment]
-            elif isinstance(d, ast.HoleDecl) and self.declare(d.name, "hole", ast.caret(d)):
-                self.check_hole(d)
-            elif isinstance(d, ast.LetDecl) and self.declare(d.name, "let", ast.caret(d)):
-                self.let_decls[d.name] = d
+            self.check_declaration(d)
         for d in decls:
             if isinstance(d, ast.FeedbackDecl):
                 self.check_feedback(d)
-
         for let_name in self.let_decls:
             self.check_let(let_name)
         for kw in ("init", "transition"):
             self.check_block(blocks.get(kw, ()), in_init=kw == "init")
-
         if self.errors:
             raise SketchErrors(first_errors(self.errors))
         return Program(
@@ -238,7 +168,7 @@ class _Checker:
             filename=self.sketch.filename,
             source=self.sketch.source,
             content_hash=hashlib.sha256(self.sketch.source.encode()).hexdigest(),
-            tick_ms=tick,
+            tick_ms=self.tick_ms,
             states=tuple(self.states),
             consts=dict(self.consts),
             vars=dict(self.vars),
@@ -254,6 +184,92 @@ class _Checker:
             temporal_index={ast.node_key(t.call): t.index for t in self.temporal},
             types=self.types,
         )
+
+    def check_singletons(
+        self, decls: tuple[ast.Decl, ...]
+    ) -> tuple[str, dict[str, tuple[ast.Stmt, ...]]]:
+        """``program``, ``tick``, ``states`` and the blocks, each at most once.
+
+        Returns the program's name and its blocks by keyword; sets the tick and states.
+        """
+        name = "sketch"
+        seen: dict[str, Span] = {}
+        blocks: dict[str, tuple[ast.Stmt, ...]] = {}
+        for d in decls:
+            kw = _keyword(d)
+            if kw in ("program", "tick", "states", "init", "transition"):
+                if kw in seen:
+                    first = seen[kw]
+                    self.error(
+                        f"'{kw}' is declared twice (first at {first.line}:{first.column})",
+                        ast.caret(d),
+                    )
+                    continue
+                seen[kw] = ast.caret(d)
+            if isinstance(d, ast.ProgramDecl):
+                name = d.name
+            elif isinstance(d, ast.TickDecl):
+                if not (d.ms > 0 and math.isfinite(d.ms)):
+                    self.error(
+                        f"the tick must be a finite positive number of ms, not {d.ms:g}",
+                        ast.caret(d),
+                    )
+                else:
+                    self.tick_ms = d.ms
+            elif isinstance(d, ast.StatesDecl):
+                for state, span in d.states:
+                    if state in self.states:
+                        self.error(f"state \"{state}\" is listed twice", span)
+                    else:
+                        self.states.append(state)
+            elif isinstance(d, ast.BlockDecl):
+                blocks[d.keyword] = d.body
+        if "states" not in seen:
+            self.error("the program has no 'states' declaration", Span(1, 1))
+        if "transition" not in seen:
+            self.error("the program has no 'transition' block", Span(1, 1))
+        return name, blocks
+
+    def check_const(self, d: ast.ConstDecl) -> None:
+        """A const's value: a literal or an earlier const, a list of one type."""
+        value = self.resolve_literal(d.value)
+        if value is None:
+            return
+        t = _literal_type(value)
+        if t is None:
+            self.error("a list constant needs one or more values of one type", ast.caret(d.value))
+            return
+        self.consts[d.name] = value
+        self.const_types[d.name] = t
+
+    def check_declaration(self, d: ast.Decl) -> None:
+        """An input, output, var, hole or let declaration (others are checked elsewhere)."""
+        if isinstance(d, ast.InputDecl) and self.declare(d.name, "input", ast.caret(d)):
+            if d.kind not in _INPUT_KINDS:
+                self.error(
+                    f"unknown input kind '{d.kind}' (use number, bool or event)", d.kind_span
+                )
+            else:
+                self.inputs[d.name] = d.kind  # type: ignore[assignment]
+        elif isinstance(d, ast.OutputDecl) and self.declare(d.name, "output", ast.caret(d)):
+            if d.kind not in _OUTPUT_TYPES:
+                self.error(
+                    f"unknown output type '{d.kind}' (use number, bool or string)", d.kind_span
+                )
+            else:
+                self.outputs[d.name] = d.kind  # type: ignore[assignment]
+        elif isinstance(d, ast.VarDecl) and self.declare(d.name, "var", ast.caret(d)):
+            value = self.resolve_literal(d.init)
+            if value is None:
+                return
+            if isinstance(value, tuple):
+                self.error("a var holds a number, bool or string, not a list", ast.caret(d.init))
+                return
+            self.vars[d.name] = (_literal_type(value), value)  # type: ignore[assignment]
+        elif isinstance(d, ast.HoleDecl) and self.declare(d.name, "hole", ast.caret(d)):
+            self.check_hole(d)
+        elif isinstance(d, ast.LetDecl) and self.declare(d.name, "let", ast.caret(d)):
+            self.let_decls[d.name] = d
 
     def check_feedback(self, d: ast.FeedbackDecl) -> None:
         if d.kind not in _FEEDBACK_KINDS:
@@ -276,33 +292,16 @@ class _Checker:
         self.feedback.append((d.name, d.kind))
 
     def check_hole(self, d: ast.HoleDecl) -> None:
-        positional: list[ast.LiteralValue] = []
-        keywords: dict[str, ast.LiteralValue] = {}
-        weights: list[ast.LiteralValue | None] = []
-        spans: list[Span] = []
-        for arg in d.dist.args:
-            value = self.resolve_literal(arg.value)
-            if value is None:
-                return
-            if arg.keyword is not None:
-                if arg.keyword in keywords:
-                    self.error(f"argument '{arg.keyword}' is given twice", ast.caret(arg))
-                    return
-                keywords[arg.keyword] = value
-                continue
-            weight = None
-            if arg.weight is not None:
-                weight = self.resolve_literal(arg.weight)
-                if weight is None:
-                    return
-            positional.append(value)
-            weights.append(weight)
-            spans.append(ast.caret(arg))
+        """A hole: its distribution's grid and prior, and its initial value."""
+        args = self.dist_args(d.dist)
+        if args is None:
+            return
+        positional, keywords, weights, spans = args
         try:
             grid = make_grid(d.dist.kind, positional, keywords, weights)
         except DistError as e:
-            span = spans[e.index] if e.index is not None and e.index < len(spans) else ast.caret(d.dist)
-            self.error(str(e), span)
+            at = spans[e.index] if e.index is not None and e.index < len(spans) else d.dist.span
+            self.error(str(e), at)
             return
         self.grid_values += len(grid.values)
         if self.grid_values > MAX_TOTAL_GRID_VALUES:
@@ -312,34 +311,9 @@ class _Checker:
             )
             return
         hole_type: Type = _literal_type(grid.values[0])  # type: ignore[assignment]
-        init = default_init(grid)
-        if d.init is not None:
-            value = self.resolve_literal(d.init)
-            if value is None:
-                return
-            if _literal_type(value) != hole_type:
-                self.error(
-                    f"initial value of hole '{d.name}' must be a {hole_type}, "
-                    f"not a {_type_name(_literal_type(value))}",
-                    ast.caret(d.init),
-                )
-                return
-            assert not isinstance(value, tuple)
-            if grid.low is not None and grid.high is not None:
-                assert isinstance(value, float)
-                if not grid.low <= value <= grid.high:
-                    self.error(
-                        f"initial value {value:g} of hole '{d.name}' lies outside its range "
-                        f"[{grid.low:g}, {grid.high:g}]",
-                        ast.caret(d.init),
-                    )
-                    return
-            elif value not in grid.values:
-                self.error(
-                    f"initial value of hole '{d.name}' is not one of its values", ast.caret(d.init)
-                )
-                return
-            init = value
+        init = default_init(grid) if d.init is None else self.hole_init(d, d.init, grid, hole_type)
+        if init is None:
+            return
         self.hole_types[d.name] = hole_type
         self.holes.append(
             HoleSpec(
@@ -355,6 +329,74 @@ class _Checker:
                 dist_span=d.dist.span,
             )
         )
+
+    def dist_args(
+        self, dist: ast.Dist
+    ) -> (
+        tuple[
+            list[ast.LiteralValue],
+            dict[str, ast.LiteralValue],
+            list[ast.LiteralValue | None],
+            list[Span],
+        ]
+        | None
+    ):
+        """A distribution's positional values, keywords, weights and the positionals' spans.
+
+        None when an argument is in error (reported).
+        """
+        positional: list[ast.LiteralValue] = []
+        keywords: dict[str, ast.LiteralValue] = {}
+        weights: list[ast.LiteralValue | None] = []
+        spans: list[Span] = []
+        for arg in dist.args:
+            value = self.resolve_literal(arg.value)
+            if value is None:
+                return None
+            if arg.keyword is not None:
+                if arg.keyword in keywords:
+                    self.error(f"argument '{arg.keyword}' is given twice", ast.caret(arg))
+                    return None
+                keywords[arg.keyword] = value
+                continue
+            weight = None
+            if arg.weight is not None:
+                weight = self.resolve_literal(arg.weight)
+                if weight is None:
+                    return None
+            positional.append(value)
+            weights.append(weight)
+            spans.append(ast.caret(arg))
+        return positional, keywords, weights, spans
+
+    def hole_init(
+        self, d: ast.HoleDecl, lit: ast.Literal, grid: Grid, hole_type: Type
+    ) -> ast.Value | None:
+        """A hole's declared initial value, if it is one of its values (else None, reported)."""
+        value = self.resolve_literal(lit)
+        if value is None:
+            return None
+        if _literal_type(value) != hole_type:
+            self.error(
+                f"initial value of hole '{d.name}' must be a {hole_type}, "
+                f"not a {_type_name(_literal_type(value))}",
+                ast.caret(lit),
+            )
+            return None
+        assert not isinstance(value, tuple)
+        if grid.low is not None and grid.high is not None:
+            assert isinstance(value, float)
+            if not grid.low <= value <= grid.high:
+                self.error(
+                    f"initial value {value:g} of hole '{d.name}' lies outside its range "
+                    f"[{grid.low:g}, {grid.high:g}]",
+                    ast.caret(lit),
+                )
+                return None
+        elif value not in grid.values:
+            self.error(f"initial value of hole '{d.name}' is not one of its values", ast.caret(lit))
+            return None
+        return value
 
     # lets -------------------------------------------------------------------
 
