@@ -67,6 +67,7 @@ class Config:
         "help": "plain, or paper: the people of sortsketch.simulation.behaviours"})
 
     def __post_init__(self) -> None:
+        """Refuse bad values with a one-line :class:`~sortsketch.errors.UsageError`."""
         from sortsketch.simulation.behaviours import PEOPLE_MODELS
 
         if self.people_model not in PEOPLE_MODELS:

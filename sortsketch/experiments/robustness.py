@@ -70,6 +70,7 @@ class Config:
     seed: int = 0
 
     def __post_init__(self) -> None:
+        """Refuse bad values with a one-line :class:`~sortsketch.errors.UsageError`."""
         object.__setattr__(self, "tasks", common.check_tasks("robustness", self.tasks, TASKS))
         bad = [k for k in self.kinds if k not in KINDS]
         if bad or not self.kinds:
