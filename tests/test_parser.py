@@ -356,3 +356,13 @@ def test_the_parser_runs_on_lark_1_not_the_old_lark_parser_distribution() -> Non
     import lark
 
     assert lark.__version__.split(".")[0] == "1", lark.__version__
+
+
+def test_source_text_needs_a_node_of_that_source() -> None:
+    made = ast.Name(Span(1, 1), "x")  # a position alone: no offsets
+    with pytest.raises(ValueError, match="node at 1:1 has no offsets in this source"):
+        ast.source_text(made, "x")
+    source = "let e = abc;"
+    (decl,) = decls(source)
+    with pytest.raises(ValueError):
+        ast.source_text(decl, "short")  # another, shorter source

@@ -41,7 +41,9 @@ class HoleSpec:
 
     ``grid`` has the values the repair enumerates, in grid order; ``prior``
     has shape ``(len(grid),)`` and sums to 1. ``low``/``high`` bound a number
-    hole's admissible values (for ``--set`` and initial values).
+    hole's admissible values (for ``--set`` and initial values). ``span`` is
+    the whole declaration (``hole`` to ``;``), ``dist_span`` its distribution
+    and ``dist_text`` that distribution as written.
     """
 
     name: str
