@@ -1,7 +1,7 @@
 """Benchmark of the ROS 2 bridge: publish -> output latency, and CPU at 10 Hz with 6 inputs.
 
 The app (this process) runs a 100 ms-tick sketch with six number inputs on ROS 2
-(:func:`sortsketch.runtime.ros.run_on_ros`); the scripted fake robot (a second process,
+(:func:`sortsketch.session.ros.run_on_ros`); the scripted fake robot (a second process,
 :mod:`sortsketch.drivers.ros2_fake_robot`) publishes all six at 10 Hz and, every 237 ms
 (never aligned with the ticks), a new value on ``trigger``; the sketch echoes each new
 trigger value on the tick that samples it, and the fake robot hears the echo.
@@ -96,7 +96,7 @@ async def measure(triggers: int, folder: Path) -> dict[str, Any]:
     from sortsketch.drivers.ros2 import load_mapping
     from sortsketch.drivers.ros2_fake_robot import FakeRobotProcess
     from sortsketch.language import load
-    from sortsketch.runtime.ros import run_on_ros
+    from sortsketch.session.ros import run_on_ros
 
     (folder / "bench.sks").write_text(SKETCH)
     (folder / "bench.toml").write_text(mapping_text())

@@ -15,7 +15,7 @@ from sortsketch.cli import main
 from sortsketch.errors import SortsketchError
 from sortsketch.language import compile_source, load
 from sortsketch.repair.pipeline import holes_from_posterior, load_prior
-from sortsketch.runtime.session import interact, repair_loop
+from sortsketch.session import interact, repair_loop
 
 README_STORY = Path(__file__).resolve().parent.parent / "README.md"
 

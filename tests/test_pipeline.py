@@ -25,7 +25,7 @@ from sortsketch.repair.pipeline import (
 )
 from sortsketch.repair.posterior import Posterior, save_posterior
 from sortsketch.review.api import ReviewSession
-from sortsketch.runtime.session import interact
+from sortsketch.session import interact
 from sortsketch.traces import RecordingWriter
 
 # ``level`` does not matter on a trace where x is only ever 0 or 5: its three

@@ -21,7 +21,8 @@ from sortsketch.drivers.replay import make_replay_driver
 from sortsketch.language import load
 from sortsketch.runtime.main import make_main
 from sortsketch.runtime.run import make_time_driver, run
-from sortsketch.runtime.session import VIRTUAL_EPOCH, interact, recorded_outputs, replay
+from sortsketch.session import interact, recorded_outputs, replay
+from sortsketch.session.interactions import VIRTUAL_EPOCH
 from sortsketch.traces import read_recording
 from sortsketch.traces.recording import END_STREAM, Record
 from sortsketch.traces.sampling import NoInputsWarning, load_trace, sample_states
@@ -93,7 +94,7 @@ def test_replay_with_other_holes_differs() -> None:
 def test_kill_9_mid_session_leaves_a_file_that_loads(tmp_path: Path) -> None:
     script = (
         "import sys\nfrom sortsketch.language import load\n"
-        "from sortsketch.runtime.session import interact\n"
+        "from sortsketch.session import interact\n"
         "p = load('qa')\n"
         "for k in range(1000):\n"
         "    interact(p, {}, k, __import__('pathlib').Path(sys.argv[1]) / f'r{k}.jsonl')\n"
@@ -429,7 +430,7 @@ from sortsketch.drivers.record import make_record_driver, recording_header
 from sortsketch.language import load
 from sortsketch.runtime.main import make_main
 from sortsketch.runtime.run import make_time_driver, run
-from sortsketch.runtime.session import VIRTUAL_EPOCH
+from sortsketch.session.interactions import VIRTUAL_EPOCH
 
 program = load(sys.argv[2])
 scheduler = HistoricalScheduler(VIRTUAL_EPOCH)

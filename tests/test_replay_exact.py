@@ -33,7 +33,7 @@ from sortsketch.engine.interpreter import run_trace
 from sortsketch.engine.vectorized import VectorizedEngine
 from sortsketch.errors import UsageError
 from sortsketch.language import compile_source, load
-from sortsketch.runtime.session import replay
+from sortsketch.session import replay
 from sortsketch.traces import read_recording
 
 TASKS = ("storytelling", "neck", "qa")

@@ -27,8 +27,8 @@ from reactivex.testing import TestScheduler
 from sortsketch.drivers.arm import ADDR_TORQUE_ENABLE
 from sortsketch.drivers.dynamixel_emulator import INST_SYNC_WRITE, DynamixelEmulator
 from sortsketch.errors import UsageError
-from sortsketch.runtime.robot import DEVICE_ORDER, DeviceError, device_spec, robot_drivers
 from sortsketch.runtime.run import run
+from sortsketch.session.robot import DEVICE_ORDER, DeviceError, device_spec, robot_drivers
 from sortsketch.traces import read_recording
 
 IDS = (11, 12, 13, 14, 15)

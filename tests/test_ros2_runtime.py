@@ -1,4 +1,4 @@
-"""Runs on ROS 2 (:mod:`sortsketch.runtime.ros`) against a real second process: the
+"""Runs on ROS 2 (:mod:`sortsketch.session.ros`) against a real second process: the
 scripted fake robot (:mod:`sortsketch.drivers.ros2_fake_robot`) publishes face, voice and
 tap topics and records what the app publishes.
 
@@ -33,8 +33,8 @@ from sortsketch.drivers.ros2 import load_mapping  # noqa: E402
 from sortsketch.drivers.ros2_fake_robot import FakeRobotProcess  # noqa: E402
 from sortsketch.language import load  # noqa: E402
 from sortsketch.runtime.main import TickOutput  # noqa: E402
-from sortsketch.runtime.ros import RosInteraction, run_on_ros  # noqa: E402
-from sortsketch.runtime.session import repair_loop, replay  # noqa: E402
+from sortsketch.session import repair_loop, replay  # noqa: E402
+from sortsketch.session.ros import RosInteraction, run_on_ros  # noqa: E402
 from sortsketch.traces import read_recording  # noqa: E402
 
 #: Bound on discovery plus a scenario, beside two CPU-bound processes.

@@ -15,7 +15,7 @@ from sortsketch.cli import main
 from sortsketch.language import load
 from sortsketch.repair.pipeline import holes_from_posterior
 from sortsketch.repair.posterior import load_posterior
-from sortsketch.runtime.session import RealtimeInteraction, repair_loop, replay
+from sortsketch.session import RealtimeInteraction, repair_loop, replay
 from sortsketch.traces import read_recording
 
 
@@ -304,7 +304,7 @@ def test_a_robot_session_ends_on_done_repairs_from_the_taps_and_saves_the_poster
     tmp_path: Path,
 ) -> None:
     from sortsketch.drivers.dynamixel_emulator import DynamixelEmulator
-    from sortsketch.runtime.session import DONE_LABEL, RobotInteraction
+    from sortsketch.session.interactions import DONE_LABEL, RobotInteraction
 
     assert TAPS[-1][1] == DONE_LABEL
 
@@ -447,12 +447,12 @@ def test_a_repair_no_setting_can_explain_keeps_the_holes_and_the_loop_going(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from sortsketch.repair import RepairError
-    from sortsketch.runtime import session
+    from sortsketch.session import loop
 
     def unexplained(*args: object, **kwargs: object) -> None:
         raise RepairError("every grid point has zero posterior mass")
 
-    monkeypatch.setattr(session, "repair", unexplained)
+    monkeypatch.setattr(loop, "repair", unexplained)
     program = load("neck")
     with pytest.warns(UserWarning, match="zero posterior mass"):
         its = list(repair_loop(program, 2, 0, tmp_path, tmp_path / "p.npz"))
@@ -475,7 +475,7 @@ def test_a_session_turn_whose_robot_sends_nothing_is_repaired_on_all_its_ticks(
     from sortsketch.language import Program
     from sortsketch.runtime.main import make_main
     from sortsketch.runtime.run import make_time_driver, run
-    from sortsketch.runtime.session import VIRTUAL_EPOCH, Interaction
+    from sortsketch.session.interactions import VIRTUAL_EPOCH, Interaction
     from sortsketch.traces.sampling import NoInputsWarning
 
     def silent_turn(

@@ -11,7 +11,7 @@ import pytest
 from sortsketch.behaviour.contract import driver_warnings
 from sortsketch.errors import UsageError
 from sortsketch.language import compile_source
-from sortsketch.runtime.session import interact, repair_loop
+from sortsketch.session import interact, repair_loop
 from sortsketch.simulation.scenario import parse_scenario
 from sortsketch.templates import TEMPLATES, template_files
 

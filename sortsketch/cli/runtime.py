@@ -66,8 +66,8 @@ def _ros_mapping(args: argparse.Namespace, program: Program) -> Any:
 
 def _robot_drivers(args: argparse.Namespace, scheduler: Any) -> dict[str, Any]:
     """The robot's device drivers from ``--camera``, ``--mic`` and ``--arm``, checked now,
-    in the order they are opened (:mod:`sortsketch.runtime.robot`)."""
-    from sortsketch.runtime.robot import robot_drivers
+    in the order they are opened (:mod:`sortsketch.session.robot`)."""
+    from sortsketch.session.robot import robot_drivers
 
     return robot_drivers(args.camera, args.mic, args.arm, scheduler)
 
@@ -117,7 +117,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         drivers["record"] = make_record_driver(path, header)
     taps = [n for n, k in program.inputs.items() if k == "event" and n.endswith("Tapped")]
     if args.fast:
-        from sortsketch.runtime.session import interact
+        from sortsketch.session.interactions import interact
 
         del drivers["user"]
         max_ms = None if args.duration is None else args.duration * 1000
@@ -168,7 +168,7 @@ async def _run_live(
 
     main = make_main(program, holes)
     if "ros" in drivers:
-        from sortsketch.runtime.ros import with_ros_sink
+        from sortsketch.session.ros import with_ros_sink
 
         main = with_ros_sink(main)  # the ROS driver publishes from every tick's result
     # the time driver after the devices: tick 0 starts once they are open
@@ -292,7 +292,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     replayed ones.
     """
     from sortsketch.repair.corrections import overlap
-    from sortsketch.runtime.session import recorded_outputs, replay
+    from sortsketch.session.replay import recorded_outputs, replay
     from sortsketch.traces import read_recording
     from sortsketch.traces.sampling import STATE_STREAM, sample_states
 
@@ -395,7 +395,7 @@ def _session_interaction(args: argparse.Namespace, program: Program) -> Any:
     from functools import partial
 
     from sortsketch.drivers.touchscreen import make_touchscreen_driver
-    from sortsketch.runtime.session import RealtimeInteraction, interact
+    from sortsketch.session.interactions import RealtimeInteraction, interact
 
     max_ms = None if args.duration is None else args.duration * 1000
     if args.ros is not None and args.fast:
@@ -416,7 +416,7 @@ def _session_interaction(args: argparse.Namespace, program: Program) -> Any:
             print(f"face page: {url}", flush=True)
 
     if mapping is not None:
-        from sortsketch.runtime.ros import RosInteraction
+        from sortsketch.session.ros import RosInteraction
 
         assert max_ms is not None
         return RosInteraction(mapping, max_ms, (host, port, args.allow_remote), announce)
@@ -429,7 +429,7 @@ def cmd_session(args: argparse.Namespace) -> int:
 
     from sortsketch.behaviour.folder import resolve
     from sortsketch.drivers.record import check_recording_dir
-    from sortsketch.runtime.session import repair_loop
+    from sortsketch.session.loop import repair_loop
 
     if args.ros is not None and args.user == "robot":
         raise UsageError("--ros and --user robot: give one (ROS topics, or the robot's drivers)")
@@ -497,7 +497,7 @@ def session_interaction(args: argparse.Namespace, resolved: Any) -> Any:
     drivers, a Done button, the final state); each capped by ``--duration`` if given."""
     from functools import partial
 
-    from sortsketch.runtime.session import RealtimeInteraction, RobotInteraction, interact
+    from sortsketch.session.interactions import RealtimeInteraction, RobotInteraction, interact
 
     max_ms = None if args.duration is None else args.duration * 1000
     shown: list[str] = []

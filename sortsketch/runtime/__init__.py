@@ -1,4 +1,5 @@
-"""The robot runtime: ``run(main, drivers)``, the pure ``main``, tick sampling, sessions."""
+"""The robot runtime: ``run(main, drivers)``, the pure ``main``, tick sampling (the session
+loop that runs on it is :mod:`sortsketch.session`)."""
 
 from sortsketch.runtime.main import TickOutput, make_main
 from sortsketch.runtime.run import make_time_driver, run

@@ -8,7 +8,7 @@
   record driver writing the run, until a duration or a stop event; every driver is
   disposed however it ends (the node destroyed, rclpy shut down, the recording closed).
 - :class:`RosInteraction` is one interaction of
-  :func:`~sortsketch.runtime.session.repair_loop` on the robot: a real person, reached
+  :func:`~sortsketch.session.loop.repair_loop` on the robot: a real person, reached
   through the robot's topics, instead of the simulated user; the taps come from a mapped
   topic or the face page.
 
@@ -34,7 +34,7 @@ from sortsketch.engine.interpreter import Value
 from sortsketch.language import Program
 from sortsketch.runtime.main import Main, TickOutput, make_main
 from sortsketch.runtime.run import Driver, make_time_driver, run
-from sortsketch.runtime.session import Interaction, OnItsOwnLoop, max_ticks_of
+from sortsketch.session.interactions import Interaction, OnItsOwnLoop, max_ticks_of
 
 ROS_DRIVER = "ros"
 """The name of the ROS driver (and of the sink :func:`with_ros_sink` adds)."""
@@ -72,6 +72,7 @@ class RosRun:
 
     @property
     def n_ticks(self) -> int:
+        """How many ticks ran."""
         return len(self.states)
 
 
@@ -170,7 +171,7 @@ async def run_on_ros(
 @dataclass
 class RosInteraction(OnItsOwnLoop):
     """One interaction of the repair loop on a ROS 2 robot, as an
-    :class:`~sortsketch.runtime.session.Interact`.
+    :class:`~sortsketch.session.interactions.Interact`.
 
     The person in front of the robot is the user: their face, voice and taps arrive on
     the mapping's topics (and taps from the face page too, served when ``screen`` is

@@ -1,62 +1,56 @@
-"""Interactions on virtual time, their replay, and the repair loop of the paper's Fig. 1.
+"""One interaction of the paper's Fig. 1 loop: on virtual time, on real time, on the robot.
 
 - :func:`interact` runs one interaction of a sketch with the simulated user,
   recording it, on a virtual clock advanced tick by tick as fast as the CPU
   allows (the same ``main`` and drivers a live run uses, minus the hardware).
-- :func:`replay` runs a recording's inputs back through ``main`` and returns
-  the state trace and outputs per tick.
 - :class:`RealtimeInteraction` runs one on real time instead: an asyncio
   loop and its scheduler, the face page served so that a person can watch and
   tap (their taps merge with the simulated user's), until the user is done or
   a duration cap.
-- :func:`repair_loop` is the loop: interact, derive the corrected trace from
-  the taps (implicit correction), Bayes-repair with the previous posterior as
-  prior (:mod:`sortsketch.repair.pipeline`), save the posterior atomically,
-  interact again with the repaired holes.
+- :class:`RobotInteraction` runs one on the robot's own devices, with a real
+  person, until a final state, a cap or the page's **Done** button.
+
+Each is an :class:`Interact`, which :func:`~sortsketch.session.loop.repair_loop`
+calls once per turn; :mod:`sortsketch.session.ros` adds the ROS 2 one.
 """
 
 from __future__ import annotations
 
 import asyncio
 import math
-import os
-import warnings
-from collections.abc import Callable, Collection, Iterator, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any, Protocol
 
-import numpy as np
+from reactivex import Observable
+from reactivex import operators as ops
+from reactivex.abc import DisposableBase
 from reactivex.scheduler import HistoricalScheduler
 from reactivex.scheduler.eventloop import AsyncIOScheduler
 
-from sortsketch.drivers.record import (
-    check_recording_dir,
-    free_path,
-    make_record_driver,
-    recording_header,
-)
-from sortsketch.drivers.replay import make_replay_driver
+from sortsketch.drivers.record import make_record_driver, recording_header
 from sortsketch.drivers.simulated_user import SimulatedUserSource, make_simulated_user_driver
 from sortsketch.drivers.touchscreen import TouchscreenSource, make_touchscreen_driver
 from sortsketch.engine.interpreter import Value
 from sortsketch.language import Program
-from sortsketch.repair import RepairError
-from sortsketch.repair.corrections import DEFAULT_WINDOW_MS, overlap
-from sortsketch.repair.pipeline import (
-    engine_for,
-    holes_from_posterior,
-    initial_posterior,
-    load_evidence,
-    load_prior,
-    repair,
-)
-from sortsketch.repair.posterior import save_posterior
-from sortsketch.runtime.main import TickOutput, make_main
+from sortsketch.runtime.main import Main, TickOutput, make_main
 from sortsketch.runtime.run import Driver, make_time_driver, run
 from sortsketch.simulation.scenario import Scenario
-from sortsketch.traces.recording import Recording
+
+__all__ = [
+    "DONE_LABEL",
+    "VIRTUAL_EPOCH",
+    "Interact",
+    "Interaction",
+    "OnItsOwnLoop",
+    "RealtimeInteraction",
+    "RobotInteraction",
+    "interact",
+    "max_ticks_of",
+    "with_done_button",
+]
 
 VIRTUAL_EPOCH = datetime(2020, 7, 12)
 
@@ -83,7 +77,10 @@ class Interact(Protocol):
         record_path: Path | None,
         *,
         header_extra: Mapping[str, Any] | None = None,
-    ) -> Interaction: ...
+    ) -> Interaction:
+        """Run one interaction of ``program`` with ``holes``, recording it to
+        ``record_path`` (with ``header_extra`` in its header), and say what happened."""
+        ...
 
 
 def max_ticks_of(max_ms: float | None, tick_ms: float) -> float:
@@ -122,11 +119,11 @@ def _interaction_drivers(
 
 
 def _probed(program: Program, holes: Mapping[str, Value],
-            on_tick: Callable[[TickOutput], None]) -> Callable[[dict[str, Any]], Any]:
+            on_tick: Callable[[TickOutput], None]) -> Main:
     """``make_main(program, holes)`` with ``on_tick`` subscribed to its ``ticks`` sink."""
     main = make_main(program, holes)
 
-    def with_probe(sources: dict[str, Any]) -> dict[str, Any]:
+    def with_probe(sources: Mapping[str, Any]) -> dict[str, Observable[Any]]:
         sinks = main(sources)
         sinks["ticks"].subscribe(on_tick)
         return sinks
@@ -180,6 +177,7 @@ class OnItsOwnLoop:
         *,
         header_extra: Mapping[str, Any] | None = None,
     ) -> Interaction:
+        """The interaction, on the running loop (each subclass has its own)."""
         raise NotImplementedError
 
     def __call__(
@@ -191,9 +189,53 @@ class OnItsOwnLoop:
         *,
         header_extra: Mapping[str, Any] | None = None,
     ) -> Interaction:
+        """Run :meth:`interact` to its end on a fresh asyncio loop."""
         return asyncio.run(
             self.interact(program, holes, seed, record_path, header_extra=header_extra)
         )
+
+    # where :meth:`serve_until` serves the face page and whom it tells: the fields of
+    # the interactions that use it
+    port: int
+    token: str | None
+    on_start: Callable[[str], None] | None
+
+    async def serve_until(
+        self,
+        main: Main,
+        drivers: Mapping[str, Driver],
+        over: asyncio.Event,
+        record_path: Path | None,
+        watch: Callable[[TouchscreenSource], Sequence[DisposableBase]] | None = None,
+    ) -> None:
+        """Run ``main`` with ``drivers`` and serve its face page until ``over`` is set.
+
+        The ``screen`` source is started once the drivers are open (a
+        :class:`~sortsketch.errors.SortsketchError` if its port is taken); the port and
+        token it got are kept in :attr:`port` and :attr:`token`, so a page left open
+        reconnects to the next interaction, and :attr:`on_start` hears its URL. ``watch``
+        subscribes to the page's streams before it is served. However it ends, the
+        subscriptions and the run are disposed and the page stopped; if the page was
+        never served, the recording's stub at ``record_path`` is removed.
+        """
+        running = run(main, drivers)
+        screen: TouchscreenSource = running.sources["screen"]
+        subscriptions = list(watch(screen)) if watch is not None else []
+        served = False
+        try:
+            await screen.start()  # SortsketchError if the port is taken
+            served = True
+            self.port, self.token = screen.port, screen.token
+            if self.on_start is not None:
+                self.on_start(screen.url)
+            await over.wait()
+        finally:
+            for subscription in subscriptions:
+                subscription.dispose()
+            running.dispose()
+            await screen.stop()
+            if not served and record_path is not None:
+                record_path.unlink(missing_ok=True)  # no interaction: leave no stub file
 
 
 @dataclass
@@ -247,34 +289,41 @@ class RealtimeInteraction(OnItsOwnLoop):
         )
         states: list[str] = []
         over = asyncio.Event()
-        user: SimulatedUserSource | None = None
+        users: list[SimulatedUserSource] = []
 
         def on_tick(r: TickOutput) -> None:
             states.append(r.state)
-            if len(states) >= max_ticks or (user is not None and user.done):
+            if len(states) >= max_ticks or (users and users[0].done):
                 over.set()
 
-        running = run(_probed(program, bound, on_tick), drivers)
-        user = running.sources["user"]
-        screen: TouchscreenSource = running.sources["screen"]
-        served = False
-        try:
-            await screen.start()  # SortsketchError if the port is taken
-            served = True
-            self.port, self.token = screen.port, screen.token
-            if self.on_start is not None:
-                self.on_start(screen.url)
-            await over.wait()
-        finally:
-            running.dispose()
-            await screen.stop()
-            if not served and record_path is not None:
-                record_path.unlink(missing_ok=True)  # no interaction: leave no stub file
+        def with_user(sources: Mapping[str, Any]) -> dict[str, Observable[Any]]:
+            users.append(sources["user"])
+            return probed(sources)
+
+        probed = _probed(program, bound, on_tick)
+        await self.serve_until(with_user, drivers, over, record_path)
+        user = users[0]
         return Interaction(record_path, states, user.user.truth(), user.user.taps, len(states))
 
 
 DONE_LABEL = "Done"
-"""The button ``session --user robot`` adds to the face page: the person ends the interaction."""
+"""The button ``run`` and ``session`` with ``--user robot`` add to the face page: the person
+ends the interaction."""
+
+
+def with_done_button(main: Main) -> Main:
+    """``main`` with a :data:`DONE_LABEL` button after the sketch's own on the face page
+    (its tap arrives on the page's ``tap_input(DONE_LABEL)`` stream, not as an input)."""
+
+    def with_done(screen: dict[str, Any]) -> dict[str, Any]:
+        return {**screen, "buttons": [*screen["buttons"], DONE_LABEL]}
+
+    def main_with_done(sources: Mapping[str, Any]) -> dict[str, Observable[Any]]:
+        sinks = dict(main(sources))
+        sinks["screen"] = sinks["screen"].pipe(ops.map(with_done))
+        return sinks
+
+    return main_with_done
 
 
 @dataclass
@@ -308,7 +357,7 @@ class RobotInteraction(OnItsOwnLoop):
 
     def check(self) -> None:
         """Check the flags now (a bad value is a :class:`UsageError`), opening nothing."""
-        from sortsketch.runtime.robot import robot_drivers
+        from sortsketch.session.robot import robot_drivers
 
         robot_drivers(self.camera, self.mic, self.arm, HistoricalScheduler(VIRTUAL_EPOCH))
         make_touchscreen_driver([], self.host, self.port, allow_remote=self.allow_remote,
@@ -324,10 +373,8 @@ class RobotInteraction(OnItsOwnLoop):
         header_extra: Mapping[str, Any] | None = None,
     ) -> Interaction:
         """The interaction on the running loop: open the devices, serve, run, close."""
-        from reactivex import operators as ops
-
         from sortsketch.drivers.touchscreen import tap_input
-        from sortsketch.runtime.robot import robot_drivers
+        from sortsketch.session.robot import robot_drivers
 
         scheduler = AsyncIOScheduler(asyncio.get_running_loop())
         bound = program.bind(holes)
@@ -365,194 +412,14 @@ class RobotInteraction(OnItsOwnLoop):
             if len(states) >= max_ticks or in_final >= final_ticks:
                 over.set()
 
-        probed = _probed(program, bound, on_tick)
+        def watch(screen: TouchscreenSource) -> list[DisposableBase]:
+            streams = screen.streams()
+            count = [streams[name].subscribe(lambda _: tapped.__setitem__(0, tapped[0] + 1))
+                     for name in taps if name in streams]
+            return [streams[done_input].subscribe(lambda _: over.set()), *count]
 
-        def with_done(screen: dict[str, Any]) -> dict[str, Any]:
-            return {**screen, "buttons": [*screen["buttons"], DONE_LABEL]}
-
-        def with_done_button(sources: dict[str, Any]) -> dict[str, Any]:
-            sinks = probed(sources)
-            sinks["screen"] = sinks["screen"].pipe(ops.map(with_done))
-            return sinks
-
-        running = run(with_done_button, drivers)
-        screen: TouchscreenSource = running.sources["screen"]
-        streams = screen.streams()
-        subscriptions = [streams[done_input].subscribe(lambda _: over.set())]
-        subscriptions += [streams[name].subscribe(lambda _: tapped.__setitem__(0, tapped[0] + 1))
-                          for name in taps if name in streams]
-        served = False
-        try:
-            await screen.start()  # SortsketchError if the port is taken
-            served = True
-            self.port, self.token = screen.port, screen.token
-            if self.on_start is not None:
-                self.on_start(screen.url)
-            await over.wait()
-        finally:
-            for subscription in subscriptions:
-                subscription.dispose()
-            running.dispose()
-            await screen.stop()
-            if not served and record_path is not None:
-                record_path.unlink(missing_ok=True)  # no interaction: leave no stub file
+        main = with_done_button(_probed(program, bound, on_tick))
+        await self.serve_until(main, drivers, over, record_path, watch)
         return Interaction(record_path, states, [], tapped[0], len(states))
 
 
-@dataclass
-class Replayed:
-    """A recording run back through ``main``: states and outputs per tick."""
-
-    states: list[str]
-    outputs: list[tuple[int, str, Value]]
-    n_ticks: int
-
-
-def replay(
-    program: Program,
-    recording: str | os.PathLike[str] | Recording,
-    holes: Mapping[str, Value],
-    without: Collection[str] = (),
-) -> Replayed:
-    """Replay the recorded inputs through ``make_main(program, holes)`` on virtual time.
-
-    The replay runs as many ticks as the recording spans: up to its end record
-    if it has one (quiet last ticks included), else up to its last record's tick.
-
-    ``holes`` run as they are, in their hole's range and grid or not (see
-    :meth:`Program.admitting`; a recording's header is bound with
-    :meth:`Program.bind_recorded`); an unknown name or a value of the wrong
-    type is a :class:`UsageError`.
-
-    Raises:
-        SortsketchError: bad holes (as above, or a temporal operator's duration
-            the engines refuse, located in the sketch), or a missing or
-            malformed recording.
-    """
-    program = program.admitting(holes)
-    scheduler = HistoricalScheduler(VIRTUAL_EPOCH)
-    replay_driver = make_replay_driver(
-        recording, program.inputs, scheduler, program.tick_ms, without
-    )
-    main = make_main(program, holes)
-    states: list[str] = []
-    outputs: list[tuple[int, str, Value]] = []
-
-    def probe(r: TickOutput) -> None:
-        if r.t >= 0:
-            states.append(r.state)
-        outputs.extend((r.t, name, value) for name, value in r.outputs)
-
-    def with_probe(sources: dict[str, Any]) -> dict[str, Any]:
-        sinks = main(sources)
-        sinks["user"].subscribe(probe)
-        return sinks
-
-    running = run(with_probe, {"time": make_time_driver(scheduler), "replay": replay_driver})
-    n_ticks = running.sources["replay"].n_ticks
-    try:
-        scheduler.advance_to(VIRTUAL_EPOCH + timedelta(milliseconds=n_ticks * program.tick_ms))
-    finally:
-        running.dispose()
-    return Replayed(states[:n_ticks], [o for o in outputs if o[0] < n_ticks], n_ticks)
-
-
-def recorded_outputs(
-    program: Program, recording: Any, n_ticks: int
-) -> list[tuple[int, str, Value]]:
-    """The outputs a recording holds, as ``(tick, name, value)`` (``-1`` for ``init``)."""
-    found: list[tuple[int, str, Value]] = []
-    for record in recording.records:
-        if record.stream in program.outputs:
-            tick = -1 if record.t == 0 else int(record.t // program.tick_ms)
-            if tick < n_ticks:
-                found.append((tick, record.stream, record.value))
-    return found
-
-
-@dataclass
-class Iteration:
-    """One turn of the loop; overlaps are against the corrected trace of this turn.
-
-    ``overlap_before`` is the paper's: the trace the old holes give on the
-    interaction's inputs without the taps (not the recorded trace, which the
-    taps already steered), against the corrected trace.
-    """
-
-    index: int
-    recording: Path | None
-    holes: dict[str, Value]
-    taps: int
-    n_ticks: int
-    overlap_before: float
-    overlap_after: float
-    truth_overlap: float
-    repaired: dict[str, Value] = field(default_factory=dict)
-    verdict: str = "repaired"
-
-
-def repair_loop(
-    program: Program,
-    iterations: int,
-    seed: int,
-    record_dir: str | os.PathLike[str],
-    posterior_path: str | os.PathLike[str] | None = None,
-    interaction: Interact = interact,
-    window_ms: float = DEFAULT_WINDOW_MS,
-    holes_path: str | os.PathLike[str] | None = None,
-) -> Iterator[Iteration]:
-    """The paper's Fig. 1 loop, one :class:`Iteration` per interaction, lazily.
-
-    ``interaction`` runs each interaction: :func:`interact` (virtual time, the
-    default) or a :class:`RealtimeInteraction`; ``window_ms`` is the implicit
-    correction's window (how late a "Next" tap comes after the missed change).
-    Each repair goes through :func:`sortsketch.repair.pipeline.repair`: an
-    interaction without complaints changes nothing, and the posterior (when
-    ``posterior_path`` is given) is saved after every repair that changed it,
-    and the repaired holes to ``holes_path`` (``{"holes": ...}``, atomically)
-    if given, as a behaviour folder keeps them. Without a simulated person (the
-    robot) there is no user's wish: ``truth_overlap`` is NaN.
-    """
-    directory = check_recording_dir(record_dir)
-    engine = engine_for(program)
-    if posterior_path is not None and Path(posterior_path).exists():
-        posterior = load_prior(program, posterior_path)
-        holes = holes_from_posterior(program, posterior)
-    else:
-        posterior = initial_posterior(program)
-        holes = program.initial_holes()
-    for k in range(iterations):
-        path = free_path(directory, f"{program.name}-session-seed{seed}-iter{k + 1}")
-        run_seed = seed * 1000 + k
-        done = interaction(program, holes, run_seed, path, header_extra={"iteration": k + 1})
-        evidence = load_evidence(program, path, window_ms=window_ms)
-        try:
-            outcome = repair(
-                program, [evidence.example], method="bayes", current=holes, prior=posterior,
-                engine=engine, history={"recording": path.name, "taps": done.taps},
-            )
-        except RepairError as e:  # no hole setting explains the feedback: keep going as is
-            warnings.warn(f"{path.name}: {e}", stacklevel=1)
-            yield Iteration(
-                k + 1, path, dict(holes), done.taps, evidence.example.n_ticks, math.nan,
-                math.nan, math.nan, dict(holes), "unexplained",
-            )
-            continue
-        assert outcome.posterior is not None
-        if outcome.verdict != "nothing to repair":
-            if posterior_path is not None:
-                save_posterior(posterior_path, outcome.posterior)
-            if holes_path is not None:
-                from sortsketch.behaviour.folder import write_holes
-
-                write_holes(holes_path, outcome.holes)
-        posterior = outcome.posterior
-        states = evidence.recorded
-        truth = done.truth[: len(states)]
-        wish = overlap(states[: len(truth)], truth) if truth else math.nan
-        yield Iteration(
-            k + 1, path, dict(holes), done.taps, evidence.example.n_ticks,
-            outcome.overlap_before[0], float(np.round(outcome.overlap_after[0], 6)),
-            wish, dict(outcome.holes), outcome.verdict,
-        )
-        holes = outcome.holes

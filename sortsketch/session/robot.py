@@ -33,6 +33,7 @@ class DeviceError(SortsketchError):
     """A robot device could not be opened at start; names the flag, its value and why."""
 
     def __init__(self, flag: str, spec: str, reason: str) -> None:
+        """``flag`` (``--camera``...) was given ``spec``, which could not be opened: ``reason``."""
         self.flag = flag
         self.spec = spec
         self.reason = reason
