@@ -585,6 +585,7 @@ class ClosedLoopRun:
 
     @property
     def n_ticks(self) -> int:
+        """The run's length in ticks."""
         return len(self.states)
 
 
