@@ -1,47 +1,162 @@
-"""A small simulation experiment: repair must lift the test overlap over the initial holes."""
+"""The experiments: each one's shape (results.json, results.md, PNGs; deterministic for a
+seed; the same on Dask), ``experiment all``, and what each experiment must show."""
 
 from __future__ import annotations
 
 import json
 from concurrent.futures import ThreadPoolExecutor
 
+import numpy as np
 import pytest
 
-from sortsketch import experiments
 from sortsketch.cli import main
+from sortsketch.cli.experiment import EXPERIMENTS, experiment_module
+from sortsketch.experiments import common, simulation, users
+from sortsketch.experiments.adaptation import adaptation, adaptation_paper_table
+
+PNG = b"\x89PNG\r\n\x1a\n"
 
 
-def test_a_small_experiment_raises_the_overlap_over_iterations():
-    config = experiments.Config(("neck",), runs=2, iterations=2, test_traces=4, seed=3)
+def _quick(name: str, seed: int = 0) -> object:
+    module = experiment_module(name)
+    return module.quick(module.Config(seed=seed))
+
+
+@pytest.mark.parametrize("name", list(EXPERIMENTS))
+def test_every_experiment_has_the_one_shape(name: str) -> None:
+    module = experiment_module(name)
+    assert module.Config().seed == 0  # ``experiment all`` sets every experiment's seed
+    assert module.quick(module.Config(seed=3)).seed == 3
+    assert module.__doc__ and module.Config.__doc__
+
+
+@pytest.mark.parametrize("name", list(EXPERIMENTS))
+def test_every_experiment_writes_its_files_is_deterministic_and_the_same_on_dask(
+    name, tmp_path, capsys
+):
+    """``--quick``: results.json (read back), results.md (what is printed), one PNG per
+    figure and nothing else; on a Dask cluster, the same results apart from the timings."""
+    distributed = pytest.importorskip("distributed")
+    argv = ["experiment", name, "--quick", "--seed", "2"]
+    assert main([*argv, "--out", str(tmp_path / "l")]) == 0
+    printed = capsys.readouterr().out
+    local = json.loads((tmp_path / "l" / "results.json").read_text())
+    assert local["experiment"] == name
+    assert local["config"] == common.config_json(_quick(name, seed=2))
+    markdown = (tmp_path / "l" / "results.md").read_text()
+    assert markdown.startswith("| ") and markdown in printed
+    stems = list(experiment_module(name).figures(local))
+    common.pyplot().close("all")
+    assert {p.name for p in (tmp_path / "l").iterdir()} == {
+        "results.json", "results.md", *(f"{stem}.png" for stem in stems)}
+    assert all(p.read_bytes()[:8] == PNG for p in (tmp_path / "l").glob("*.png"))
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
+    ) as cluster:
+        assert main([*argv, "--out", str(tmp_path / "d"), "--dask", cluster.scheduler_address]) == 0
+    on_dask = json.loads((tmp_path / "d" / "results.json").read_text())
+    assert common.timeless(on_dask) == common.timeless(local)
+
+
+def test_another_seed_gives_other_results() -> None:
+    config = users.quick(users.Config(("neck",), seed=1))
     with ThreadPoolExecutor(max_workers=2) as pool:
-        results = experiments.run_experiment(config, pool, progress=False)
+        first = users.run(config, pool)
+        other = users.run(users.Config(("neck",), people=2, iterations=2, seed=2), pool)
+    assert first["tasks"]["neck"]["people"] != other["tasks"]["neck"]["people"]
+
+
+def test_jobs_come_back_in_the_order_they_were_given_whatever_order_they_end_in() -> None:
+    import threading
+    from functools import partial
+
+    release = threading.Event()
+
+    def job(i: int) -> int:
+        if i == 0:
+            release.wait(5)  # the first ends last
+        else:
+            release.set()
+        return i
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        assert common.run_jobs([partial(job, i) for i in range(2)], pool) == [0, 1]
+
+
+def test_experiment_all_runs_every_experiment_and_reports_each_ones_wall_time(tmp_path, capsys):
+    out = tmp_path / "all"
+    assert main(["experiment", "all", "--quick", "--only", "adaptation", "users",
+                 "--out", str(out)]) == 0
+    summary = json.loads((out / "results.json").read_text())
+    assert list(summary["seconds"]) == ["adaptation", "users"]
+    assert all(s > 0 for s in summary["seconds"].values())
+    assert summary["seconds_total"] == pytest.approx(sum(summary["seconds"].values()))
+    for name in ("adaptation", "users"):
+        assert json.loads((out / name / "results.json").read_text())["experiment"] == name
+    printed = capsys.readouterr().out
+    assert "| adaptation |" in printed and "| all |" in printed
+    assert not (out / "simulation").exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["experiment", "users", "--tasks", "storytelling", "--quick"],
+         "sortsketch: error: unknown task 'storytelling' for experiment users (tasks: neck, qa)"),
+        (["experiment", "simulation", "--tasks", "chess", "--quick"],
+         "sortsketch: error: unknown task 'chess' for experiment simulation "
+         "(tasks: storytelling, neck, qa)"),
+        (["experiment", "users", "--people", "0"], None),
+        (["experiment", "simulation", "--sensors", "perfect"], None),
+        (["experiment", "adaptation", "--noisy-from", "7"],
+         "sortsketch: error: experiment adaptation: noisy_from 7 is past the last of 6 "
+         "iterations"),
+        (["experiment", "adaptation", "--window-ms", "nan"], None),
+        (["experiment", "crowd"], None),
+        (["experiment", "all", "--only", "crowd"], None),
+        (["experiment", "users", "--dask", "tcp://127.0.0.1:9", "--quick"],
+         "cannot reach the Dask scheduler at tcp://127.0.0.1:9"),
+    ],
+)
+def test_bad_experiment_flags_are_one_line_and_exit_2(argv, message, capsys, tmp_path):
+    if "--dask" in argv:
+        pytest.importorskip("distributed")
+    assert main([*argv, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "error" in err
+    if message is not None and "Dask" in message:
+        assert err.startswith(f"sortsketch: error: {message}: ")
+    elif message is not None:
+        assert err == message
+    assert not (tmp_path / "o").exists()
+
+
+def test_an_out_that_is_a_file_is_a_usage_error(tmp_path, capsys):
+    out = tmp_path / "file"
+    out.write_text("x")
+    assert main(["experiment", "adaptation", "--out", str(out)]) == 2
+    assert "exists and is not a folder" in capsys.readouterr().err
+
+
+# Fig. 5 ---------------------------------------------------------------------------
+
+
+def test_a_small_simulation_raises_the_overlap_over_iterations():
+    config = simulation.Config(("neck",), runs=2, iterations=2, test_traces=4, seed=3)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        results = simulation.run(config, pool)
     neck = results["tasks"]["neck"]
-    for algo in experiments.ALGORITHMS:
+    for algo in simulation.ALGORITHMS:
         assert len(neck[algo]["overlap_mean"]) == 2
         assert neck[algo]["overlap_mean"][-1] > neck["initial_overlap"] + 0.3
         assert all(s > 0 for s in neck[algo]["seconds_mean"])
 
 
-def test_the_quick_experiment_writes_results_table_and_plots(tmp_path, capsys):
-    out = tmp_path / "exp"
-    assert main(["experiment", "simulation", "--quick", "--tasks", "neck", "--out", str(out)]) == 0
-    results = json.loads((out / "results.json").read_text())
-    assert results["config"]["runs"] == experiments.quick_config(["neck"]).runs
-    neck = results["tasks"]["neck"]
-    assert set(neck) >= {"search", "bayes", "bayes_noisy", "initial_overlap"}
-    assert neck["bayes"]["overlap_mean"][-1] > neck["initial_overlap"]
-    for name in ("overlap", "time", "noise"):
-        assert (out / f"fig5_{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "| neck | bayes |" in capsys.readouterr().out
-
-
-def test_an_unknown_task_is_a_usage_error(capsys):
-    assert main(["experiment", "simulation", "--tasks", "chess", "--quick"]) == 2
-    assert "unknown task 'chess'" in capsys.readouterr().err
+# Table I --------------------------------------------------------------------------
 
 
 def test_adaptation_cuts_the_taps_after_a_repair_in_each_environment():
-    rows = experiments.adaptation(iterations=4, noisy_from=2, seed=0)
+    rows = adaptation(iterations=4, noisy_from=2, seed=0)
     assert [r["room"] for r in rows] == ["quiet", "quiet", "noisy", "noisy"]
     first, second, third, fourth = rows
     assert first["taps"] > second["taps"]
@@ -51,47 +166,13 @@ def test_adaptation_cuts_the_taps_after_a_repair_in_each_environment():
         assert r["truth_after"] > r["truth_before"]
 
 
-def test_the_experiment_runs_on_a_dask_cluster(tmp_path):
-    distributed = pytest.importorskip("distributed")
-    out = tmp_path / "exp"
-    with distributed.LocalCluster(
-        n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
-    ) as cluster:
-        argv = [
-            "experiment",
-            "simulation",
-            "--tasks",
-            "neck",
-            "--runs",
-            "2",
-            "--iterations",
-            "2",
-            "--test-traces",
-            "2",
-            "--out",
-            str(out),
-            "--dask",
-            cluster.scheduler_address,
-        ]
-        assert main(argv) == 0
-    results = json.loads((out / "results.json").read_text())
-    assert len(results["tasks"]["neck"]["bayes"]["overlap_mean"]) == 2
-
-
-def test_an_unreachable_dask_scheduler_is_a_usage_error(capsys):
-    pytest.importorskip("distributed")
-    argv = ["experiment", "simulation", "--quick", "--dask", "tcp://127.0.0.1:9"]
-    assert main(argv) == 2
-    assert "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in capsys.readouterr().err
-
-
 def test_the_adaptation_table_puts_the_papers_table_i_beside_ours():
     rows = [
         {"iteration": i + 1, "room": "quiet" if i < 3 else "noisy", "taps": 1,
          "overlap_before": 0.5, "overlap_after": 0.9}
         for i in range(7)
     ]
-    lines = experiments.adaptation_paper_table(rows).splitlines()
+    lines = adaptation_paper_table(rows).splitlines()
     assert lines[0] == (
         "| iteration | room | overlap before [paper] | overlap after [paper] | taps [paper] |"
     )
@@ -124,8 +205,8 @@ def test_a_person_drawn_from_a_scenario_has_their_own_delays_and_levels_inside_i
     from sortsketch.simulation.scenario import bundled_scenario
 
     base = bundled_scenario("neck", sketch_for("neck"))
-    a = experiments.person_scenario(base, np.random.default_rng(1))
-    b = experiments.person_scenario(base, np.random.default_rng(2))
+    a = users.person_scenario(base, np.random.default_rng(1))
+    b = users.person_scenario(base, np.random.default_rng(2))
     assert a.reaction.low == a.reaction.high
     assert base.reaction.low <= a.reaction.low <= base.reaction.high
     assert a.reaction != b.reaction
@@ -135,23 +216,10 @@ def test_a_person_drawn_from_a_scenario_has_their_own_delays_and_levels_inside_i
     assert own.b - own.a == pytest.approx((wide.b - wide.a) / 2)
 
 
-def test_users_results_have_a_mean_and_sd_per_iteration_and_are_deterministic_for_a_seed():
-    config = experiments.UsersConfig(("neck", "qa"), people=2, iterations=3, seed=5)
+def test_users_results_have_a_mean_and_sd_per_iteration():
+    config = users.Config(("neck", "qa"), people=2, iterations=3, seed=5)
     with ThreadPoolExecutor(max_workers=2) as pool:
-        first = experiments.run_users(config, pool, progress=False)
-        again = experiments.run_users(config, pool, progress=False)
-    other = experiments.run_users(
-        experiments.UsersConfig(("neck",), people=2, iterations=3, seed=6),
-        ThreadPoolExecutor(max_workers=2), progress=False,
-    )
-    def timeless(results):  # repair seconds are the one measurement a seed does not fix
-        people = {t: [[{k: v for k, v in it.items() if k != "seconds"} for it in person]
-                      for person in per["people"]] for t, per in results["tasks"].items()}
-        return json.dumps(results["config"]), people
-
-    assert timeless(first) == timeless(again)
-    assert first["tasks"]["neck"]["taps"] == again["tasks"]["neck"]["taps"]
-    assert first["tasks"]["neck"]["people"] != other["tasks"]["neck"]["people"]
+        first = users.run(config, pool)
     for task in ("neck", "qa"):
         per = first["tasks"][task]
         assert len(per["people"]) == 2
@@ -163,10 +231,10 @@ def test_users_results_have_a_mean_and_sd_per_iteration_and_are_deterministic_fo
 
 
 def test_the_users_table_has_the_papers_first_and_last_iterations_in_brackets():
-    config = experiments.UsersConfig(("neck", "qa"), people=1, iterations=4, seed=0)
+    config = users.Config(("neck", "qa"), people=1, iterations=4, seed=0)
     with ThreadPoolExecutor(max_workers=2) as pool:
-        results = experiments.run_users(config, pool, progress=False)
-    lines = experiments.users_table(results).splitlines()
+        results = users.run(config, pool)
+    lines = users.table(results).splitlines()
     assert lines[0] == "| task | measure | iter 1 | iter 2 | iter 3 | iter 4 |"
     rows = {tuple(c.strip() for c in line.split("|")[1:3]): line for line in lines[2:8]}
     assert set(rows) == {(t, m) for t in ("neck", "qa")
@@ -178,47 +246,3 @@ def test_the_users_table_has_the_papers_first_and_last_iterations_in_brackets():
     assert "[5.00]" in taps[0] and "[2.88 ± 2.88]" in taps[3]
     assert "[" not in rows[("qa", "overlap after")]
     assert "subjective ratings" in lines[-1]
-
-
-def test_experiment_users_quick_writes_results_table_and_figure(tmp_path, capsys):
-    out = tmp_path / "users"
-    assert main(["experiment", "users", "--quick", "--seed", "3", "--out", str(out)]) == 0
-    results = json.loads((out / "results.json").read_text())
-    assert results["config"]["people"] == experiments.quick_users(["neck"]).people
-    assert results["config"]["seed"] == 3
-    assert set(results["tasks"]) == {"neck", "qa"}
-    assert "| neck | taps |" in (out / "results.md").read_text()
-    assert (out / "fig6.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "| qa | overlap before |" in capsys.readouterr().out
-
-
-@pytest.mark.parametrize(
-    ("argv", "message"),
-    [
-        (["experiment", "users", "--tasks", "storytelling", "--quick"],
-         "sortsketch: error: unknown task 'storytelling' for experiment users (tasks: neck, qa)"),
-        (["experiment", "users", "--people", "0"], None),
-        (["experiment", "crowd"], None),
-    ],
-)
-def test_bad_users_flags_are_one_line_and_exit_2(argv, message, capsys, tmp_path):
-    assert main([*argv, "--out", str(tmp_path / "o")]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "error" in err
-    if message is not None:
-        assert err == message
-    assert not (tmp_path / "o").exists()
-
-
-def test_experiment_users_runs_on_a_dask_cluster_and_matches_the_local_run(tmp_path):
-    distributed = pytest.importorskip("distributed")
-    argv = ["experiment", "users", "--tasks", "neck", "--people", "2", "--iterations", "2"]
-    with distributed.LocalCluster(
-        n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
-    ) as cluster:
-        assert main([*argv, "--out", str(tmp_path / "d"), "--dask", cluster.scheduler_address]) == 0
-    assert main([*argv, "--out", str(tmp_path / "l")]) == 0
-    on_dask = json.loads((tmp_path / "d" / "results.json").read_text())["tasks"]["neck"]
-    local = json.loads((tmp_path / "l" / "results.json").read_text())["tasks"]["neck"]
-    assert on_dask["taps"] == local["taps"]
-    assert on_dask["overlap_before"] == local["overlap_before"]

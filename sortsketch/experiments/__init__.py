@@ -1,66 +1,43 @@
-"""The paper's experiments, one module each, all of one shape (:class:`common.Experiment`).
+"""The paper's experiments and ours, one module each, all of one shape (:class:`Experiment`).
 
 - :mod:`~sortsketch.experiments.simulation`: Fig. 5, repair on open-loop simulated traces;
 - :mod:`~sortsketch.experiments.adaptation`: Table I, behaviour adaptation to a noisy room;
-- :mod:`~sortsketch.experiments.users`: Fig. 6, simulated people in the closed loop.
+- :mod:`~sortsketch.experiments.users`: Fig. 6, simulated people in the closed loop;
+- :mod:`~sortsketch.experiments.people`: Fig. 6 with each of the paper's people's behaviours;
+- :mod:`~sortsketch.experiments.credit`: credit assignment against fixed correction windows;
+- :mod:`~sortsketch.experiments.robustness`: repair when taps are missed or wrong.
 
 Each has ``Config``, ``quick``, ``run``, ``table`` and ``figures``;
-:func:`common.write` writes ``results.json``, ``results.md`` and the PNGs.
-``sortsketch.cli.experiment`` lists them by name.
+:func:`~sortsketch.experiments.common.write` writes ``results.json``, ``results.md``
+and the PNGs; ``sortsketch.cli.experiment`` lists them by name.
 """
 
-from sortsketch.experiments import common, simulation, users
-from sortsketch.experiments._compat import (  # until the CLI takes the table: see _compat
-    USER_TASKS,
-    Config,
-    UsersConfig,
+from sortsketch.experiments import (
     adaptation,
-    adaptation_table,
-    check_tasks,
-    check_user_tasks,
-    markdown_table,
-    quick_config,
-    quick_users,
-    run_experiment,
-    run_users,
-    users_table,
-    write_results,
-    write_users,
+    common,
+    credit,
+    people,
+    robustness,
+    simulation,
+    users,
 )
-from sortsketch.experiments.adaptation import PAPER_TABLE_I, adaptation_paper_table
 from sortsketch.experiments.common import Experiment, run_jobs, timeless, write
-from sortsketch.experiments.simulation import ALGORITHMS, PAPER, one_run
-from sortsketch.experiments.users import PAPER_FIG6, one_person, person_scenario
 
-__all__ = [  # noqa: RUF022 (the old names, from _compat, last)
-    "ALGORITHMS",
-    "PAPER",
-    "PAPER_FIG6",
-    "PAPER_TABLE_I",
+_SHAPED: tuple[Experiment, ...] = (
+    simulation, adaptation, users, people, credit, robustness
+)
+"""Every experiment module, checked against the one shape by mypy."""
+
+__all__ = [
     "Experiment",
     "adaptation",
-    "adaptation_paper_table",
     "common",
-    "one_person",
-    "one_run",
-    "person_scenario",
+    "credit",
+    "people",
+    "robustness",
     "run_jobs",
     "simulation",
     "timeless",
     "users",
     "write",
-    "USER_TASKS",
-    "Config",
-    "UsersConfig",
-    "adaptation_table",
-    "check_tasks",
-    "check_user_tasks",
-    "markdown_table",
-    "quick_config",
-    "quick_users",
-    "run_experiment",
-    "run_users",
-    "users_table",
-    "write_results",
-    "write_users",
 ]
