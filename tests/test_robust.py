@@ -156,3 +156,17 @@ def test_settings_for_takes_the_flag_then_the_file_then_the_default() -> None:
     prior.settings = {"forget": 0.7}
     assert settings_for(prior) == (0.7, 0.0)
     assert settings_for(prior, forget=0.2, feedback_error=0.3) == (0.2, 0.3)
+
+
+def test_a_session_with_the_flags_saves_a_posterior_that_records_them(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    post = tmp_path / "p.npz"
+    assert main(["session", "neck", "--fast", "--iterations", "1", "--forget", "0.5",
+                 "--feedback-error", "0.1", "--posterior", str(post),
+                 "--record", str(tmp_path / "rec")]) == 0
+    assert "repaired" in capsys.readouterr().out
+    saved = load_posterior(post)  # read back the way the next session reads it
+    assert saved.settings == {"forget": 0.5, "feedback_error": 0.1}
+    assert settings_for(saved) == (0.5, 0.1)
+    assert saved.history[-1]["forget"] == 0.5 and saved.history[-1]["taps"] > 0

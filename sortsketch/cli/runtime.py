@@ -21,6 +21,7 @@ from sortsketch.cli.flags import (
     COUNT,
     SECONDS,
     SEED,
+    add_robust_flags,
     add_set_flag,
     add_window_flag,
     add_without_flag,
@@ -446,7 +447,8 @@ def cmd_session(args: argparse.Namespace) -> int:
         interaction = session_interaction(args, resolved)
     loop = repair_loop(
         program, args.iterations, args.seed, resolved.record_dir, posterior, interaction,
-        args.window_ms, holes_path=resolved.holes_path,
+        args.window_ms, holes_path=resolved.holes_path, forget=args.forget,
+        feedback_error=args.feedback_error,
     )
     print("iter  taps  ticks  overlap-before  overlap-after  with-user-wish  repair", flush=True)
     bar = tqdm(loop, total=args.iterations, unit="interaction", file=sys.stderr, leave=False)
@@ -576,6 +578,7 @@ def register(sub: Any) -> None:
     p.add_argument("--posterior", metavar="FILE",
                    help="saved after every repair (default: the behaviour folder's)")
     add_window_flag(p)
+    add_robust_flags(p)
     p.add_argument("--duration", type=SECONDS, default=None, metavar="S",
                    help="cap each interaction at S seconds (default: until the user is done)")
     speed = p.add_mutually_exclusive_group()

@@ -30,6 +30,7 @@ from sortsketch.repair.pipeline import (
     load_evidence,
     load_prior,
     repair,
+    settings_for,
 )
 from sortsketch.repair.posterior import save_posterior
 from sortsketch.session.interactions import Interact, interact
@@ -67,6 +68,8 @@ def repair_loop(
     interaction: Interact = interact,
     window_ms: float = DEFAULT_WINDOW_MS,
     holes_path: str | os.PathLike[str] | None = None,
+    forget: float | None = None,
+    feedback_error: float | None = None,
 ) -> Iterator[Iteration]:
     """The paper's Fig. 1 loop, one :class:`Iteration` per interaction, lazily.
 
@@ -78,7 +81,10 @@ def repair_loop(
     ``posterior_path`` is given) is saved after every repair that changed it,
     and the repaired holes to ``holes_path`` (``{"holes": ...}``, atomically)
     if given, as a behaviour folder keeps them. Without a simulated person (the
-    robot) there is no user's wish: ``truth_overlap`` is NaN.
+    robot) there is no user's wish: ``truth_overlap`` is NaN. ``forget`` and
+    ``feedback_error`` are the repairs' forgetting factor λ and feedback-error
+    rate ε (:func:`sortsketch.repair.pipeline.repair`); not given, those the
+    saved posterior records, else the paper's (λ = 1, ε = 0).
     """
     directory = check_recording_dir(record_dir)
     engine = engine_for(program)
@@ -88,6 +94,7 @@ def repair_loop(
     else:
         posterior = initial_posterior(program)
         holes = program.initial_holes()
+    forget, feedback_error = settings_for(posterior, forget, feedback_error)
     for k in range(iterations):
         path = free_path(directory, f"{program.name}-session-seed{seed}-iter{k + 1}")
         run_seed = seed * 1000 + k
@@ -97,6 +104,7 @@ def repair_loop(
             outcome = repair(
                 program, [evidence.example], method="bayes", current=holes, prior=posterior,
                 engine=engine, history={"recording": path.name, "taps": done.taps},
+                forget=forget, feedback_error=feedback_error,
             )
         except RepairError as e:  # no hole setting explains the feedback: keep going as is
             warnings.warn(f"{path.name}: {e}", stacklevel=1)
