@@ -46,7 +46,8 @@ CASES: list[tuple[list[str], str]] = [
     (["session", "neck", "--iterations", "0"],
      "sortsketch session: error: argument --iterations: 0 is outside [1, 100000] (see --help)"),
     (["experiment", "simulation", "--runs", "1e9"],
-     "sortsketch experiment: error: argument --runs: expected a number, got '1e9' (see --help)"),
+     "sortsketch experiment simulation: error: argument --runs: expected a number, got '1e9' "
+     "(see --help)"),
     (["experiment", "simulation", "--quick", "--out", "{tmp}/r.jsonl"],
      "sortsketch: error: --out {tmp}/r.jsonl: exists and is not a folder"),
     (["apply", "neck", "--holes", "{tmp}/h.json", "--out", "{tmp}"],
