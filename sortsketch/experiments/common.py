@@ -113,7 +113,9 @@ def run_jobs(
     pool = executor or ProcessPoolExecutor(max_workers=os.cpu_count() or 1)
     results: list[Any] = [None] * len(jobs)
     try:
-        futures: dict[Future[T], int] = {pool.submit(job): i for i, job in enumerate(jobs)}
+        futures: dict[Future[T], int] = {
+            pool.submit(_with_kernels, job): i for i, job in enumerate(jobs)
+        }
         with tqdm(total=len(jobs), desc=desc, disable=not progress) as bar:
             for future in as_completed(futures):
                 results[futures[future]] = future.result()
@@ -122,6 +124,18 @@ def run_jobs(
         if own:
             pool.shutdown(cancel_futures=True)
     return results
+
+
+def _with_kernels(job: Callable[[], T]) -> T:
+    """``job()`` with numba loaded in this worker, so that every engine the job builds
+    steps its FSM with the compiled kernel (:mod:`sortsketch.engine.kernel`: the states
+    numpy masks give, exactly, several times faster; the load, about a second, is paid
+    once per worker process, the kernels' compile once per machine)."""
+    from sortsketch.engine import kernel
+
+    if kernel.available() and not kernel.loaded():
+        import numba  # noqa: F401 (loading it is the point)
+    return job()
 
 
 def pyplot() -> Any:
