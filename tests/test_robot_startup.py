@@ -8,6 +8,7 @@ the Dynamixel emulator on a pseudo-terminal for the arm.
 
 from __future__ import annotations
 
+import asyncio
 import os
 import signal
 import socket
@@ -299,3 +300,52 @@ def test_ctrl_c_of_a_robot_run_turns_the_arm_torque_off_and_exits_130(
     [path] = recordings(media)
     assert read_recording(path).header["user"] == "robot"
 
+
+
+# --- the Done button ---------------------------------------------------------------------------
+
+
+async def _tap_done(url: str) -> list[str]:
+    """Open the face page's websocket at ``url``, wait for the Done button, tap it; the
+    buttons the page showed."""
+    import aiohttp
+
+    ws_url = url.replace("http://", "ws://").split("?")[0] + "ws"
+    async with aiohttp.ClientSession() as http, http.ws_connect(ws_url) as ws:
+        screen = await ws.receive_json()
+        while "Done" not in screen.get("buttons", []):
+            screen = await ws.receive_json()
+        await ws.send_json({"type": "tap", "label": "Done"})
+        return list(screen["buttons"])
+
+
+def test_a_robot_run_shows_done_on_the_face_page_and_a_tap_on_it_ends_the_run(
+    media: Path,
+) -> None:
+    # as in session --user robot: Done beside the sketch's own buttons ends the run
+    # (exit 0, the recording closed with its end record) long before its --duration
+    command = [
+        *sortsketch_command(), "run", "neck", "--user", "robot", "--camera", "face.avi",
+        "--mic", "wav:hello.wav", "--duration", "600", "--screen", "127.0.0.1:0",
+        "--record", str(media / "rec"),
+    ]
+    process = subprocess.Popen(
+        command, cwd=media, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        assert process.stdout is not None
+        first = process.stdout.readline()
+        assert first.startswith("face page: "), first
+        url = first.removeprefix("face page: ").strip()
+        buttons = asyncio.run(asyncio.wait_for(_tap_done(url), GENEROUS_S))
+        out, err = process.communicate(timeout=GENEROUS_S)
+    finally:
+        process.kill()
+        process.wait()
+    assert process.returncode == 0, err
+    assert buttons[-1] == "Done" and "Next" in buttons
+    [path] = recordings(media)
+    assert out.splitlines()[-1] == f"recorded {path}"
+    recording = read_recording(path)
+    assert recording.header["user"] == "robot"
+    assert recording.end is not None, "a run ended by Done closes its recording cleanly"

@@ -76,8 +76,9 @@ def _robot_drivers(args: argparse.Namespace, scheduler: Any) -> dict[str, Any]:
 def cmd_run(args: argparse.Namespace) -> int:
     """Run a sketch with the simulated user (default) or the robot's sensors.
 
-    Returns 0 when the run ends (its duration, or the simulated user is done) and 130 when
-    Ctrl-C stopped it; either way every driver was disposed (recording closed, camera
+    Returns 0 when the run ends (its duration, the simulated user is done, or with
+    ``--user robot`` the person taps the face page's **Done**) and 130 when Ctrl-C
+    stopped it; either way every driver was disposed (recording closed, camera
     released, arm torque off). A device that cannot be opened raises a
     :class:`SortsketchError` after the ones already opened were closed.
     """
@@ -126,6 +127,11 @@ def cmd_run(args: argparse.Namespace) -> int:
                           scenario=resolved.scenario)
         print(f"{result.n_ticks} ticks, {result.taps} taps" + (f"; recorded {path}" if path else ""))
         return 0
+    if args.user == "robot":  # the person ends the run with the page's Done button
+        from sortsketch.drivers.touchscreen import tap_input
+        from sortsketch.session.interactions import DONE_LABEL
+
+        taps.append(tap_input(DONE_LABEL))
     host, port = screen_address(args.screen)
     drivers["screen"] = make_touchscreen_driver(
         taps, host, port, allow_remote=args.allow_remote
@@ -163,24 +169,32 @@ async def _run_live(
     args: argparse.Namespace,
 ) -> None:
     """Open the drivers in order (``run`` rolls back those opened if one fails), serve the
-    face page, tick until the duration or the simulated user ends, then dispose them all."""
+    face page, tick until the duration, the simulated user ends or (``--user robot``) the
+    person taps Done, then dispose them all."""
+    from sortsketch.drivers.touchscreen import tap_input
     from sortsketch.runtime.main import make_main
     from sortsketch.runtime.run import make_time_driver, run
+    from sortsketch.session.interactions import DONE_LABEL, with_done_button
 
     main = make_main(program, holes)
     if "ros" in drivers:
         from sortsketch.session.ros import with_ros_sink
 
         main = with_ros_sink(main)  # the ROS driver publishes from every tick's result
+    robot = args.user == "robot"
+    if robot:
+        main = with_done_button(main)
     # the time driver after the devices: tick 0 starts once they are open
     running = run(main, {**drivers, "time": make_time_driver(scheduler)})
     screen = running.sources["screen"]
+    finished = asyncio.Event()
+    done = (screen.streams()[tap_input(DONE_LABEL)].subscribe(lambda _: finished.set())
+            if robot else None)
     try:
         await screen.start()
         print(f"face page: {screen.url}", flush=True)
         user = running.sources.get("user")
         allowed = math.inf if args.duration is None else args.duration * 1000 / program.tick_ms
-        finished = asyncio.Event()
 
         def check(ticks: int | None) -> int:
             """Once per tick, on the run's scheduler: stop at the duration or when the user is."""
@@ -195,6 +209,8 @@ async def _run_live(
         finally:
             periodic.dispose()
     finally:
+        if done is not None:
+            done.dispose()
         try:
             running.dispose()
         finally:
