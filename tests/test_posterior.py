@@ -375,3 +375,21 @@ def _rewrite_meta(src: Path, dst: Path, change: Callable[[dict], dict]) -> None:
         meta = json.loads(archive["meta"].tobytes().decode())
     np.savez(dst, probs=probs,
              meta=np.frombuffer(json.dumps(change(meta)).encode(), dtype=np.uint8))
+
+
+def test_a_searched_grid_forgets_per_hole_factor_as_the_dense_one_does() -> None:
+    from sortsketch.repair.particles import FactorPosterior
+
+    program = compile_source(THREE, "three.sks")
+    prior = FactorPosterior.prior_of(program)
+    prior.factors = [np.array([0.6, 0.3, 0.1])]
+    prior.history = [{"method": "bayes"}]
+    outcome = repair(program, [_three_example(2)], current={"level": 1}, prior=prior,
+                     forget=0.5, algorithm="coordinate")
+    assert isinstance(outcome.posterior, FactorPosterior)
+    # one hole: its conditional is the whole posterior, the same as the dense update's
+    want = np.array([0.75 * np.sqrt(0.6 * 0.25), 1.0 * np.sqrt(0.3 * 0.5),
+                     0.75 * np.sqrt(0.1 * 0.25)])
+    np.testing.assert_allclose(outcome.posterior.factors[0], want / want.sum(), rtol=1e-9)
+    assert outcome.posterior.settings == {"forget": 0.5}
+    assert outcome.holes == {"level": 2}
