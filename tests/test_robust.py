@@ -170,3 +170,38 @@ def test_a_session_with_the_flags_saves_a_posterior_that_records_them(
     assert saved.settings == {"forget": 0.5, "feedback_error": 0.1}
     assert settings_for(saved) == (0.5, 0.1)
     assert saved.history[-1]["forget"] == 0.5 and saved.history[-1]["taps"] > 0
+
+
+KILLED_SESSION_SAVE = """
+import os, signal, sys
+import numpy as np
+from sortsketch.language import compile_source
+from sortsketch.repair.posterior import Posterior, save_posterior
+
+program = compile_source(sys.argv[2], "three.sks")
+newer = Posterior.prior_of(program, np.array([0.1, 0.1, 0.8]))
+newer.settings = {"forget": 0.2}
+os.fsync = lambda fd: os.kill(os.getpid(), signal.SIGKILL)  # killed mid-write
+save_posterior(sys.argv[1], newer)
+"""
+
+
+def test_a_posterior_save_killed_mid_write_leaves_the_old_file_and_its_settings(
+    tmp_path: Path,
+) -> None:
+    import signal
+    import subprocess
+    import sys
+
+    from sortsketch.repair.posterior import save_posterior
+
+    path = tmp_path / "p.npz"
+    old = Posterior.prior_of(PROGRAM, np.array([0.25, 0.5, 0.25]))
+    old.settings = {"forget": 0.5, "feedback_error": 0.1}
+    save_posterior(path, old)
+    proc = subprocess.run([sys.executable, "-c", KILLED_SESSION_SAVE, str(path), THREE],
+                          timeout=300)
+    assert proc.returncode == -signal.SIGKILL
+    back = load_posterior(path)
+    np.testing.assert_array_equal(back.probs, old.probs)
+    assert back.settings == old.settings
