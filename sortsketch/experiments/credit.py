@@ -57,6 +57,7 @@ class Config:
         "help": "plain noisy", "choices": tuple(PEOPLE)})
 
     def __post_init__(self) -> None:
+        """Refuse unknown tasks and people (a one-line :class:`UsageError`)."""
         object.__setattr__(self, "tasks", common.check_tasks("credit", self.tasks, TASKS))
         bad = [c for c in self.people if c not in PEOPLE] or ([] if self.people else ["(none)"])
         if bad:

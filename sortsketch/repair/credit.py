@@ -313,6 +313,7 @@ def load_delay_prior(path: str | os.PathLike[str], tick_ms: float | None = None)
     """Read a delay prior written by :func:`save_delay_prior`.
 
     Args:
+        path: the file (see :func:`delay_path`).
         tick_ms: if given, the sketch's tick, which the file's must equal.
 
     Raises:
