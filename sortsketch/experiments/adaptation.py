@@ -79,8 +79,8 @@ class Config:
 
 
 def quick(config: Config) -> Config:
-    """The same Table I chain, and two people per arm."""
-    return replace(config, runs=min(config.runs, 2))
+    """The same Table I chain, and one person per arm."""
+    return replace(config, runs=1)
 
 
 def run(
