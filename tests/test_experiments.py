@@ -91,6 +91,8 @@ def test_experiment_all_runs_every_experiment_and_reports_each_ones_wall_time(tm
     assert list(summary["seconds"]) == ["adaptation", "users"]
     assert all(s > 0 for s in summary["seconds"].values())
     assert summary["seconds_total"] == pytest.approx(sum(summary["seconds"].values()))
+    assert list(summary["cpu_seconds"]) == ["adaptation", "users"]
+    assert all(s > 0 for s in summary["cpu_seconds"].values())
     for name in ("adaptation", "users"):
         assert json.loads((out / name / "results.json").read_text())["experiment"] == name
     printed = capsys.readouterr().out

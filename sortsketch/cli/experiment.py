@@ -154,9 +154,26 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cpu_seconds() -> float:
+    """CPU seconds of this process and of its children that have ended."""
+    import resource
+
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(
+        resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def _cell(seconds: float | None) -> str:
+    return "-" if seconds is None else f"{seconds:.1f}"
+
+
 def _cmd_all(args: argparse.Namespace) -> int:
-    """Every experiment at paper scale (or ``--quick``), one executor for all; the wall
-    time of each in ``OUT/results.json`` and ``OUT/results.md``."""
+    """Every experiment at paper scale (or ``--quick``); the wall time of each, and locally
+    its CPU time (each one on its own process pool, so that its workers' time is counted
+    when they end: on a shared machine the CPU time is the measure), in
+    ``OUT/results.json`` and ``OUT/results.md``."""
+    from contextlib import nullcontext
+
     from sortsketch.atomic import write_text_atomic
 
     p = args.parser_class(prog="sortsketch experiment all",
@@ -177,17 +194,24 @@ def _cmd_all(args: argparse.Namespace) -> int:
         config = module.Config(seed=flags.seed)
         configs[name] = module.quick(config) if flags.quick else config
     seconds: dict[str, float] = {}
-    with _executor(flags.dask) as executor:
+    cpu: dict[str, float | None] = {}
+    with _executor(flags.dask) if flags.dask else nullcontext(None) as cluster:
         for name in names:
-            start = time.perf_counter()
-            _run_one(name, configs[name], executor, out / name)
+            start, cpu_start = time.perf_counter(), _cpu_seconds()
+            with nullcontext(cluster) if cluster else _executor(None) as executor:
+                _run_one(name, configs[name], executor, out / name)
             seconds[name] = time.perf_counter() - start
-            print(f"{name}: {seconds[name]:.1f} s", flush=True)
+            cpu[name] = None if cluster else _cpu_seconds() - cpu_start
+            print(f"{name}: {seconds[name]:.1f} s" + (
+                "" if cluster else f" ({cpu[name]:.1f} s CPU)"), flush=True)
     total = sum(seconds.values())
+    cpu_total = None if flags.dask else sum(c or 0.0 for c in cpu.values())
     results = {"experiment": "all", "quick": flags.quick, "seed": flags.seed,
-               "dask": flags.dask is not None, "seconds": seconds, "seconds_total": total}
-    lines = ["| experiment | wall time (s) |", "| --- | --- |",
-             *(f"| {n} | {s:.1f} |" for n, s in seconds.items()), f"| all | {total:.1f} |", ""]
+               "dask": flags.dask is not None, "seconds": seconds, "seconds_total": total,
+               "cpu_seconds": cpu, "cpu_seconds_total": cpu_total}
+    lines = ["| experiment | wall time (s) | CPU time (s) |", "| --- | --- | --- |",
+             *(f"| {n} | {s:.1f} | {_cell(cpu[n])} |" for n, s in seconds.items()),
+             f"| all | {total:.1f} | {_cell(cpu_total)} |", ""]
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(out / "results.json", json.dumps(results, indent=2) + "\n")
     write_text_atomic(out / "results.md", "\n".join(lines))
