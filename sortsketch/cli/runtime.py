@@ -15,7 +15,7 @@ import math
 import sys
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sortsketch.cli.flags import (
     COUNT,
@@ -31,6 +31,9 @@ from sortsketch.cli.flags import (
 )
 from sortsketch.errors import SortsketchError, UsageError
 from sortsketch.language import Program, load
+
+if TYPE_CHECKING:
+    from sortsketch.session.interactions import Interact
 
 __all__ = [
     "add_person_flags",
@@ -236,152 +239,50 @@ def _replay_program(args: argparse.Namespace, recording: Any) -> Program:
         raise SortsketchError(f"{args.recording}: {e}; or give SKETCH") from None
 
 
-def _recorded_holes(program: Program, recording: Any, path: str) -> dict[str, Any]:
-    """The holes the recording ran with (:meth:`Program.bind_recorded`: values outside
-    a hole's range or grid are kept as they are); the initial ones if it names none."""
-    recorded = recording.header.get("holes")
-    if recorded is None:
-        return program.initial_holes()
-    if not isinstance(recorded, dict):
-        raise SortsketchError(f"{path}: the header's holes must be a JSON object")
-    try:
-        return program.bind_recorded(recorded)
-    except SortsketchError as e:
-        raise SortsketchError(f"{path}: header: {e}") from None
-
-
-def _check_recorded_states(program: Program, recording: Any) -> None:
-    """Every recorded state is one of the sketch's (else a located one-line error)."""
-    from sortsketch.errors import TraceFormatError
-    from sortsketch.traces.sampling import STATE_STREAM
-
-    data = recording.stream(STATE_STREAM)
-    for value, line in zip(data.values, data.lines, strict=True):
-        if isinstance(value, str) and value and value not in program.states:
-            shown = value if len(value) <= 40 else value[:37] + "..."
-            known = ", ".join(program.states)
-            raise TraceFormatError(
-                recording.path, int(line),
-                f"recorded state {shown!r} is not a state of {program.name} ({known})",
-            )
-
-
-def _tick_of(t_ms: float, stream: str, program: Program) -> int:
-    """The tick a recorded output or state belongs to (``-1``: ``init``, at time 0)."""
-    return -1 if t_ms == 0 and stream in program.outputs else int(t_ms // program.tick_ms)
-
-
-def _last_tick_records(
-    program: Program, recording: Any, last: int, streams: set[str]
-) -> list[tuple[str, Any]]:
-    """The recorded outputs and state changes of tick ``last`` (with ``init``'s when it
-    is tick 0), in file order."""
-    ticks = {last, -1} if last == 0 else {last}
-    return [
-        (r.stream, r.value) for r in recording.records
-        if r.stream in streams and _tick_of(r.t, r.stream, program) in ticks
-    ]
-
-
-def _replayed_last_tick(result: Any, last: int, outputs: bool) -> list[tuple[str, Any]]:
-    """What the record driver writes for tick ``last`` of the replay (with ``init``'s when
-    it is tick 0): its outputs (if ``outputs``), then the state if it changed."""
-    ticks = {last, -1} if last == 0 else {last}
-    found = [(name, value) for t, name, value in result.outputs if t in ticks] if outputs else []
-    previous = result.states[last - 1] if last > 0 else None
-    if result.states[last] != previous:
-        found.append(("state", result.states[last]))
-    return found
-
-
 def cmd_replay(args: argparse.Namespace) -> int:
     """Replay a recording with its own holes (``--set`` overrides only what it names);
-    exit 0 if it reproduces exactly, 1 if not.
-
-    States are compared tick by tick, and outputs too when the recording holds
-    any of the sketch's outputs (an imported JS recording holds the authors'
-    own output streams instead: its states alone are compared, and it says so).
-    A recording with an end record (a run that ended cleanly) is compared in
-    full, its last tick included. Without one (a run killed, an older file) the
-    last tick is compared as far as the recording goes: a run killed while
-    writing the records of its last tick (its inputs, outputs, then the state)
-    leaves some of them out, so the recorded ones must be the first of the
-    replayed ones.
+    exit 0 if it reproduces exactly, 1 if not (how they are compared:
+    :func:`sortsketch.session.replay.compare`). An imported JS recording holds the
+    authors' own output streams instead of the sketch's: its states alone are compared,
+    and the verdict says so.
     """
-    from sortsketch.repair.corrections import overlap
-    from sortsketch.session.replay import recorded_outputs, replay
+    from sortsketch.session.replay import check_recorded_states, compare, recorded_holes, replay
     from sortsketch.traces import read_recording
-    from sortsketch.traces.sampling import STATE_STREAM, sample_states
 
     recording = read_recording(args.recording)
     program = _replay_program(args, recording)
-    holes = {**_recorded_holes(program, recording, args.recording),
+    holes = {**recorded_holes(program, recording, args.recording),
              **parse_sets(program, args.sets)}
-    _check_recorded_states(program, recording)
+    check_recorded_states(program, recording)
     result = replay(program, recording, holes, args.without)
-    n = result.n_ticks
-    states = sample_states(recording, n, program.tick_ms)
-    if n == 0 and recording.end is not None:
-        raise SortsketchError(f"{args.recording}: its end record says no tick ran: "
-                              "nothing to replay")
-    if n == 0:
-        raise SortsketchError(f"{args.recording}: a header and no records: nothing to replay")
-    if states is None and n > 1:
-        raise SortsketchError(f"{args.recording}: no state stream to compare with")
-    if states is None:  # cut before its first tick's state: that tick is the last
-        states = result.states[:1]
-    # outputs are compared unless the recording holds none of them while the replay
-    # emits some (an imported JS recording keeps the authors' own output streams)
-    has_outputs = not result.outputs or any(
-        name in recording.stream_names for name in program.outputs
-    )
-    streams = {STATE_STREAM, *(program.outputs if has_outputs else ())}
-    # every tick but the last in full; the last in full too if the file has its end
-    # record, else as far as the file goes (a killed run may cut it short)
-    last = n - 1
-    diff = [t for t in range(last) if states[t] != result.states[t]]
-    outputs = [o for o in recorded_outputs(program, recording, n) if o[0] < last and last > 0]
-    replayed_outputs = [o for o in result.outputs if o[0] < last and last > 0]
-    outputs_agree = not has_outputs or outputs == replayed_outputs
-    recorded_tail = _last_tick_records(program, recording, last, streams)
-    replayed_tail = _replayed_last_tick(result, last, has_outputs)
-    whole = recording.end is not None
-    tail_agrees = recorded_tail == replayed_tail[: None if whole else len(recorded_tail)]
-    cut = not whole and tail_agrees and len(recorded_tail) < len(replayed_tail)
+    c = compare(program, recording, result, args.recording)
     if recording.header.get("sketch_hash") not in (None, program.content_hash):
         print("note: the sketch changed since this recording was made")
     if program.holes and not recording.header.get("holes"):
         print("note: the header records no holes; replayed with the sketch's initial ones")
-    compared = result.states if not cut else result.states[:last]
-    print(f"{n} ticks; overlap with the recorded states "
-          f"{overlap(states[: len(compared)], compared):.3f}")
-    if not diff and outputs_agree and tail_agrees:
-        what = "the recording" if has_outputs else "the recorded states"
+    print(f"{c.n_ticks} ticks; overlap with the recorded states {c.overlap:.3f}")
+    last = c.n_ticks - 1
+    if c.reproduces:
+        what = "the recording" if c.has_outputs else "the recorded states"
         notes = []
-        if not has_outputs:
+        if not c.has_outputs:
             notes.append("the recording holds none of the sketch's outputs "
                          f"({', '.join(program.outputs) or 'none'}) to compare")
-        if cut:
+        if c.cut:
             notes.append(f"its last tick, {last}, is cut short: compared as far as it goes")
         print(f"reproduces {what} exactly" + (f" ({'; '.join(notes)})" if notes else ""))
         return 0
-    if diff:
-        t = diff[0]
+    if c.first_differing_tick is not None:
+        t = c.first_differing_tick
         print(f"first differing tick: {t} ({t * program.tick_ms / 1000:g} s): "
-              f"recorded {states[t]}, replayed {result.states[t]}")
-    elif not outputs_agree:
-        first = next(
-            (i for i, (a, b) in enumerate(zip(outputs, replayed_outputs, strict=False))
-             if a != b),
-            min(len(outputs), len(replayed_outputs)),
-        )
-        recorded = outputs[first] if first < len(outputs) else None
-        replayed = replayed_outputs[first] if first < len(replayed_outputs) else None
+              f"recorded {c.recorded_states[t]}, replayed {c.replayed_states[t]}")
+    elif c.output_difference is not None:
+        first, recorded, replayed = c.output_difference
         print(f"states agree; outputs differ from output {first + 1}: "
               f"recorded {_output_text(recorded)}, replayed {_output_text(replayed)}")
     else:
-        shown = ", ".join(_record_text(r) for r in recorded_tail) or "nothing"
-        again = ", ".join(_record_text(r) for r in replayed_tail) or "nothing"
+        shown = ", ".join(_record_text(r) for r in c.recorded_tail) or "nothing"
+        again = ", ".join(_record_text(r) for r in c.replayed_tail) or "nothing"
         print(f"the last tick, {last} ({last * program.tick_ms / 1000:g} s), differs: "
               f"recorded {shown}; replayed {again}")
     return 1
@@ -405,41 +306,6 @@ def _output_text(output: tuple[int, str, Any] | None) -> str:
     return f"{name}({text}) at " + ("init" if tick < 0 else f"tick {tick}")
 
 
-def _session_interaction(args: argparse.Namespace, program: Program) -> Any:
-    """The loop's interaction: virtual time (``--fast``, the default) or real time with
-    the face page (``--realtime``); either capped by ``--duration`` seconds if given.
-    With ``--ros``, the robot's topics and the face page, for ``--duration`` seconds."""
-    from functools import partial
-
-    from sortsketch.drivers.touchscreen import make_touchscreen_driver
-    from sortsketch.session.interactions import RealtimeInteraction, interact
-
-    max_ms = None if args.duration is None else args.duration * 1000
-    if args.ros is not None and args.fast:
-        raise UsageError("--fast needs the simulated user (ROS runs in real time)")
-    if args.ros is not None and max_ms is None:
-        raise UsageError("session --ros needs --duration S (the length of each interaction: "
-                         "no simulated user ends it)")
-    mapping = _ros_mapping(args, program)
-    if not args.realtime and mapping is None:
-        return partial(interact, max_ms=max_ms)
-    host, port = screen_address(args.screen)
-    make_touchscreen_driver([], host, port, allow_remote=args.allow_remote)  # checks now
-    shown: list[str] = []
-
-    def announce(url: str) -> None:
-        if url not in shown:
-            shown.append(url)
-            print(f"face page: {url}", flush=True)
-
-    if mapping is not None:
-        from sortsketch.session.ros import RosInteraction
-
-        assert max_ms is not None
-        return RosInteraction(mapping, max_ms, (host, port, args.allow_remote), announce)
-    return RealtimeInteraction(host, port, args.allow_remote, max_ms=max_ms, on_start=announce)
-
-
 def cmd_session(args: argparse.Namespace) -> int:
     """The repair loop with the simulated user: interact, correct, repair, repeat."""
     from tqdm import tqdm
@@ -457,10 +323,7 @@ def cmd_session(args: argparse.Namespace) -> int:
     program = resolved.program
     posterior = args.posterior or resolved.posterior
     check_recording_dir(resolved.record_dir)
-    if args.ros is not None:
-        interaction = _session_interaction(args, program)
-    else:  # the simulated person (virtual or real time) or the robot's drivers
-        interaction = session_interaction(args, resolved)
+    interaction = session_interaction(args, resolved)
     loop = repair_loop(
         program, args.iterations, args.seed, resolved.record_dir, posterior, interaction,
         args.window_ms, holes_path=resolved.holes_path, forget=args.forget,
@@ -509,15 +372,26 @@ def add_person_flags(p: argparse.ArgumentParser, *, session: bool) -> None:
                         "default: the sketch's last state)")
 
 
-def session_interaction(args: argparse.Namespace, resolved: Any) -> Any:
+def session_interaction(args: argparse.Namespace, resolved: Any) -> Interact:
     """The loop's interaction: the simulated person on virtual time (the default) or on
-    real time with the face page (``--realtime``), or the robot (``--user robot``: real
-    drivers, a Done button, the final state); each capped by ``--duration`` if given."""
+    real time with the face page (``--realtime``), the robot (``--user robot``: real
+    drivers, a Done button, the final state), or a ROS 2 robot (``--ros``: its topics and
+    the face page); each capped by ``--duration`` if given (``--ros`` needs it: no
+    simulated user ends its interactions). Every flag is checked now, nothing opened."""
     from functools import partial
 
+    from sortsketch.drivers.touchscreen import make_touchscreen_driver
     from sortsketch.session.interactions import RealtimeInteraction, RobotInteraction, interact
 
     max_ms = None if args.duration is None else args.duration * 1000
+    mapping = None
+    if args.ros is not None:
+        if args.fast:
+            raise UsageError("--fast needs the simulated user (ROS runs in real time)")
+        if max_ms is None:
+            raise UsageError("session --ros needs --duration S (the length of each "
+                             "interaction: no simulated user ends it)")
+        mapping = _ros_mapping(args, resolved.program)
     shown: list[str] = []
 
     def announce(url: str) -> None:
@@ -526,6 +400,12 @@ def session_interaction(args: argparse.Namespace, resolved: Any) -> Any:
             print(f"face page: {url}", flush=True)
 
     host, port = screen_address(args.screen)
+    if mapping is not None:
+        from sortsketch.session.ros import RosInteraction
+
+        make_touchscreen_driver([], host, port, allow_remote=args.allow_remote)  # checks now
+        assert max_ms is not None
+        return RosInteraction(mapping, max_ms, (host, port, args.allow_remote), announce)
     if args.user == "robot":
         if args.fast:
             raise UsageError("--fast needs the simulated user (a robot runs in real time)")
@@ -541,8 +421,6 @@ def session_interaction(args: argparse.Namespace, resolved: Any) -> Any:
         return robot
     if not args.realtime:
         return partial(interact, max_ms=max_ms, scenario=resolved.scenario)
-    from sortsketch.drivers.touchscreen import make_touchscreen_driver
-
     make_touchscreen_driver([], host, port, allow_remote=args.allow_remote)  # checks now
     return RealtimeInteraction(host, port, args.allow_remote, max_ms=max_ms,
                                on_start=announce, scenario=resolved.scenario)
