@@ -24,7 +24,10 @@ from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_complet
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
+import numpy as np
+
 from sortsketch.atomic import write_bytes_atomic, write_text_atomic
+from sortsketch.engine.vectorized import GridRun, SignalMemo, VectorizedEngine
 from sortsketch.errors import UsageError
 
 if TYPE_CHECKING:
@@ -58,6 +61,35 @@ class Experiment(Protocol):
 
     def figures(self, results: dict[str, Any]) -> dict[str, Figure]:
         """The results' figures by file stem (``OUT/STEM.png``)."""
+
+
+class TraceMemoEngine(VectorizedEngine):
+    """A vectorized engine that keeps the grid run of every input trace it has run.
+
+    An experiment scores one trace many times: ``search`` re-scores every kept
+    trace each iteration (Alg. 2), and the algorithms compared see the same
+    inputs with other targets. A grid run depends only on the inputs (the
+    target is scored afterwards, :meth:`GridRun.overlap`), so one run per trace
+    serves them all, with the same results. Traces are known by identity (the
+    same ``inputs`` mapping object): give it the traces a job makes, and let it
+    go with the job (it holds every run it has made).
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._runs: dict[tuple[int, int], tuple[Mapping[str, np.ndarray], GridRun]] = {}
+
+    def run(
+        self, inputs: Mapping[str, np.ndarray], n_ticks: int, memo: SignalMemo | None = None
+    ) -> GridRun:
+        """:meth:`VectorizedEngine.run`, once per trace (``inputs`` object and tick count)."""
+        key = (id(inputs), n_ticks)
+        kept = self._runs.get(key)
+        if kept is not None and kept[0] is inputs:
+            return kept[1]
+        run = super().run(inputs, n_ticks, memo)
+        self._runs[key] = (inputs, run)
+        return run
 
 
 def write(experiment: Experiment, results: dict[str, Any], out: Path) -> list[Path]:

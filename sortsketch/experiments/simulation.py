@@ -27,7 +27,7 @@ import numpy as np
 from sortsketch.engine.vectorized import VectorizedEngine
 from sortsketch.errors import UsageError
 from sortsketch.experiments import common
-from sortsketch.experiments.common import config_json, pyplot, run_jobs
+from sortsketch.experiments.common import TraceMemoEngine, config_json, pyplot, run_jobs
 from sortsketch.language import load
 from sortsketch.repair import Example
 from sortsketch.repair.pipeline import Method, repair
@@ -98,7 +98,7 @@ def one_run(task: str, iterations: int, seed: int, sensors: str = "paper") -> di
     from sortsketch.simulation.humans import noisy_truth
 
     program = load(task)
-    engine = VectorizedEngine(program)
+    engine = TraceMemoEngine(program)  # one grid run per trace for all three
     rng = np.random.default_rng(seed)
     current = {a: program.initial_holes() for a in ALGORITHMS}
     post: dict[str, Any] = {"bayes": None, "bayes_noisy": None}
