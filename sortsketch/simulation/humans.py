@@ -9,7 +9,7 @@ turned off; the inputs are what the sensors read and the robot's speaker
 reported, the truth is what the person wanted on each tick. The scenario's
 ``[open_loop]`` table, if it has one, sets up these runs as the paper did: a
 stop rule (after 5 / 6 / 6 changes of the truth, 1 s later) and the paper's
-timing (sentences of U(2.5, 3.5) s, at most two pauses of the story, a rest
+timing (sentences of U(2.2, 3.2) s, at most two pauses of the story, a rest
 of U(1.5, 6.5) s before each neck instruction, question prompts of
 U(1.5, 2.5) s), without changing the closed-loop sessions. Nothing here is
 specific to a task: the three bundled tasks are their bundled scenarios

@@ -45,7 +45,7 @@ documented in ``docs/scenarios.md``; in short::
     [open_loop]                  # the Fig. 5 experiment's traces (paper Sec. IV-B)
     changes = 5                  # stop once the truth has changed this often ...
     tail_ms = 1000               # ... this long after that change
-    speech = { utterance_ms = [2500, 3500] }   # each sentence U(2.5, 3.5) s
+    speech = { utterance_ms = [2200, 3200] }   # each sentence U(2.2, 3.2) s
     intentions.engaged = { times = 3 }         # at most two pauses
 
 ``[open_loop]`` is the setup of the open-loop traces, over the rest of the
