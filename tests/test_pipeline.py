@@ -190,8 +190,8 @@ def test_the_experiment_keeps_holes_that_already_reproduce_the_training_truth(
     program = load("neck")
     real_sim = experiments._sim
 
-    def sim_the_initial_holes_get_right(task: str, seed: int) -> object:
-        sim = real_sim(task, seed)
+    def sim_the_initial_holes_get_right(task: str, seed: int, sensors: str = "paper") -> object:
+        sim = real_sim(task, seed, sensors)
         truth = run_trace(program, sim.inputs, sim.n_ticks, program.initial_holes()).states
         return dataclasses.replace(sim, truth=truth)
 
