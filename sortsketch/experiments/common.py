@@ -76,6 +76,7 @@ class TraceMemoEngine(VectorizedEngine):
     """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
+        """As :class:`VectorizedEngine`'s, with no run kept yet."""
         super().__init__(*args, **kwargs)
         self._runs: dict[tuple[int, int], tuple[Mapping[str, np.ndarray], GridRun]] = {}
 

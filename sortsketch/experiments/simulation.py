@@ -62,6 +62,7 @@ class Config:
         "help": "the simulator's sensor model", "choices": ("paper", "realistic")})
 
     def __post_init__(self) -> None:
+        """Check the tasks and the sensor model (a UsageError names the known ones)."""
         object.__setattr__(self, "tasks", common.check_tasks("simulation", self.tasks, TASKS))
         if self.sensors not in ("paper", "realistic"):
             raise UsageError(f"experiment simulation: unknown sensor model '{self.sensors}' "

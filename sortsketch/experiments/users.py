@@ -58,6 +58,8 @@ class Config:
         "choices": ("plain", "paper")})
 
     def __post_init__(self) -> None:
+        """Check the tasks, the behaviours and the people model (a UsageError names the
+        known ones)."""
         from sortsketch.simulation.behaviours import PEOPLE_MODELS, behaviours_of
 
         object.__setattr__(self, "tasks", common.check_tasks("users", self.tasks, TASKS))
