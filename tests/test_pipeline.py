@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sortsketch.experiments import simulation as experiments
 from sortsketch.cli import main
 from sortsketch.engine.interpreter import run_trace
 from sortsketch.engine.vectorized import VectorizedEngine
+from sortsketch.experiments import simulation as experiments
 from sortsketch.language import compile_source, load
 from sortsketch.repair import Example
 from sortsketch.repair.pipeline import (

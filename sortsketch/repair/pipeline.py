@@ -715,7 +715,7 @@ def _snapped(program: Program, holes: Mapping[str, Value]) -> tuple[int, ...]:
         if v in h.grid:
             out.append(h.grid.index(v))
         elif h.type == "number" and isinstance(v, int | float) and not isinstance(v, bool):
-            out.append(int(np.argmin([abs(float(g) - float(v)) for g in h.grid])))  # type: ignore[arg-type]
+            out.append(int(np.argmin([abs(float(g) - float(v)) for g in h.grid])))
         else:
             out.append(h.grid.index(h.init) if h.init in h.grid else 0)
     return tuple(out)
