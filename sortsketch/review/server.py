@@ -210,6 +210,7 @@ async def _json_body(request: web.Request) -> Any:
 
 
 async def page(request: web.Request) -> web.Response:
+    """The page's static files (the review page, its script and style)."""
     name, content_type = PAGES[request.path]
     body = resources.files("sortsketch.web").joinpath(name).read_bytes()
     if name.endswith(".html"):
@@ -219,11 +220,13 @@ async def page(request: web.Request) -> web.Response:
 
 
 async def list_recordings(request: web.Request) -> web.Response:
+    """GET /api/recordings: the recordings in the folder, with their sketches."""
     session = request.app[SESSION_KEY]
     return web.json_response({"recordings": await _work(request, session.list_recordings)})
 
 
 async def get_recording(request: web.Request) -> web.Response:
+    """GET /api/recordings/{name}: one recording's traces, decimated to ``max_points``."""
     text = request.query.get("max_points", str(DEFAULT_MAX_POINTS))
     try:
         max_points = int(text)
@@ -235,6 +238,7 @@ async def get_recording(request: web.Request) -> web.Response:
 
 
 async def get_tick(request: web.Request) -> web.Response:
+    """GET /api/recordings/{name}/ticks/{tick}: why the program did what it did on tick N."""
     text = request.match_info["tick"]
     try:
         tick = int(text)
@@ -251,6 +255,7 @@ DIAGRAM_CSP = "default-src 'none'; style-src 'unsafe-inline'; frame-ancestors 'n
 
 
 async def get_diagram(request: web.Request) -> web.Response:
+    """GET /api/diagram: the state diagram (recorded or repaired holes) as SVG."""
     name = request.query.get("recording")
     if not name:
         raise SortsketchError("the diagram needs ?recording=NAME")
@@ -262,12 +267,14 @@ async def get_diagram(request: web.Request) -> web.Response:
 
 
 async def get_corrections(request: web.Request) -> web.Response:
+    """GET /api/recordings/{name}/corrections: the programmer's corrections of a recording."""
     session = request.app[SESSION_KEY]
     data = await _work(request, session.get_corrections, request.match_info["name"])
     return web.json_response(data)
 
 
 async def put_corrections(request: web.Request) -> web.Response:
+    """PUT /api/recordings/{name}/corrections: replace a recording's corrections (saved atomically)."""
     session = request.app[SESSION_KEY]
     name = request.match_info["name"]
     session.entry(name)  # 404 before reading the body
@@ -281,6 +288,7 @@ async def put_corrections(request: web.Request) -> web.Response:
 
 
 async def post_repair(request: web.Request) -> web.Response:
+    """POST /api/repair: repair the holes from the recordings' evidence."""
     body = await _json_body(request)
     if not isinstance(body, dict):
         raise SortsketchError('the repair request is a JSON object {"recordings": [...]}')
@@ -293,6 +301,7 @@ async def post_repair(request: web.Request) -> web.Response:
 
 
 async def post_save(request: web.Request) -> web.Response:
+    """POST /api/repair/save: write the repaired holes (holes file or behaviour folder)."""
     session = request.app[SESSION_KEY]
     return web.json_response(await _change(request, session.save_repair))
 
