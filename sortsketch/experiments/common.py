@@ -124,6 +124,23 @@ def timeless(results: Any) -> Any:
     return results
 
 
+def session_summary(test: np.ndarray, runs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Mean and SD over people of the held-out overlap after each session, and mean taps.
+
+    Args:
+        test: ``(n_points,)`` the test overlap of every grid point.
+        runs: one person's sessions each, with ``index`` (the repaired point per session)
+            and ``taps`` (per session).
+    """
+    overlaps = np.array([[test[i] for i in r["index"]] for r in runs])
+    taps = np.array([r["taps"] for r in runs], dtype=np.float64)
+    return {
+        "overlap_mean": overlaps.mean(axis=0).tolist(),
+        "overlap_sd": overlaps.std(axis=0).tolist(),
+        "taps_mean": taps.mean(axis=0).tolist(),
+    }
+
+
 def run_jobs(
     jobs: Sequence[Callable[[], T]],
     executor: Executor | None = None,

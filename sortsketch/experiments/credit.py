@@ -164,13 +164,7 @@ def run(config: Config, executor: Executor | None = None, progress: bool = False
             per: dict[str, Any] = {}
             for m in names:
                 got = runs[(c, t, m)]
-                overl = np.array([[test[i] for i in r["index"]] for r in got])
-                taps = np.array([r["taps"] for r in got], dtype=np.float64)
-                per[m] = {
-                    "overlap_mean": overl.mean(axis=0).tolist(),
-                    "overlap_sd": overl.std(axis=0).tolist(),
-                    "taps_mean": taps.mean(axis=0).tolist(),
-                }
+                per[m] = common.session_summary(test, got)
                 if m.startswith("credit"):
                     per[m]["median_delay_ms"] = [r["median_delay_ms"] for r in got]
             results["people"][c][t] = per

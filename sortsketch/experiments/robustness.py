@@ -183,14 +183,7 @@ def run(config: Config, executor: Executor | None = None, progress: bool = False
         for e in eps_arms:
             arm: dict[str, Any] = {}
             for name in names:
-                rs = runs[(t, e, name)]
-                overl = np.array([[test[i] for i in r["index"]] for r in rs])
-                taps = np.array([r["taps"] for r in rs], dtype=np.float64)
-                arm[name] = {
-                    "overlap_mean": overl.mean(axis=0).tolist(),
-                    "overlap_sd": overl.std(axis=0).tolist(),
-                    "taps_mean": taps.mean(axis=0).tolist(),
-                }
+                arm[name] = common.session_summary(test, runs[(t, e, name)])
             per[f"eps={e:g}"] = arm
         results["tasks"][t] = per
     return results
