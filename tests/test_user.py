@@ -3,6 +3,8 @@ scenarios of the three tasks."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from sim_holes import GOOD_HOLES
@@ -361,3 +363,44 @@ def test_the_named_behaviours_apply_to_both_tasks_and_unknown_names_are_refused(
     with pytest.raises(UsageError, match=r"^unknown behaviour 'shy' \(behaviours: go_along, "
                                          r"late, early, out_of_view, noisy_room\)$"):
         with_behaviours(neck, load("neck"), ["shy"])
+
+
+def test_a_wrong_tap_is_undone_with_the_other_button_not_a_cascade() -> None:
+    # With the initial holes the Q&A robot never moves on by itself (but from greet to
+    # q1), so every Go back is a due Next tapped wrong: about the `wrong` rate of all
+    # taps. Once the person took the step back their own tap caused (or the robot's own
+    # step from greet to q1 that falls short of their wish) for the robot going wrong,
+    # Go back followed Go back (about 70 % of the taps here).
+    program = sketch_for("qa")
+    scenario = replace(bundled_scenario("qa", program), wrong=0.3)
+    back = nxt = 0
+    for seed in range(8):
+        user = SimulatedUser(scenario, np.random.default_rng(seed), program=program)
+        r = run_closed_loop(program, user, program.initial_holes())
+        back += int(r.inputs["goBackTapped"].sum())
+        nxt += int(r.inputs["nextTapped"].sum())
+        assert r.states[-1] == "end"
+    assert 0.15 <= back / (back + nxt) <= 0.45, (back, nxt)
+
+
+def test_a_step_the_persons_tap_caused_or_one_short_of_their_wish_asks_for_next() -> None:
+    # The robot follows the person's wish a tick late, until they want q2. Then it waits
+    # for their Next, answers it by going back to greet (a sketch bug), and 5 ticks later
+    # steps to q1 on its own: still behind, so the person taps Next, not Go back.
+    user = user_for_task("qa", np.random.default_rng(0))
+    user.observe(-1, "greet", [("buttons", "Go back,Next"), ("say", "Hello, shall we talk?")])
+    state, tapped_at, taps = "greet", None, []
+    for t in range(2000):
+        inputs = user.sense(t)
+        if inputs["nextTapped"] or inputs["goBackTapped"]:
+            taps.append("next" if inputs["nextTapped"] else "back")
+            if tapped_at is None:
+                tapped_at, state = t, "greet"
+        if len(taps) == 2:
+            break
+        if tapped_at is None and user.truth() and user.truth()[-1] != "q2":
+            state = user.truth()[-1]
+        elif tapped_at is not None and t == tapped_at + 5:
+            state = "q1"
+        user.observe(t, state, [])
+    assert taps == ["next", "next"]

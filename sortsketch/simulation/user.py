@@ -400,13 +400,14 @@ class SimulatedUser:
             elif name == "buttons":
                 self._shown = {tap_input(label) for label in buttons_of(value)}
         robot = self.states.index(state)
-        changed = robot != self._robot
+        came_from, changed = self._robot, robot != self._robot
+        tapped = bool(self._tap_ticks) and self._tap_ticks[-1] == t
         self._robot = robot
         if t < 0:
             return
         self._update_goal(t, robot)
         self._schedule_until(t, robot, changed)
-        complaint = self._judge(robot, changed)
+        complaint = self._judge(robot, came_from if changed else None, tapped)
         if (complaint == "back" and self._complaint != "back" and self.tapping
                 and self.scenario.go_along and self.rng.random() < self.scenario.go_along):
             self._goal, self._went_wrong, complaint = robot, False, None  # follows the robot
@@ -466,16 +467,27 @@ class SimulatedUser:
             follows = intention.next_by_state.get(state) or self._draw_next(intention)
             self._end_at, self._follow = t + 1, follows
 
-    def _judge(self, robot: int, changed: bool) -> str | None:
+    def _judge(self, robot: int, came_from: int | None, tapped: bool) -> str | None:
         """The complaint after this tick: ``"back"``, ``"next"`` or None.
 
-        A disagreement the robot's own transition started (or joined) is undone
-        with Go back; one where the robot failed to follow the person, with Next.
+        ``came_from`` is the robot's state before a change this tick (None: no
+        change). A disagreement the robot's own step started, or a step that
+        did not bring it closer to the wish (in the sketch's state order, the
+        order ``"next"`` wishes progress in), is undone with Go back; one where
+        the robot failed to follow the person, with Next. A change on the tick
+        the person's tap arrived is the tap's doing: then Go back if the robot
+        is now past the wish, else Next (after a wrong Go back, Next; after a
+        Next that leaves the robot still behind, Next again).
         """
-        if robot == self._goal:
+        goal = self._goal
+        if robot == goal:
             self._went_wrong = False
             return None
-        self._went_wrong = self._went_wrong or changed
+        if came_from is not None and tapped:
+            self._went_wrong = robot > goal
+        elif came_from is not None:
+            closer = abs(robot - goal) < abs(came_from - goal)
+            self._went_wrong = self._went_wrong or not closer
         if self._went_wrong:
             return "back" if self._intention.back_taps else None
         return "next"
