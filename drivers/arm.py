@@ -48,7 +48,7 @@ import threading
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future
 from functools import partial
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from reactivex import Observable, abc
 from reactivex.disposable import SerialDisposable
@@ -88,6 +88,9 @@ from sortsketch.drivers.arm_config import (
 from sortsketch.drivers.arm_jobs import ArmJobs, Connected
 from sortsketch.drivers.arm_trajectory import GESTURES, TrajectoryPlanner, gesture_commands
 from sortsketch.drivers.arm_worker import BusWorker
+
+if TYPE_CHECKING:
+    from sortsketch.runtime.run import Driver
 
 log = logging.getLogger(__name__)
 
@@ -409,7 +412,7 @@ def make_arm_driver(
     port_factory: Callable[[str, int], ServoBus] | None = None,
     backoff: tuple[float, float] = (0.5, 8.0),
     latency_ms: float = DEFAULT_LATENCY_MS,
-) -> Callable[[Observable[str]], ArmSource]:
+) -> Driver[str, ArmSource]:
     """A driver for the neck arm: gesture names in, an :class:`ArmSource` out.
 
     Validates the configuration now and raises :class:`UsageError` for bad

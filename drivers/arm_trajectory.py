@@ -231,6 +231,84 @@ class TrajectoryPlanner:
         raise ArithmeticError("no duration satisfies the velocity limit")
 
 
+class _GesturePlayer:
+    """One subscription of :func:`gesture_commands`: the gesture playing and its next tick.
+
+    Between gestures the arm rests at the last commanded pose; a new gesture
+    starts from the pose and velocity commanded at its arrival.
+    """
+
+    def __init__(
+        self,
+        observer: abc.ObserverBase[dict[int, float]],
+        planner: TrajectoryPlanner,
+        initial: Sequence[float],
+        servo_ids: tuple[int, ...],
+        scheduler: abc.SchedulerBase,
+        on_unknown: Callable[[str], None] | None,
+    ) -> None:
+        """Store the subscription's observer and configuration; nothing is scheduled yet."""
+        self._observer = observer
+        self._planner = planner
+        self._servo_ids = servo_ids
+        self._scheduler = scheduler
+        self._on_unknown = on_unknown
+        self.ticking = SerialDisposable()  # the next command, disposed with the subscription
+        self._trajectory: Trajectory | None = None
+        self._t0 = 0.0
+        self._rest = JointState(np.asarray(initial, dtype=float), np.zeros(len(servo_ids)))
+        self._completed = False
+
+    def _now(self) -> float:
+        """The scheduler's time in seconds."""
+        return self._scheduler.to_seconds(self._scheduler.now)
+
+    def _commanded_state(self, t: float) -> JointState:
+        """The pose and velocity commanded at time ``t`` (s)."""
+        if self._trajectory is None:
+            return self._rest
+        return self._trajectory.state(t - self._t0)
+
+    def _schedule_tick(self, trajectory: Trajectory, t0: float, k: int) -> None:
+        """Emit tick ``k`` of ``trajectory`` at ``t0 + k / control_hz``, then the next one."""
+
+        def action(_: abc.SchedulerBase, __: Any = None) -> None:
+            position = self._planner.clamp(trajectory.at_tick(k))
+            self._observer.on_next(dict(zip(self._servo_ids, map(float, position), strict=True)))
+            if k < trajectory.ticks:
+                self._schedule_tick(trajectory, t0, k + 1)
+            else:
+                self._trajectory = None
+                self._rest = JointState(position, np.zeros(len(self._servo_ids)))
+                if self._completed:
+                    self._observer.on_completed()
+
+        self.ticking.disposable = self._scheduler.schedule_absolute(
+            t0 + k / self._planner.control_hz, action
+        )
+
+    def on_gesture(self, name: str) -> None:
+        """Pre-empt the running trajectory with gesture ``name`` (an unknown one is ignored)."""
+        t0 = self._now()
+        state = self._commanded_state(t0)
+        start = JointState(self._planner.clamp(state.position), state.velocity)
+        trajectory = self._planner.plan(name, start)
+        if trajectory is None:
+            log.warning("arm: unknown gesture %r ignored", name)
+            if self._on_unknown is not None:
+                self._on_unknown(name)
+            return
+        self._trajectory = trajectory
+        self._t0 = t0
+        self._schedule_tick(trajectory, t0, 1)
+
+    def on_completed(self) -> None:
+        """Complete once the running gesture (if any) has finished."""
+        self._completed = True
+        if self._trajectory is None:
+            self._observer.on_completed()
+
+
 def gesture_commands(
     gestures: Observable[str],
     planner: TrajectoryPlanner,
@@ -261,61 +339,17 @@ def gesture_commands(
     def subscribe(
         observer: abc.ObserverBase[dict[int, float]], scheduler_: abc.SchedulerBase | None = None
     ) -> abc.DisposableBase:
-        _scheduler = scheduler or scheduler_ or TimeoutScheduler.singleton()
-        ticking = SerialDisposable()
-        current: dict[str, Any] = {
-            "trajectory": None,
-            "t0": 0.0,
-            "rest": JointState(np.asarray(initial, dtype=float), np.zeros(len(servo_ids))),
-            "completed": False,
-        }
-
-        def now() -> float:
-            return _scheduler.to_seconds(_scheduler.now)
-
-        def commanded_state(t: float) -> JointState:
-            trajectory: Trajectory | None = current["trajectory"]
-            if trajectory is None:
-                return current["rest"]
-            return trajectory.state(t - current["t0"])
-
-        def schedule_tick(trajectory: Trajectory, t0: float, k: int) -> None:
-            def action(_: abc.SchedulerBase, __: Any = None) -> None:
-                position = planner.clamp(trajectory.at_tick(k))
-                observer.on_next(dict(zip(servo_ids, map(float, position), strict=True)))
-                if k < trajectory.ticks:
-                    schedule_tick(trajectory, t0, k + 1)
-                else:
-                    current["trajectory"] = None
-                    current["rest"] = JointState(position, np.zeros(len(servo_ids)))
-                    if current["completed"]:
-                        observer.on_completed()
-
-            ticking.disposable = _scheduler.schedule_absolute(t0 + k / planner.control_hz, action)
-
-        def on_gesture(name: str) -> None:
-            t0 = now()
-            state = commanded_state(t0)
-            start = JointState(planner.clamp(state.position), state.velocity)
-            trajectory = planner.plan(name, start)
-            if trajectory is None:
-                log.warning("arm: unknown gesture %r ignored", name)
-                if on_unknown is not None:
-                    on_unknown(name)
-                return
-            current["trajectory"] = trajectory
-            current["t0"] = t0
-            schedule_tick(trajectory, t0, 1)
-
-        def on_completed() -> None:
-            # Let the running gesture finish before completing.
-            current["completed"] = True
-            if current["trajectory"] is None:
-                observer.on_completed()
-
-        subscription = gestures.subscribe(
-            on_gesture, observer.on_error, on_completed, scheduler=scheduler_
+        player = _GesturePlayer(
+            observer,
+            planner,
+            initial,
+            servo_ids,
+            scheduler or scheduler_ or TimeoutScheduler.singleton(),
+            on_unknown,
         )
-        return CompositeDisposable(subscription, ticking)
+        subscription = gestures.subscribe(
+            player.on_gesture, observer.on_error, player.on_completed, scheduler=scheduler_
+        )
+        return CompositeDisposable(subscription, player.ticking)
 
     return reactivex.create(subscribe)

@@ -55,6 +55,7 @@ from sortsketch.netguard import (
 )
 
 if TYPE_CHECKING:
+    from sortsketch.language import Program
     from sortsketch.runtime.run import Driver
 
 log = logging.getLogger(__name__)
@@ -72,6 +73,16 @@ def tap_input(label: str) -> str:
         return ""
     head, *rest = words
     return head.lower() + "".join(w[:1].upper() + w[1:].lower() for w in rest) + "Tapped"
+
+
+def tap_inputs(program: Program) -> list[str]:
+    """The inputs of ``program`` a tap can fire, in declaration order.
+
+    Those are its ``event`` inputs named like :func:`tap_input` names them
+    (ending in ``Tapped``), whether a ``feedback`` line gives them a meaning or
+    not: the page and the simulated person both fire them.
+    """
+    return [n for n, k in program.inputs.items() if k == "event" and n.endswith("Tapped")]
 
 
 def default_web_dir() -> Path:

@@ -25,8 +25,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import pytest
@@ -36,6 +38,9 @@ from sortsketch.engine.interpreter import run_trace
 from sortsketch.engine.vectorized import VectorizedEngine
 from sortsketch.errors import SketchRuntimeError, SortsketchError
 from sortsketch.language import Program, compile_source
+
+# the corpus's kernels (the compiled-kernel test) stay out of the user's cache
+os.environ.setdefault("SORTSKETCH_CACHE", tempfile.mkdtemp(prefix="sortsketch-test-cache-"))
 
 CORPUS = Path(__file__).parent / "corpus"
 FILENAME = "case.sks"
@@ -164,6 +169,7 @@ def test_corpus_has_every_topic() -> None:
         "arithmetic",
         "declarations",
         "distributions",
+        "holes",
         "hostile",
         "names_types",
         "statements",
@@ -224,17 +230,35 @@ def runnable_cases() -> list[Any]:
     ]
 
 
+def grid_cases() -> list[Any]:
+    """The runnable cases with holes: their grids have more than the case's own point."""
+    return [p for p in runnable_cases() if compile_source(source_of(p.values[0]), FILENAME).holes]
+
+
 @pytest.mark.parametrize("case", runnable_cases())
 def test_corpus_case_on_the_vectorized_engine_matches_the_interpreter_at_every_point(
     case: dict[str, Any],
 ) -> None:
+    check_on_engine(case, "numpy")
+
+
+@pytest.mark.parametrize("case", grid_cases())
+def test_corpus_case_with_holes_on_the_compiled_kernel_matches_the_interpreter(
+    case: dict[str, Any],
+) -> None:
+    check_on_engine(case, "numba")
+
+
+def check_on_engine(case: dict[str, Any], fsm: Literal["numpy", "numba"]) -> None:
+    """The case on :func:`case_grid` through the vectorized engine with ``fsm``, point by
+    point against the interpreter (runtime errors too)."""
     program = compile_source(source_of(case), FILENAME)
     inputs, n_ticks = inputs_of(program, case)
     grid = case_grid(program, case)
     want = [interpreted(program, inputs, n_ticks, grid.point(i)) for i in range(grid.size)]
     # the case's own point comes first in the grid: it gives the case's expectation
     assert want[0] == case.get("states", case.get("runtime_error"))
-    engine = VectorizedEngine(program, grid, fsm="numpy")
+    engine = VectorizedEngine(program, grid, fsm=fsm)
     errors = {w for w in want if isinstance(w, str)}
     if errors:
         # the engine raises the interpreter's own error, for one of the points that fail

@@ -330,3 +330,47 @@ def longest_run(mask: np.ndarray) -> int:
         run = run + 1 if x else 0
         best = max(best, run)
     return best
+
+
+# sortsketch simulate --------------------------------------------------------------
+
+
+@pytest.mark.parametrize("flags", [[], ["--sensors", "paper"], ["--sensors", "realistic"]])
+def test_the_simulate_command_draws_with_the_sensor_model_it_is_given(
+    flags: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from sortsketch.cli import main
+
+    sensors = flags[1] if flags else "paper"
+    path = tmp_path / "qa.jsonl"
+    assert main(["simulate", "qa", "--seed", "3", "--out", str(path), *flags]) == 0
+    assert capsys.readouterr().out.rstrip().endswith(f"ground-truth state changes, {sensors} sensors")
+    program = load("qa")
+    trace = load_trace(path, program.inputs, program.tick_ms)
+    want = simulate("qa", np.random.default_rng(3), sensors=sensors)
+    other = simulate("qa", np.random.default_rng(3),
+                     sensors="realistic" if sensors == "paper" else "paper")
+    assert np.array_equal(trace.inputs["voiceLevel"], want.inputs["voiceLevel"])
+    assert not np.array_equal(want.inputs["voiceLevel"], other.inputs["voiceLevel"])
+    assert read_recording(path).header["simulation"]["sensors"] == sensors
+
+
+def test_the_simulate_command_refuses_an_unknown_sensor_model_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from sortsketch.cli import main
+
+    assert main(["simulate", "qa", "--out", str(tmp_path / "x.jsonl"), "--sensors", "exact"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err == (
+        "sortsketch simulate: error: argument --sensors: invalid choice: 'exact' "
+        "(choose from 'paper', 'realistic') (see --help)\n"
+    )
+    assert not (tmp_path / "x.jsonl").exists()
+
+
+def test_the_simulate_commands_sensor_models_are_the_simulators() -> None:
+    from sortsketch.cli.interop import SENSOR_MODELS as CLI_MODELS
+    from sortsketch.simulation.scenario import SENSOR_MODELS
+
+    assert CLI_MODELS == SENSOR_MODELS

@@ -15,7 +15,7 @@ from functools import cache
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from sortsketch.engine.interpreter import (
@@ -122,6 +122,7 @@ def test_average_with_window_0_is_the_identity(signal: tuple[list[float], list[b
 
 
 @given(signals, st.integers(0, 10))
+@example(([0.0, 0.0, 0.0, 1.5, 3.5, 1.0, 1.0, -7.0, 6.1145617968650714e-170], [False] * 9), 7)
 @settings(max_examples=60, deadline=None)
 def test_average_is_the_mean_of_the_last_k_plus_1_ticks(
     signal: tuple[list[float], list[bool]], k: int
@@ -130,8 +131,20 @@ def test_average_is_the_mean_of_the_last_k_plus_1_ticks(
     xs = [x if math.isfinite(x) else 1.0 for x in xs]
     xs = [max(-1e300, min(1e300, x)) for x in xs]
     got = run_temporal(xs, ps, k)["avg"]
-    want = [float(np.mean(xs[max(0, t - k) : t + 1])) for t in range(len(xs))]
+    want = [_sum_in_order(xs[max(0, t - k) : t + 1]) / (t + 1 - max(0, t - k))
+            for t in range(len(xs))]
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-300)
+
+
+def _sum_in_order(window: list[float]) -> float:
+    """The window's sum oldest first, as the language defines ``average``: np.mean sums
+    pairwise and Python 3.12's sum() compensates, so under cancellation either can differ
+    from the definition by more than any tolerance (Hypothesis found [0, 0, 1.5, 3.5, 1, 1,
+    -7, 6.1e-170]: 6.1e-170 in order, 0.0 pairwise)."""
+    total = -0.0
+    for x in window:
+        total += x
+    return total
 
 
 @given(signals, st.integers(0, 10))

@@ -299,6 +299,11 @@ def test_node_keys_tell_nodes_apart_by_extent_and_kind() -> None:
     assert len({ast.node_key(n) for n in nodes}) == len(nodes)
 
 
+def test_names_are_every_name_mentioned_in_source_order() -> None:
+    e = let_expr("a + xs[b] * f(c ? a : -d)")
+    assert list(ast.names(e)) == ["a", "xs", "b", "c", "a", "d"]
+
+
 def test_a_syntax_error_is_located_with_file_line_column_and_caret() -> None:
     with pytest.raises(SketchError) as info:
         parse(HEAD + "let x = (1 + 2;\n", "bad.sks")

@@ -15,8 +15,11 @@ from sortsketch.engine.interpreter import run_trace
 from sortsketch.engine.vectorized import VectorizedEngine
 from sortsketch.experiments import simulation as experiments
 from sortsketch.language import compile_source, load
+from sortsketch.language.ast import Value
 from sortsketch.repair import Example
 from sortsketch.repair.pipeline import (
+    Algorithm,
+    Method,
     evidence_of,
     holes_from_posterior,
     load_evidence,
@@ -106,6 +109,32 @@ def test_holes_off_the_grid_are_repaired_from_the_prior() -> None:
     assert outcome.overlap_before == [0.5]  # x < -MAX never holds: always "lo", half right
     assert outcome.verdict == "repaired"
     assert outcome.holes == {"level": 1.0, "above": True}
+
+
+class SteppingClock:
+    """A fake clock that moves on 0.25 s each time it is read."""
+
+    def __init__(self) -> None:
+        self.now = 10.0
+
+    def __call__(self) -> float:
+        self.now += 0.25
+        return self.now
+
+
+@pytest.mark.parametrize("algorithm", ["exhaustive", "coordinate"])
+@pytest.mark.parametrize("method", ["bayes", "search"])
+@pytest.mark.parametrize("current", [{"level": 3, "above": False}, {"level": 3, "above": True}])
+def test_a_repair_times_itself_by_the_clock_it_is_given(
+    algorithm: Algorithm, method: Method, current: dict[str, Value]
+) -> None:
+    # repaired (above false) and nothing to repair (above true): one read at the start, one
+    # at the end, whichever algorithm and method
+    outcome = repair(PROGRAM, [example()], method=method, current=current,
+                     algorithm=algorithm, clock=SteppingClock())
+    assert outcome.algorithm == algorithm
+    assert outcome.verdict == ("nothing to repair" if current["above"] else "repaired")
+    assert outcome.seconds == 0.25
 
 
 def test_the_implicit_correction_is_scored_without_the_taps() -> None:

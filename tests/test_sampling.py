@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 from typing import Any
@@ -456,3 +458,15 @@ def test_tick_count_to_an_end_on_the_grid_is_the_number_of_ticks_run(n: int, tic
 def test_tick_count_to_an_end_beyond_the_limit_is_an_error_not_a_hang() -> None:
     with pytest.raises(TraceFormatError, match="a trace may have at most"):
         tick_count(None, 1e-6, "r.jsonl", end_ms=86_400_000)
+
+
+def test_importing_the_sampling_module_does_not_load_the_parser() -> None:
+    # a fresh interpreter: this one has long since imported lark through other tests
+    probe = (
+        "import sys, sortsketch.traces.sampling\n"
+        "print(sorted(m for m in sys.modules if m == 'lark' or m.startswith(('lark.', "
+        "'sortsketch.language'))))"
+    )
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                          timeout=60, check=True)
+    assert done.stdout.strip() == "[]"

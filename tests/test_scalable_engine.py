@@ -4,6 +4,8 @@ engine on each block (checked on generated sketches and the bundled ones)."""
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -34,12 +36,17 @@ def blocks_of(program: Program, rng: np.random.Generator, count: int) -> list[Ho
 
 
 def assert_same_runs(program: Program, inputs: dict[str, np.ndarray], n_ticks: int,
-                     grids: list[HoleGrid]) -> None:
-    family = VectorizedEngine(program)
+                     grids: list[HoleGrid], fsm: Literal["numpy", "numba"]) -> None:
+    """Engines regridded from one family, sharing a memo, run like fresh ones on ``grids``.
+
+    ``fsm`` is named, not ``auto``: auto compiles a kernel per program once numba is
+    imported, so the path checked and the time taken would depend on earlier tests.
+    """
+    family = VectorizedEngine(program, fsm=fsm)
     memo = SignalMemo()
     checked = 0
     for grid in grids:
-        fresh = VectorizedEngine(program, grid=grid).run(inputs, n_ticks)
+        fresh = VectorizedEngine(program, grid=grid, fsm=fsm).run(inputs, n_ticks)
         shared = family.regrid(grid).run(inputs, n_ticks, memo)
         assert shared.grid == grid
         for point in range(grid.size):
@@ -60,15 +67,16 @@ def test_regridded_engines_with_a_shared_memo_equal_fresh_engines_on_generated_s
     grids = blocks_of(program, rng, 6)
     try:
         for grid in grids:
-            VectorizedEngine(program, grid=grid).run(inputs, n_ticks)
+            VectorizedEngine(program, grid=grid, fsm="numpy").run(inputs, n_ticks)
     except SketchRuntimeError:
         return  # a bad list index: the engines raise alike (test_vectorized checks it)
-    assert_same_runs(program, inputs, n_ticks, grids)
+    assert_same_runs(program, inputs, n_ticks, grids, "numpy")
 
 
+@pytest.mark.parametrize("fsm", ["numpy", "numba"])
 @pytest.mark.parametrize("name", ["qa", "neck", "storytelling", "neck-reference"])
 def test_regridded_engines_with_a_shared_memo_equal_fresh_engines_on_the_bundled_sketches(
-    name: str,
+    name: str, fsm: Literal["numpy", "numba"]
 ) -> None:
     program = load(name)
     rng = np.random.default_rng(4)
@@ -79,7 +87,7 @@ def test_regridded_engines_with_a_shared_memo_equal_fresh_engines_on_the_bundled
     else:  # neck-reference: face and nose angles, ready/next/back/done taps
         inputs = {n: rng.normal(0, 20, 300) if k == "number" else rng.random(300) < 0.03
                   for n, k in program.inputs.items()}
-    assert_same_runs(program, inputs, 300, blocks_of(program, rng, 8))
+    assert_same_runs(program, inputs, 300, blocks_of(program, rng, 8), fsm)
 
 
 def test_a_memo_is_refused_by_an_engine_with_other_codes() -> None:

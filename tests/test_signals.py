@@ -14,6 +14,7 @@ import pytest
 from sortsketch.engine.grid import HoleGrid
 from sortsketch.engine.signals import (
     Codes,
+    HoleReads,
     SignalMemo,
     StaticSignals,
     binary,
@@ -152,6 +153,16 @@ def test_each_signal_has_a_hole_axis_only_for_the_holes_it_reads() -> None:
     smooth = s.eval(program.lets["smooth"].expr)  # 200 ms at 100 ms a tick: 2 ticks
     assert smooth.shape == (1, 1, 4)
     assert smooth.reshape(-1).tolist() == pytest.approx([0, 1, 7 / 3, 8 / 3])
+
+
+def test_hole_reads_are_the_grids_holes_named_directly_or_through_lets() -> None:
+    program = compile_source(SKETCH)
+    reads = HoleReads(program, ("h", "k"))
+    guard = program.transition[0].cond  # above && mode
+    assert reads(guard) == {"h", "k"}
+    assert reads(program.lets["picked"].expr) == {"h"}
+    assert reads(program.lets["smooth"].expr) == frozenset()
+    assert HoleReads(program, ("k",))(program.lets["picked"].expr) == frozenset()
 
 
 def test_a_bad_list_index_reads_element_0_and_is_marked_as_poison() -> None:

@@ -8,13 +8,25 @@ import pytest
 from aiohttp import WSMsgType
 from reactivex import Subject
 
-from sortsketch.drivers.touchscreen import make_touchscreen_driver, tap_input
+from sortsketch.drivers.touchscreen import make_touchscreen_driver, tap_input, tap_inputs
 from sortsketch.errors import UsageError
+from sortsketch.language import compile_source
 
 
 def test_labels_become_lower_camel_tapped_inputs() -> None:
     assert tap_input("Go back") == "goBackTapped"
     assert tap_input("Next") == "nextTapped"
+
+
+def test_tap_inputs_are_the_event_inputs_named_like_taps_feedback_or_not() -> None:
+    program = compile_source(
+        'program s; tick 100; states "idle";\n'
+        "input goBackTapped: event; input speaking: bool; input doneTapped: event;\n"
+        "input helloTapped: bool; output buttons: string; feedback goBackTapped: back;\n"
+        'init { buttons("Go back"); }\n'
+        "transition { }\n"
+    )
+    assert tap_inputs(program) == ["goBackTapped", "doneTapped"]
 
 
 def test_binding_beyond_loopback_needs_the_flag() -> None:

@@ -330,9 +330,14 @@ def assert_exact(
     inputs: dict[str, np.ndarray],
     n_ticks: int,
     points: np.ndarray,
-    fsm: Literal["auto", "numpy", "numba"] = "auto",
+    fsm: Literal["numpy", "numba"],
 ) -> GridRun | None:
-    """Vectorized == scalar on ``points``; runtime errors must agree too."""
+    """Vectorized == scalar on ``points``; runtime errors must agree too.
+
+    ``fsm`` is always named: ``auto`` picks the compiled kernel once numba is
+    imported, so which engine a test checked (and whether each example
+    compiled a kernel, ~1 s) would depend on the tests that ran before it.
+    """
     scalar = {int(p): _scalar_states(program, grid, inputs, n_ticks, int(p)) for p in points}
     engine = VectorizedEngine(program, grid, fsm=fsm)
     if any(s is None for s in scalar.values()):
@@ -352,7 +357,7 @@ def assert_exact(
     return run
 
 
-def check_generated(data: st.DataObject, fsm: Literal["auto", "numpy", "numba"]) -> None:
+def check_generated(data: st.DataObject, fsm: Literal["numpy", "numba"]) -> None:
     """A generated sketch on generated inputs: every grid point, or a sample of 64."""
     source = data.draw(sketches(), label="source")
     program = compile_source(source, "gen.sks")
@@ -368,7 +373,7 @@ def check_generated(data: st.DataObject, fsm: Literal["auto", "numpy", "numba"])
 @settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
 def test_vectorized_equals_interpreter_on_generated_sketches(data: st.DataObject) -> None:
-    check_generated(data, "auto")
+    check_generated(data, "numpy")
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -400,7 +405,7 @@ def test_vectorized_equals_interpreter_on_random_grid_orders(data: st.DataObject
     points = np.arange(grid.size)
     if grid.size > 64:
         points = np.arange(0, grid.size, grid.size // 64)
-    assert_exact(program, grid, inputs, n_ticks, points)
+    assert_exact(program, grid, inputs, n_ticks, points, "numpy")
 
 
 def test_a_list_index_out_of_range_fails_in_both_engines() -> None:

@@ -148,15 +148,16 @@ def driver_warnings(program: Program, user: str) -> list[str]:
     With ``sim`` the scenario fills every sensor input (a scenario that misses
     one is an error when it is read), so only the taps are checked.
     """
-    from sortsketch.drivers.touchscreen import tap_input
+    from sortsketch.drivers.touchscreen import tap_input, tap_inputs
 
     where = program.filename
     found: list[str] = []
     labels = button_labels(program)
     tapped = {tap_input(label): label for label in labels}
     known = [i.name for i in INPUTS if not i.name.startswith("<")]
-    for name, kind in program.inputs.items():
-        if name.endswith("Tapped") and kind == "event":
+    taps = tap_inputs(program)
+    for name in program.inputs:
+        if name in taps:
             continue  # checked below, with the buttons
         if user == "robot" and name not in known:
             near = difflib.get_close_matches(name, known, n=1, cutoff=0.5)
@@ -170,9 +171,8 @@ def driver_warnings(program: Program, user: str) -> list[str]:
         elif name not in tapped:
             found.append(f"{where}: feedback {name}: no buttons(...) call shows a label that "
                          f"taps it (it needs a button labelled \"{_label_for(name)}\")")
-    for name, kind in program.inputs.items():
-        if kind == "event" and name.endswith("Tapped") and name not in tapped \
-                and name not in dict(program.feedback):
+    for name in taps:
+        if name not in tapped and name not in dict(program.feedback):
             found.append(f"{where}: input {name}: no buttons(...) call shows a label that taps it")
     return found
 

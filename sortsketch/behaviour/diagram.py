@@ -183,20 +183,13 @@ def fired_edge(program: Program, before: str, after: str,
     return None
 
 
-def _names(e: ast.Expr) -> Iterator[str]:
-    if isinstance(e, ast.Name):
-        yield e.id
-    for child in ast.children(e):
-        yield from _names(child)
-
-
 def _label(program: Program, edge: Edge, holes: Mapping[str, object]) -> str:
     """An HTML-like Graphviz label: the guard, holes and hole-dependent lets in red."""
     if not edge.guards:
         return "<i>always</i>"
     parent = 2 if len(edge.guards) > 1 else 0
     text = html.escape(" && ".join(expr_text(g, parent) for g in edge.guards))
-    marked = {name for g in edge.guards for name in _names(g)
+    marked = {name for g in edge.guards for name in ast.names(g)
               if name in holes or (name in program.lets and program.lets[name].holes)}
     for name in sorted(marked, key=len, reverse=True):
         shown = f"{name}={_value(holes[name])}" if name in holes else name

@@ -110,7 +110,7 @@ def add_set_flag(p: argparse.ArgumentParser) -> None:
 
 
 def add_window_flag(p: argparse.ArgumentParser) -> None:
-    """``--window-ms MS``: how far back a Next tap corrects (default: the paper's)."""
+    """``--window-ms MS``: how far back a Next tap corrects (the paper does not give W; ours is 2 s)."""
     from sortsketch.repair.corrections import DEFAULT_WINDOW_MS
 
     p.add_argument(
@@ -118,7 +118,7 @@ def add_window_flag(p: argparse.ArgumentParser) -> None:
         type=WINDOW_MS,
         default=DEFAULT_WINDOW_MS,
         metavar="MS",
-        help=f"how far back a Next tap corrects (default {DEFAULT_WINDOW_MS:g}, the paper's)",
+        help=f"how far back a Next tap corrects (default {DEFAULT_WINDOW_MS:g}; the paper gives no W)",
     )
 
 

@@ -8,7 +8,12 @@ from typing import Any
 
 from sortsketch.cli.flags import SEED
 
-__all__ = ["cmd_import_js", "cmd_simulate", "register"]
+__all__ = ["SENSOR_MODELS", "cmd_import_js", "cmd_simulate", "register"]
+
+SENSOR_MODELS = ("paper", "realistic")
+"""``simulate --sensors`` choices: the simulator's own list
+(:data:`sortsketch.simulation.scenario.SENSOR_MODELS`, checked equal in the tests), written
+out so that building the parser does not import the simulator."""
 
 
 def cmd_import_js(args: argparse.Namespace) -> int:
@@ -32,12 +37,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     from sortsketch.simulation.humans import simulate, sketch_for, write_simulation
 
-    sim = simulate(args.task, np.random.default_rng(args.seed))
+    sim = simulate(args.task, np.random.default_rng(args.seed), sensors=args.sensors)
     write_simulation(sim, args.out, sketch_for(args.task))
     changes = sum(a != b for a, b in zip(sim.truth, sim.truth[1:], strict=False))
     print(
         f"{args.out}: {args.task}, {sim.n_ticks} ticks ({sim.n_ticks * sim.tick_ms / 1000:.1f} s), "
-        f"{changes} ground-truth state changes"
+        f"{changes} ground-truth state changes, {sim.sensors} sensors"
     )
     return 0
 
@@ -53,4 +58,7 @@ def register(sub: Any) -> None:
     p.add_argument("task", choices=("storytelling", "neck", "qa"))
     p.add_argument("--seed", type=SEED, default=0)
     p.add_argument("--out", required=True, metavar="FILE.jsonl")
+    p.add_argument("--sensors", choices=SENSOR_MODELS, default="paper",
+                   help="the sensor model: paper (the default: values drawn per intention, as "
+                        "the paper's simulator) or realistic (speech pauses and dropouts too)")
     p.set_defaults(run=cmd_simulate)

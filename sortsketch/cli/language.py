@@ -31,7 +31,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         + (f" [{holes}]" if holes else "")
         + f", grid {program.grid_size} points, tick {fmt_ms(program.tick_ms)} ms"
     )
-    from sortsketch.repair.pipeline import DEFAULT_MAX_GRID
+    from sortsketch.repair.algorithm import DEFAULT_MAX_GRID
 
     if program.grid_size > DEFAULT_MAX_GRID:
         warnings.warn(

@@ -26,9 +26,9 @@ __all__ = ["cmd_apply", "cmd_correct", "cmd_repair", "register"]
 
 
 def _evidence_args(program: Program, args: argparse.Namespace) -> list[Any]:
-    """Each INPUT's evidence (see :mod:`sortsketch.repair.pipeline`), with its
+    """Each INPUT's evidence (see :mod:`sortsketch.repair.evidence`), with its
     ``--target`` or ``--corrections`` file when given (once per INPUT)."""
-    from sortsketch.repair.pipeline import load_evidence
+    from sortsketch.repair.evidence import load_evidence
 
     inputs = args.inputs if hasattr(args, "inputs") else [args.input]
     per_input: dict[str, list[str | None]] = {}
@@ -169,7 +169,7 @@ def _save_delays(program: Program, args: argparse.Namespace, evidence: list[Any]
     if outcome.verdict == "nothing to repair":
         return None
     from sortsketch.repair.credit import delay_path, save_delay_prior
-    from sortsketch.repair.pipeline import refine_delays
+    from sortsketch.repair.evidence import refine_delays
 
     refined = refine_delays(program, evidence, outcome.holes, args.delay_prior)
     path = delay_path(args.save_posterior)
@@ -221,7 +221,7 @@ def register(sub: Any) -> None:
                    help="how a Next tap becomes a desired trace: Alg. 1's --window-ms "
                    "(default), or credit assignment over the person's delay")
     p.add_argument("--delays", metavar="FILE", help="credit: the delay prior to start from "
-                   "(default: the one beside --prior, else uniform over 0-4 s); the refined "
+                   "(default: the one beside --prior, else uniform over 0.5-4 s); the refined "
                    "one is saved beside --save-posterior as FILE.delays.json")
     p.add_argument("--algorithm", choices=("auto", "exhaustive", "coordinate"), default="auto",
                    help="exhaustive (exact) up to --max-grid points, coordinate ascent beyond "

@@ -85,12 +85,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     released, arm torque off). A device that cannot be opened raises a
     :class:`SortsketchError` after the ones already opened were closed.
     """
-    from reactivex.scheduler.eventloop import AsyncIOScheduler
-
     from sortsketch.behaviour.folder import resolve
     from sortsketch.drivers.record import make_record_driver, recording_header
     from sortsketch.drivers.simulated_user import make_simulated_user_driver
-    from sortsketch.drivers.touchscreen import make_touchscreen_driver
 
     # SKETCH may be a behaviour folder; the simulated person is its scenario (or --scenario)
     person = args.user if getattr(args, "ros", None) is None else "robot"
@@ -99,17 +96,12 @@ def cmd_run(args: argparse.Namespace) -> int:
         posterior=args.posterior, record=args.record, default_record_dir=DEFAULT_RECORD_DIR,
     )
     program, holes = resolved.program, resolved.holes
-    if args.duration is not None and not args.duration > 0:
-        raise UsageError(f"--duration must be > 0 seconds, got {args.duration}")
-    if args.fast and args.user == "robot":
-        raise UsageError("--fast needs the simulated user (a robot runs in real time)")
-    if args.fast and args.ros is not None:
-        raise UsageError("--fast needs the simulated user (ROS runs in real time)")
+    _check_run_flags(args)
     mapping = _ros_mapping(args, program)
     # with --ros the person is reached through the robot's topics: no simulated user
     user = "ros" if mapping is not None and args.user == "sim" else args.user
     drivers: dict[str, Any] = {}
-    if user == "sim":
+    if user == "sim" and not args.fast:
         drivers["user"] = make_simulated_user_driver(
             program.name, args.seed, program.tick_ms, program=program, scenario=resolved.scenario
         )
@@ -120,18 +112,45 @@ def cmd_run(args: argparse.Namespace) -> int:
             program, holes, user=user, seed=args.seed, started=datetime.now().isoformat()
         )
         drivers["record"] = make_record_driver(path, header)
-    taps = [n for n, k in program.inputs.items() if k == "event" and n.endswith("Tapped")]
     if args.fast:
         from sortsketch.session.interactions import interact
 
-        del drivers["user"]
         max_ms = None if args.duration is None else args.duration * 1000
         result = interact(program, holes, args.seed, None, extra_drivers=drivers, max_ms=max_ms,
                           scenario=resolved.scenario)
         print(f"{result.n_ticks} ticks, {result.taps} taps" + (f"; recorded {path}" if path else ""))
         return 0
+    status = _run_on_a_loop(program, holes, drivers, mapping, args)
+    if path is not None and path.exists():
+        print(f"recorded {path}")
+    return status
+
+
+def _check_run_flags(args: argparse.Namespace) -> None:
+    """``run``'s flags that only make sense together, checked before anything opens."""
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError(f"--duration must be > 0 seconds, got {args.duration}")
+    if args.fast and args.user == "robot":
+        raise UsageError("--fast needs the simulated user (a robot runs in real time)")
+    if args.fast and args.ros is not None:
+        raise UsageError("--fast needs the simulated user (ROS runs in real time)")
+
+
+def _run_on_a_loop(
+    program: Program,
+    holes: dict[str, Any],
+    drivers: dict[str, Any],
+    mapping: Any,
+    args: argparse.Namespace,
+) -> int:
+    """Run in real time on an asyncio loop with the face page (and the ROS node, the robot's
+    devices) added to ``drivers``; 0 when the run ends, 130 on Ctrl-C."""
+    from reactivex.scheduler.eventloop import AsyncIOScheduler
+
+    from sortsketch.drivers.touchscreen import make_touchscreen_driver, tap_input, tap_inputs
+
+    taps = tap_inputs(program)
     if args.user == "robot":  # the person ends the run with the page's Done button
-        from sortsketch.drivers.touchscreen import tap_input
         from sortsketch.session.interactions import DONE_LABEL
 
         taps.append(tap_input(DONE_LABEL))
@@ -139,7 +158,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     drivers["screen"] = make_touchscreen_driver(
         taps, host, port, allow_remote=args.allow_remote
     )
-    status = 0
     # asyncio.Runner rather than asyncio.run: the devices' drivers are made (and their
     # flags checked) on the loop's scheduler before anything is opened.
     with asyncio.Runner() as runner:
@@ -158,10 +176,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             runner.run(_run_live(program, holes, drivers, scheduler, args))
         except KeyboardInterrupt:
             print("interrupted", file=sys.stderr)
-            status = 130
-    if path is not None and path.exists():
-        print(f"recorded {path}")
-    return status
+            return 130
+    return 0
 
 
 async def _run_live(
@@ -330,7 +346,8 @@ def cmd_session(args: argparse.Namespace) -> int:
         feedback_error=args.feedback_error,
     )
     print("iter  taps  ticks  overlap-before  overlap-after  with-user-wish  repair", flush=True)
-    bar = tqdm(loop, total=args.iterations, unit="interaction", file=sys.stderr, leave=False)
+    bar = tqdm(loop, total=args.iterations, unit="interaction", file=sys.stderr, leave=False,
+               disable=not sys.stderr.isatty())
     done = 0
     try:
         for it in bar:
@@ -380,7 +397,6 @@ def session_interaction(args: argparse.Namespace, resolved: Any) -> Interact:
     simulated user ends its interactions). Every flag is checked now, nothing opened."""
     from functools import partial
 
-    from sortsketch.drivers.touchscreen import make_touchscreen_driver
     from sortsketch.session.interactions import RealtimeInteraction, RobotInteraction, interact
 
     max_ms = None if args.duration is None else args.duration * 1000
@@ -403,9 +419,11 @@ def session_interaction(args: argparse.Namespace, resolved: Any) -> Interact:
     if mapping is not None:
         from sortsketch.session.ros import RosInteraction
 
-        make_touchscreen_driver([], host, port, allow_remote=args.allow_remote)  # checks now
         assert max_ms is not None
-        return RosInteraction(mapping, max_ms, (host, port, args.allow_remote), announce)
+        ros = RosInteraction(mapping, max_ms, page=True, host=host, port=port,
+                             allow_remote=args.allow_remote, on_start=announce)
+        ros.check()
+        return ros
     if args.user == "robot":
         if args.fast:
             raise UsageError("--fast needs the simulated user (a robot runs in real time)")
@@ -421,9 +439,10 @@ def session_interaction(args: argparse.Namespace, resolved: Any) -> Interact:
         return robot
     if not args.realtime:
         return partial(interact, max_ms=max_ms, scenario=resolved.scenario)
-    make_touchscreen_driver([], host, port, allow_remote=args.allow_remote)  # checks now
-    return RealtimeInteraction(host, port, args.allow_remote, max_ms=max_ms,
-                               on_start=announce, scenario=resolved.scenario)
+    realtime = RealtimeInteraction(host, port, args.allow_remote, max_ms=max_ms,
+                                   on_start=announce, scenario=resolved.scenario)
+    realtime.check()
+    return realtime
 
 
 def register(sub: Any) -> None:

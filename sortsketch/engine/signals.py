@@ -12,7 +12,7 @@ raised only where the interpreter would evaluate them).
 from __future__ import annotations
 
 from collections import OrderedDict
-from collections.abc import Hashable, Mapping
+from collections.abc import Collection, Hashable, Mapping
 
 import numpy as np
 
@@ -26,14 +26,13 @@ from sortsketch.language.program import Program
 __all__ = [
     "BadIndexError",
     "Codes",
+    "HoleReads",
     "SignalMemo",
     "StaticSignals",
     "all_exprs",
     "binary",
-    "children",
     "minmax",
     "reads_list",
-    "stmt_exprs",
     "temporal_op",
     "union_mask",
     "valid_index",
@@ -159,6 +158,36 @@ class SignalMemo:
             self.bytes -= old.nbytes
 
 
+class HoleReads:
+    """The grid's holes an expression reads, directly or through lets, memoised per node.
+
+    ``reads(e)`` is the set of names in ``names`` (a grid's holes) that ``e``
+    mentions or that a ``let`` it mentions depends on. The engine sizes guard
+    tables by it, and :class:`StaticSignals` keys its temporal memo by it.
+    """
+
+    def __init__(self, program: Program, names: Collection[str]):
+        self.program = program
+        self.names = frozenset(names)
+        self._reads: dict[ast.NodeKey, frozenset[str]] = {}
+
+    def __call__(self, e: ast.Expr) -> frozenset[str]:
+        """The holes ``e`` reads."""
+        key = ast.node_key(e)
+        if key not in self._reads:
+            if isinstance(e, ast.Name):
+                if e.id in self.names:
+                    r = frozenset({e.id})
+                elif e.id in self.program.lets:
+                    r = self.program.lets[e.id].holes
+                else:
+                    r = frozenset()
+            else:
+                r = frozenset().union(*(self(c) for c in children(e)))
+            self._reads[key] = r
+        return self._reads[key]
+
+
 class StaticSignals:
     """Evaluates state-independent expressions over all ticks in the broadcast layout.
 
@@ -180,7 +209,8 @@ class StaticSignals:
         self.codes = codes
         self.n_ticks = n_ticks
         self.memo = memo
-        self._hole_names: dict[ast.NodeKey, frozenset[str]] = {}
+        self.holes_read = HoleReads(program, grid.names)
+        """The holes an expression reads (see :class:`HoleReads`)."""
         self.rank = len(grid.names) + 1
         self.cache: dict[ast.NodeKey, np.ndarray] = {}
         self.poisons: dict[ast.NodeKey, np.ndarray | None] = {}
@@ -302,22 +332,6 @@ class StaticSignals:
         """The const list ``target`` names, as an array of its elements' codes."""
         assert isinstance(target, ast.Name) and target.id in self.program.consts
         return self.codes.array(self.program.consts[target.id])
-
-    def holes_read(self, e: ast.Expr) -> frozenset[str]:
-        """The holes ``e`` reads, directly or through lets."""
-        key = ast.node_key(e)
-        if key not in self._hole_names:
-            if isinstance(e, ast.Name):
-                if e.id in self.holes:
-                    r = frozenset({e.id})
-                elif e.id in self.program.lets:
-                    r = self.program.lets[e.id].holes
-                else:
-                    r = frozenset()
-            else:
-                r = frozenset().union(*(self.holes_read(c) for c in children(e)))
-            self._hole_names[key] = r
-        return self._hole_names[key]
 
     def temporal(self, e: ast.Call) -> np.ndarray:
         """A temporal operator over all ticks, from the memo when it holds it."""

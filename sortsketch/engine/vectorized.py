@@ -47,7 +47,7 @@ from sortsketch.engine.fsm import MaskedFsm, state_dtype
 from sortsketch.engine.grid import HoleGrid
 from sortsketch.engine.interpreter import run_trace
 from sortsketch.engine.rewrite import with_window_bounds
-from sortsketch.engine.signals import BadIndexError, Codes, SignalMemo, StaticSignals
+from sortsketch.engine.signals import BadIndexError, Codes, HoleReads, SignalMemo, StaticSignals
 from sortsketch.errors import UsageError
 from sortsketch.language import ast
 from sortsketch.language.ast import children, stmt_exprs
@@ -72,7 +72,8 @@ class _Analysis:
         self.program = program
         self.axis = {n: i for i, n in enumerate(grid.names)}
         self._dynamic: dict[ast.NodeKey, bool] = {}
-        self._holes: dict[ast.NodeKey, frozenset[str]] = {}
+        self.holes = HoleReads(program, grid.names)
+        """The grid's holes an expression reads (see :class:`HoleReads`)."""
 
     def dynamic(self, e: ast.Expr) -> bool:
         key = ast.node_key(e)
@@ -84,23 +85,6 @@ class _Analysis:
                 r = any(self.dynamic(c) for c in children(e))
             self._dynamic[key] = r
         return self._dynamic[key]
-
-    def holes(self, e: ast.Expr) -> frozenset[str]:
-        key = ast.node_key(e)
-        if key not in self._holes:
-            if isinstance(e, ast.Name):
-                p = self.program
-                if e.id in self.axis:
-                    r = frozenset({e.id})
-                elif e.id in p.lets:
-                    r = p.lets[e.id].holes
-                else:
-                    r = frozenset()
-            else:
-                r = frozenset().union(*(self.holes(c) for c in children(e)))
-            self._holes[key] = r
-        return self._holes[key]
-
 
 
 @dataclass

@@ -19,6 +19,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -73,12 +74,21 @@ class TraceMemoEngine(VectorizedEngine):
     serves them all, with the same results. Traces are known by identity (the
     same ``inputs`` mapping object): give it the traces a job makes, and let it
     go with the job (it holds every run it has made).
+
+    Sharing saves the experiment time but must not flatter a repair's time: a
+    repair served a kept run did not pay for it. :attr:`reused_seconds` adds up
+    what each kept run cost (as ``clock`` read it) every time it is served, so
+    a caller adds its growth during a repair to the repair's ``seconds`` and
+    reports what that repair would take on its own.
     """
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        """As :class:`VectorizedEngine`'s, with no run kept yet."""
+    def __init__(self, *args: Any, clock: Callable[[], float] = time.perf_counter,
+                 **kwargs: Any) -> None:
+        """As :class:`VectorizedEngine`'s, with no run kept yet; ``clock`` times the runs."""
         super().__init__(*args, **kwargs)
-        self._runs: dict[tuple[int, int], tuple[Mapping[str, np.ndarray], GridRun]] = {}
+        self._clock = clock
+        self._runs: dict[tuple[int, int], tuple[Mapping[str, np.ndarray], GridRun, float]] = {}
+        self.reused_seconds = 0.0
 
     def run(
         self, inputs: Mapping[str, np.ndarray], n_ticks: int, memo: SignalMemo | None = None
@@ -87,9 +97,11 @@ class TraceMemoEngine(VectorizedEngine):
         key = (id(inputs), n_ticks)
         kept = self._runs.get(key)
         if kept is not None and kept[0] is inputs:
+            self.reused_seconds += kept[2]
             return kept[1]
+        started = self._clock()
         run = super().run(inputs, n_ticks, memo)
-        self._runs[key] = (inputs, run)
+        self._runs[key] = (inputs, run, self._clock() - started)
         return run
 
 

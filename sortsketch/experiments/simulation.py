@@ -30,7 +30,9 @@ from sortsketch.experiments import common
 from sortsketch.experiments.common import TraceMemoEngine, config_json, pyplot, run_jobs
 from sortsketch.language import load
 from sortsketch.repair import Example
-from sortsketch.repair.pipeline import Method, repair
+from sortsketch.repair.outcome import Method
+from sortsketch.repair.pipeline import repair
+from sortsketch.simulation.scenario import SENSOR_MODELS
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -59,14 +61,14 @@ class Config:
     test_traces: int = field(default=100, metadata={"help": "test traces per task"})
     seed: int = 0
     sensors: str = field(default="paper", metadata={
-        "help": "the simulator's sensor model", "choices": ("paper", "realistic")})
+        "help": "the simulator's sensor model", "choices": SENSOR_MODELS})
 
     def __post_init__(self) -> None:
         """Check the tasks and the sensor model (a UsageError names the known ones)."""
         object.__setattr__(self, "tasks", common.check_tasks("simulation", self.tasks, TASKS))
-        if self.sensors not in ("paper", "realistic"):
+        if self.sensors not in SENSOR_MODELS:
             raise UsageError(f"experiment simulation: unknown sensor model '{self.sensors}' "
-                             "(paper, realistic)")
+                             f"({', '.join(SENSOR_MODELS)})")
 
 
 def quick(config: Config) -> Config:
@@ -94,8 +96,10 @@ def _test_overlap(task: str, seeds: Sequence[int], sensors: str = "paper") -> np
 
 def one_run(task: str, iterations: int, seed: int, sensors: str = "paper") -> dict[str, Any]:
     """One run of all three algorithms from the sketch's initial holes; the grid index
-    each iteration repairs to and the seconds it took (see :mod:`sortsketch.repair.pipeline`:
-    a trace the current holes already reproduce changes nothing)."""
+    each iteration repairs to and the seconds it took on its own, grid runs included though
+    the three share them (:class:`~sortsketch.experiments.common.TraceMemoEngine`; see
+    :mod:`sortsketch.repair.pipeline`: a trace the current holes already reproduce changes
+    nothing)."""
     from sortsketch.simulation.humans import noisy_truth
 
     program = load(task)
@@ -116,6 +120,7 @@ def one_run(task: str, iterations: int, seed: int, sensors: str = "paper") -> di
         )
         for algo, examples, prior in runs:
             method: Method = "search" if algo == "search" else "bayes"
+            reused = engine.reused_seconds
             outcome = repair(
                 program, examples, method=method, current=current[algo], prior=prior,
                 engine=engine,
@@ -124,7 +129,8 @@ def one_run(task: str, iterations: int, seed: int, sensors: str = "paper") -> di
             if method == "bayes":
                 post[algo] = outcome.posterior
             out[algo]["index"].append(outcome.index)
-            out[algo]["seconds"].append(outcome.seconds)
+            # as if alone: the grid runs it was served from the shared engine count too
+            out[algo]["seconds"].append(outcome.seconds + engine.reused_seconds - reused)
     return out
 
 

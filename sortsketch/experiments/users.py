@@ -22,7 +22,8 @@ from sortsketch.engine.vectorized import VectorizedEngine
 from sortsketch.errors import UsageError
 from sortsketch.experiments import common
 from sortsketch.experiments.common import config_json, pyplot, run_jobs
-from sortsketch.repair.pipeline import evidence_of, repair
+from sortsketch.repair.evidence import evidence_of
+from sortsketch.repair.pipeline import repair
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure

@@ -15,7 +15,8 @@ per-node state (a temporal operator's history, say).
 The traversal: :func:`children` (an expression's sub-expressions),
 :func:`with_children` (the same node over new ones), :func:`walk_stmts` and
 :func:`stmt_exprs` (a block's statements and the expressions they hold), and
-:func:`subexprs` (every node of an expression, without recursion).
+:func:`subexprs` (every node of an expression, without recursion) and
+:func:`names` (the names among them).
 """
 
 from __future__ import annotations
@@ -193,6 +194,11 @@ def subexprs(e: Expr) -> Iterator[Expr]:
         node = stack.pop()
         yield node
         stack.extend(reversed(children(node)))
+
+
+def names(e: Expr) -> Iterator[str]:
+    """Every name ``e`` mentions, in source order, repeats included."""
+    return (node.id for node in subexprs(e) if isinstance(node, Name))
 
 
 # Literals in declarations ----------------------------------------------------

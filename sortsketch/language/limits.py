@@ -165,19 +165,11 @@ class _DepthWalk:
                 continue
             open_.add(name)
             stack.append((name, True))
-            for ref in self._names(self.lets[name].expr):
+            for ref in ast.names(self.lets[name].expr):
                 if ref in self.lets and ref not in self.heights and ref not in open_:
                     stack.append((ref, False))
         for name in open_:
             self.heights.setdefault(name, 1)
-
-    def _names(self, e: ast.Expr) -> Iterator[str]:
-        stack = [e]
-        while stack:
-            node = stack.pop()
-            if isinstance(node, ast.Name):
-                yield node.id
-            stack.extend(ast.children(node))
 
     def _measure(self, root: ast.Expr, base: int) -> int:
         """The height of ``root`` under ``base`` levels; report the first node past the limit.

@@ -18,11 +18,10 @@ from typing import Literal
 import numpy as np
 
 from sortsketch.errors import Span, UsageError
+from sortsketch.kinds import FeedbackKind, InputKind
 from sortsketch.language import ast
 
 Type = Literal["number", "bool", "string"]
-InputKind = Literal["number", "bool", "event"]
-FeedbackKind = Literal["back", "next"]
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ Ties go to the first grid point in grid order (holes in declaration order,
 each hole's values in grid order, the last hole varying fastest).
 
 These enumerate the grid. Past the pipeline's budget
-(:func:`sortsketch.repair.pipeline.choose_algorithm`) the grid is searched
+(:func:`sortsketch.repair.algorithm.choose_algorithm`) the grid is searched
 instead (:mod:`sortsketch.repair.scalable`) and the posterior is factored
 (:mod:`sortsketch.repair.particles`).
 """

@@ -23,12 +23,14 @@ import numpy as np
 
 from sortsketch.engine.interpreter import window_ticks as engine_window_ticks
 from sortsketch.errors import SortsketchError, TraceFormatError
-from sortsketch.language.program import FeedbackKind
+from sortsketch.kinds import FeedbackKind
 from sortsketch.limits import MAX_CORRECTIONS
 from sortsketch.traces.recording import read_json_array, write_json_atomic
 
 DEFAULT_WINDOW_MS = 2000.0
-"""The implicit correction's window (paper Alg. 1): how far back a "Next" tap corrects."""
+"""The implicit correction's window (paper Alg. 1): how far back a "Next" tap corrects.
+
+The paper gives no value for W; 2 s is ours (README, choices the paper leaves open)."""
 
 
 class LengthMismatchError(SortsketchError, ValueError):

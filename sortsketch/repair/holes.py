@@ -18,7 +18,7 @@ def read_holes_file(program: Program, path: str) -> dict[str, Any]:
     """Hole values from a JSON file (``{NAME: VALUE}``, or ``repair --json`` output),
     or the MAP of a saved posterior (``.npz``), checked against ``program``."""
     if path.endswith(".npz"):
-        from sortsketch.repair.pipeline import holes_from_posterior, load_prior
+        from sortsketch.repair.posterior_files import holes_from_posterior, load_prior
 
         return holes_from_posterior(program, load_prior(program, path))
     from sortsketch.traces.recording import read_json_file

@@ -59,7 +59,7 @@ def with_feedback_error(
     Args:
         states: the sketch's states (the soft trace's columns, in order).
         example: evidence whose target was corrected from taps
-            (``example.recorded`` set, as :func:`~sortsketch.repair.pipeline.evidence_of`
+            (``example.recorded`` set, as :func:`~sortsketch.repair.evidence.evidence_of`
             does); any other example is returned as it is.
         feedback_error: ε in [0, 1).
 

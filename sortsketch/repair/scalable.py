@@ -67,9 +67,9 @@ import numpy as np
 
 from sortsketch.engine import kernel
 from sortsketch.engine.grid import HoleGrid
-from sortsketch.engine.signals import children, stmt_exprs
 from sortsketch.engine.vectorized import SignalMemo, VectorizedEngine
 from sortsketch.language import Program, ast
+from sortsketch.language.ast import children, stmt_exprs
 from sortsketch.repair import Example
 
 Objective = Literal["search", "bayes"]

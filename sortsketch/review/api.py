@@ -30,7 +30,7 @@ from sortsketch.errors import SortsketchError
 from sortsketch.jsonvalues import json_value
 from sortsketch.language import Program
 from sortsketch.repair.corrections import DEFAULT_WINDOW_MS
-from sortsketch.repair.pipeline import correct
+from sortsketch.repair.evidence import correct
 from sortsketch.review import corrections as corrections_io
 from sortsketch.review import repair as page_repair
 from sortsketch.review.corrections import CORRECTIONS_SUFFIX, parse_corrections

@@ -17,7 +17,7 @@ from sortsketch.behaviour.folder import Behaviour, open_behaviour
 from sortsketch.errors import SortsketchError
 from sortsketch.language import Program, load
 from sortsketch.repair.corrections import Correction
-from sortsketch.repair.pipeline import Evidence, evidence_of
+from sortsketch.repair.evidence import Evidence, evidence_of
 from sortsketch.review.corrections import read_corrections
 from sortsketch.review.errors import NotFoundError, ReviewRequestError
 from sortsketch.sketches import load_program_name, resolve_program_name
@@ -164,7 +164,7 @@ def evidence(
     """The recording as repair sees it.
 
     Recorded states, the corrected target, taps removed from the scoring inputs
-    (see :mod:`sortsketch.repair.pipeline`).
+    (see :mod:`sortsketch.repair.evidence`).
 
     Args:
         entry: the recording.

@@ -18,7 +18,8 @@ from typing import Any
 from sortsketch.behaviour.folder import Behaviour, write_holes
 from sortsketch.jsonvalues import json_value
 from sortsketch.language import Program
-from sortsketch.repair.pipeline import Evidence, Outcome
+from sortsketch.repair.evidence import Evidence
+from sortsketch.repair.outcome import Outcome
 from sortsketch.review.errors import ReviewRequestError
 from sortsketch.review.plots import segments
 from sortsketch.review.recordings import Entry, Recordings, evidence
@@ -66,7 +67,7 @@ def repair_recordings(
         ReviewRequestError: an unknown method, a bad list of names, or
             recordings of different sketches.
     """
-    from sortsketch.repair.pipeline import METHODS
+    from sortsketch.repair.outcome import METHODS
     from sortsketch.repair.pipeline import repair as repair_holes
 
     if method not in METHODS:

@@ -67,6 +67,31 @@ def _value(kind: str, value: Any) -> Any:
     return bool(value)
 
 
+def _close_tick(
+    t: int,
+    end: float,
+    pending: list[Record],
+    current: dict[str, Any],
+    kinds: Mapping[str, str],
+) -> Tick:
+    """Tick ``t``, ending at ``end`` ms, from the values stamped before its end.
+
+    Takes those records out of ``pending`` (in arrival order) and keeps each
+    number or bool input's last value in ``current`` (its value in later
+    ticks too); an event input is true when it fired in the interval.
+    """
+    inside = [r for r in pending if r.t < end]
+    del pending[: len(inside)]
+    fired = {r.stream for r in inside}
+    for record in inside:
+        if kinds[record.stream] not in ("event", "raw"):
+            current[record.stream] = _value(kinds[record.stream], record.value)
+    inputs = {
+        name: (name in fired) if kinds[name] == "event" else current[name] for name in current
+    }
+    return Tick(t, end, inputs, tuple(inside))
+
+
 def sample_ticks(
     streams: Mapping[str, Sequence[Observable[Any]]],
     kinds: Mapping[str, str],
@@ -99,8 +124,7 @@ def sample_ticks(
         observer: ObserverBase[Tick], _: SchedulerBase | None = None
     ) -> DisposableBase:
         pending: list[Record] = []
-        inputs_kinds = {name: kind for name, kind in kinds.items() if kind != "raw"}
-        current = {name: _blank(kind) for name, kind in inputs_kinds.items()}
+        current = {name: _blank(kind) for name, kind in kinds.items() if kind != "raw"}
         timer = SerialDisposable()
         disposables = CompositeDisposable(timer)
 
@@ -111,19 +135,9 @@ def sample_ticks(
             return on_next
 
         def tick(t: int) -> None:
-            end = (t + 1) * tick_ms
-            inside = [r for r in pending if r.t < end]
-            del pending[: len(inside)]
-            fired = {r.stream for r in inside}
-            for record in inside:
-                if kinds[record.stream] not in ("event", "raw"):
-                    current[record.stream] = _value(kinds[record.stream], record.value)
-            inputs = {
-                name: (name in fired) if kind == "event" else current[name]
-                for name, kind in inputs_kinds.items()
-            }
+            sampled = _close_tick(t, (t + 1) * tick_ms, pending, current, kinds)
             schedule(t + 1)
-            observer.on_next(Tick(t, end, inputs, tuple(inside)))
+            observer.on_next(sampled)
 
         def schedule(t: int) -> None:
             due = origin + timedelta(milliseconds=(t + 1) * tick_ms)

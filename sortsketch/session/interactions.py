@@ -32,7 +32,7 @@ from reactivex.scheduler.eventloop import AsyncIOScheduler
 
 from sortsketch.drivers.record import make_record_driver, recording_header
 from sortsketch.drivers.simulated_user import SimulatedUserSource, make_simulated_user_driver
-from sortsketch.drivers.touchscreen import TouchscreenSource, make_touchscreen_driver
+from sortsketch.drivers.touchscreen import TouchscreenSource, make_touchscreen_driver, tap_inputs
 from sortsketch.engine.interpreter import Value
 from sortsketch.language import Program
 from sortsketch.runtime.main import Main, TickOutput, make_main
@@ -194,11 +194,32 @@ class OnItsOwnLoop:
             self.interact(program, holes, seed, record_path, header_extra=header_extra)
         )
 
-    # where :meth:`serve_until` serves the face page and whom it tells: the fields of
-    # the interactions that use it
+    # where the face page is served and whom it tells: fields of every subclass
+    host: str
     port: int
+    allow_remote: bool
     token: str | None
     on_start: Callable[[str], None] | None
+
+    def page_driver(self, taps: Sequence[str]) -> Driver[dict[str, Any], TouchscreenSource]:
+        """The touchscreen driver of the face page at :attr:`host`:attr:`port`, firing ``taps``.
+
+        Raises:
+            UsageError: a bad address, or beyond loopback without :attr:`allow_remote`.
+        """
+        return make_touchscreen_driver(taps, self.host, self.port,
+                                       allow_remote=self.allow_remote, token=self.token)
+
+    def check(self) -> None:
+        """Check the flags now (a bad value is a :class:`UsageError`), opening nothing."""
+        self.page_driver([])
+
+    def page_served(self, screen: TouchscreenSource) -> None:
+        """Keep the port and token the page got (an open page reconnects to the next
+        interaction there) and tell :attr:`on_start` its URL."""
+        self.port, self.token = screen.port, screen.token
+        if self.on_start is not None:
+            self.on_start(screen.url)
 
     async def serve_until(
         self,
@@ -225,9 +246,7 @@ class OnItsOwnLoop:
         try:
             await screen.start()  # SortsketchError if the port is taken
             served = True
-            self.port, self.token = screen.port, screen.token
-            if self.on_start is not None:
-                self.on_start(screen.url)
+            self.page_served(screen)
             await over.wait()
         finally:
             for subscription in subscriptions:
@@ -279,14 +298,12 @@ class RealtimeInteraction(OnItsOwnLoop):
         scheduler = AsyncIOScheduler(asyncio.get_running_loop())
         bound = program.bind(holes)
         max_ticks = max_ticks_of(self.max_ms, program.tick_ms)
-        taps = [n for n, k in program.inputs.items() if k == "event" and n.endswith("Tapped")]
+        taps = tap_inputs(program)
         drivers = _interaction_drivers(
             program, bound, seed, record_path, {"clock": "real", **(header_extra or {})},
             scheduler, self.scenario,
         )
-        drivers["screen"] = make_touchscreen_driver(
-            taps, self.host, self.port, allow_remote=self.allow_remote, token=self.token
-        )
+        drivers["screen"] = self.page_driver(taps)
         states: list[str] = []
         over = asyncio.Event()
         users: list[SimulatedUserSource] = []
@@ -360,8 +377,7 @@ class RobotInteraction(OnItsOwnLoop):
         from sortsketch.session.robot import robot_drivers
 
         robot_drivers(self.camera, self.mic, self.arm, HistoricalScheduler(VIRTUAL_EPOCH))
-        make_touchscreen_driver([], self.host, self.port, allow_remote=self.allow_remote,
-                                token=self.token)
+        super().check()
 
     async def interact(
         self,
@@ -386,13 +402,10 @@ class RobotInteraction(OnItsOwnLoop):
             raise UsageError(f"final state '{unknown[0]}' is not a state of {program.name}")
         max_ticks = max_ticks_of(self.max_ms, program.tick_ms)
         final_ticks = max(1, math.ceil(self.final_ms / program.tick_ms - 1e-9))
-        taps = [n for n, k in program.inputs.items() if k == "event" and n.endswith("Tapped")]
+        taps = tap_inputs(program)
         done_input = tap_input(DONE_LABEL)
         drivers: dict[str, Driver] = dict(robot_drivers(self.camera, self.mic, self.arm, scheduler))
-        drivers["screen"] = make_touchscreen_driver(
-            [*taps, done_input], self.host, self.port, allow_remote=self.allow_remote,
-            token=self.token,
-        )
+        drivers["screen"] = self.page_driver([*taps, done_input])
         if record_path is not None:
             header = recording_header(program, bound, user="robot", seed=seed, clock="real",
                                       **(header_extra or {}))

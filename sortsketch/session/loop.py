@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import os
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,18 +22,15 @@ from sortsketch.drivers.record import check_recording_dir, free_path
 from sortsketch.engine.interpreter import Value
 from sortsketch.language import Program
 from sortsketch.repair import RepairError
+from sortsketch.repair.algorithm import initial_posterior
 from sortsketch.repair.corrections import DEFAULT_WINDOW_MS, overlap
-from sortsketch.repair.pipeline import (
-    engine_for,
-    holes_from_posterior,
-    initial_posterior,
-    load_evidence,
-    load_prior,
-    repair,
-    settings_for,
-)
+from sortsketch.repair.evidence import Evidence, load_evidence
+from sortsketch.repair.exhaustive import engine_for
+from sortsketch.repair.outcome import AnyPosterior, Outcome
+from sortsketch.repair.pipeline import repair
 from sortsketch.repair.posterior import save_posterior
-from sortsketch.session.interactions import Interact, interact
+from sortsketch.repair.posterior_files import holes_from_posterior, load_prior, settings_for
+from sortsketch.session.interactions import Interact, Interaction, interact
 
 __all__ = ["Iteration", "repair_loop"]
 
@@ -88,12 +85,7 @@ def repair_loop(
     """
     directory = check_recording_dir(record_dir)
     engine = engine_for(program)
-    if posterior_path is not None and Path(posterior_path).exists():
-        posterior = load_prior(program, posterior_path)
-        holes = holes_from_posterior(program, posterior)
-    else:
-        posterior = initial_posterior(program)
-        holes = program.initial_holes()
+    posterior, holes = _starting_point(program, posterior_path)
     forget, feedback_error = settings_for(posterior, forget, feedback_error)
     for k in range(iterations):
         path = free_path(directory, f"{program.name}-session-seed{seed}-iter{k + 1}")
@@ -115,19 +107,56 @@ def repair_loop(
             continue
         assert outcome.posterior is not None
         if outcome.verdict != "nothing to repair":
-            if posterior_path is not None:
-                save_posterior(posterior_path, outcome.posterior)
-            if holes_path is not None:
-                from sortsketch.behaviour.folder import write_holes
-
-                write_holes(holes_path, outcome.holes)
+            _save_repair(outcome, posterior_path, holes_path)
         posterior = outcome.posterior
-        states = evidence.recorded
-        truth = done.truth[: len(states)]
-        wish = overlap(states[: len(truth)], truth) if truth else math.nan
-        yield Iteration(
-            k + 1, path, dict(holes), done.taps, evidence.example.n_ticks,
-            outcome.overlap_before[0], float(np.round(outcome.overlap_after[0], 6)),
-            wish, dict(outcome.holes), outcome.verdict,
-        )
+        yield _iteration(k, path, holes, done, evidence, outcome)
         holes = outcome.holes
+
+
+def _starting_point(
+    program: Program, posterior_path: str | os.PathLike[str] | None
+) -> tuple[AnyPosterior, dict[str, Value]]:
+    """The posterior and holes a session starts from: those saved at
+    ``posterior_path`` if it exists (a session resumed), else the sketch's prior
+    and initial holes."""
+    if posterior_path is not None and Path(posterior_path).exists():
+        posterior = load_prior(program, posterior_path)
+        return posterior, holes_from_posterior(program, posterior)
+    return initial_posterior(program), program.initial_holes()
+
+
+def _save_repair(
+    outcome: Outcome,
+    posterior_path: str | os.PathLike[str] | None,
+    holes_path: str | os.PathLike[str] | None,
+) -> None:
+    """Save a repair that changed something: its posterior to ``posterior_path``
+    and its holes to ``holes_path`` (``{"holes": ...}``), each if given."""
+    assert outcome.posterior is not None
+    if posterior_path is not None:
+        save_posterior(posterior_path, outcome.posterior)
+    if holes_path is not None:
+        from sortsketch.behaviour.folder import write_holes
+
+        write_holes(holes_path, outcome.holes)
+
+
+def _iteration(
+    k: int,
+    path: Path,
+    holes: Mapping[str, Value],
+    done: Interaction,
+    evidence: Evidence,
+    outcome: Outcome,
+) -> Iteration:
+    """The :class:`Iteration` of interaction ``k`` (from 0) under ``holes``,
+    recorded at ``path``, and of its repair's ``outcome``; the recorded states
+    against the simulated person's wish, NaN without one."""
+    states = evidence.recorded
+    truth = done.truth[: len(states)]
+    wish = overlap(states[: len(truth)], truth) if truth else math.nan
+    return Iteration(
+        k + 1, path, dict(holes), done.taps, evidence.example.n_ticks,
+        outcome.overlap_before[0], float(np.round(outcome.overlap_after[0], 6)),
+        wish, dict(outcome.holes), outcome.verdict,
+    )

@@ -33,7 +33,7 @@ from sortsketch.drivers.ros2 import RosMapping, make_ros_driver
 from sortsketch.engine.interpreter import Value
 from sortsketch.language import Program
 from sortsketch.runtime.main import Main, TickOutput, make_main
-from sortsketch.runtime.run import Driver, make_time_driver, run
+from sortsketch.runtime.run import Driver, Running, make_time_driver, run
 from sortsketch.session.interactions import Interaction, OnItsOwnLoop, max_ticks_of
 
 ROS_DRIVER = "ros"
@@ -120,9 +120,36 @@ async def run_on_ros(
     bound = program.bind(holes)
     main = with_ros_sink(make_main(program, bound))
     max_ticks = max_ticks_of(max_ms, program.tick_ms) if max_ms is not None else math.inf
-    feedback = {name for name, _kind in program.feedback}
     result = RosRun(path=record_path)
     over = stop or asyncio.Event()
+    probe = _probe(result, program, max_ticks, over, on_tick)
+
+    def probed(sources: Mapping[str, Any]) -> dict[str, Any]:
+        sinks = main(sources)
+        sinks["user"].subscribe(probe)
+        return sinks
+
+    drivers: dict[str, Driver] = dict(extra_drivers or {})
+    drivers[ROS_DRIVER] = make_ros_driver(mapping, scheduler, loop.call_soon_threadsafe)
+    if record_path is not None:
+        fields = {"user": "ros", "clock": "real", "ros_node": mapping.node, **(header or {})}
+        drivers["record"] = make_record_driver(record_path, recording_header(program, bound, **fields))
+    drivers["time"] = make_time_driver(scheduler)  # last: tick 0 starts once all are open
+    await _serve_until(run(probed, drivers), over, on_start)
+    return result
+
+
+def _probe(
+    result: RosRun,
+    program: Program,
+    max_ticks: float,
+    over: asyncio.Event,
+    on_tick: Callable[[TickOutput], None] | None,
+) -> Callable[[TickOutput], None]:
+    """What :func:`run_on_ros` does with each tick's result: add it to ``result``,
+    hand it to ``on_tick``, and set ``over`` once ``max_ticks`` ticks have run
+    (``init``'s outputs are kept, but it is no tick)."""
+    feedback = {name for name, _kind in program.feedback}
 
     def probe(r: TickOutput) -> None:
         result.outputs.extend((r.t, name, value) for name, value in r.outputs)
@@ -136,18 +163,17 @@ async def run_on_ros(
         if len(result.states) >= max_ticks:
             over.set()
 
-    def probed(sources: Mapping[str, Any]) -> dict[str, Any]:
-        sinks = main(sources)
-        sinks["user"].subscribe(probe)
-        return sinks
+    return probe
 
-    drivers: dict[str, Driver] = dict(extra_drivers or {})
-    drivers[ROS_DRIVER] = make_ros_driver(mapping, scheduler, loop.call_soon_threadsafe)
-    if record_path is not None:
-        fields = {"user": "ros", "clock": "real", "ros_node": mapping.node, **(header or {})}
-        drivers["record"] = make_record_driver(record_path, recording_header(program, bound, **fields))
-    drivers["time"] = make_time_driver(scheduler)  # last: tick 0 starts once all are open
-    running = run(probed, drivers)
+
+async def _serve_until(
+    running: Running,
+    over: asyncio.Event,
+    on_start: Callable[[Mapping[str, Any]], None] | None,
+) -> None:
+    """Start the sources that serve something (``start``/``stop`` coroutines: the
+    touchscreen), call ``on_start``, wait for ``over``; then dispose every driver
+    and stop the sources started, however the wait ended."""
     served = [s for s in running.sources.values() if callable(getattr(s, "start", None))
               and asyncio.iscoroutinefunction(s.start)]
     started: list[Any] = []
@@ -165,7 +191,6 @@ async def run_on_ros(
             for source in reversed(started):
                 with contextlib.suppress(Exception):
                     await source.stop()
-    return result
 
 
 @dataclass
@@ -174,23 +199,27 @@ class RosInteraction(OnItsOwnLoop):
     :class:`~sortsketch.session.interactions.Interact`.
 
     The person in front of the robot is the user: their face, voice and taps arrive on
-    the mapping's topics (and taps from the face page too, served when ``screen`` is
-    given). There is no simulated user, so no known wish: the
+    the mapping's topics (and taps from the face page too, served when ``page`` is
+    set). There is no simulated user, so no known wish: the
     interaction's ``truth`` is empty, and it lasts ``max_ms``.
 
     Attributes:
         mapping: the checked mapping.
         max_ms: the length of each interaction, in ms.
-        screen: ``(host, port, allow_remote)`` to serve the face page at, or None. The
-            port (port 0: a free one) and access token the first interaction got are
-            kept, so a page left open reconnects to the next interaction by itself.
+        page: serve the face page at ``host:port`` (beyond loopback with
+            ``allow_remote``). The port (port 0: a free one) and access token the first
+            interaction got are kept, so a page left open reconnects to the next
+            interaction by itself.
         on_start: called with the face page's URL once it is served.
         token: the page's access token (generated by the driver when remote).
     """
 
     mapping: RosMapping
     max_ms: float
-    screen: tuple[str, int, bool] | None = None
+    page: bool = False
+    host: str = "127.0.0.1"
+    port: int = 8080
+    allow_remote: bool = False
     on_start: Callable[[str], None] | None = None
     token: str | None = None
 
@@ -204,15 +233,11 @@ class RosInteraction(OnItsOwnLoop):
         header_extra: Mapping[str, Any] | None = None,
     ) -> Interaction:
         """The interaction on the running loop."""
-        extra: dict[str, Driver] = {}
-        if self.screen is not None:
-            from sortsketch.drivers.touchscreen import make_touchscreen_driver
+        from sortsketch.drivers.touchscreen import tap_inputs
 
-            # every tap, mapped or not: the page's and the robot's merge, as in ``run``
-            taps = [n for n, k in program.inputs.items() if k == "event" and n.endswith("Tapped")]
-            host, port, allow_remote = self.screen
-            extra["screen"] = make_touchscreen_driver(taps, host, port,
-                                                      allow_remote=allow_remote, token=self.token)
+        # every tap, mapped or not: the page's and the robot's merge, as in ``run``
+        extra: dict[str, Driver] = {"screen": self.page_driver(tap_inputs(program))} \
+            if self.page else {}
         header = {"seed": seed, **(header_extra or {})}
         result = await run_on_ros(program, holes, self.mapping, max_ms=self.max_ms,
                                   record_path=record_path, header=header, extra_drivers=extra,
@@ -220,13 +245,8 @@ class RosInteraction(OnItsOwnLoop):
         return Interaction(record_path, result.states, [], result.taps, result.n_ticks)
 
     def _announce(self, sources: Mapping[str, Any]) -> None:
-        screen = sources.get("screen")
-        if screen is None or self.screen is None:
-            return
-        self.screen = (self.screen[0], screen.port, self.screen[2])
-        self.token = screen.token
-        if self.on_start is not None:
-            self.on_start(screen.url)
+        if self.page:
+            self.page_served(sources["screen"])
 
 
 __all__ = ["ROS_DRIVER", "RosInteraction", "RosRun", "run_on_ros", "with_ros_sink"]

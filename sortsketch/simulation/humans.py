@@ -76,6 +76,8 @@ class Simulation:
         truth: the ground-truth state per tick, ``len(truth) == n_ticks``.
         intentions: ``(time_ms, intention)`` at each change of intention,
             starting at 0; times are multiples of ``tick_ms``.
+        sensors: the sensor model the inputs were drawn with (``paper`` or
+            ``realistic``, see :func:`simulate_scenario`).
     """
 
     task: str
@@ -84,6 +86,7 @@ class Simulation:
     inputs: dict[str, np.ndarray]
     truth: list[str]
     intentions: list[tuple[float, str]]
+    sensors: str = "paper"
 
 
 @cache
@@ -133,7 +136,7 @@ def simulate_scenario(
     user = SimulatedUser(person, rng, tick, program=program, taps=False, sensors=sensors)
     run = run_closed_loop(program, user, program.bind(scenario.reference))
     return Simulation(program.name, float(tick), run.n_ticks, run.inputs, run.truth,
-                      run.intentions)
+                      run.intentions, sensors)
 
 
 def simulate(
@@ -226,7 +229,7 @@ def write_simulation(
         "tick_ms": sim.tick_ms,
         "holes": {},
         "started": started,
-        "simulation": {"task": sim.task, "n_ticks": sim.n_ticks},
+        "simulation": {"task": sim.task, "n_ticks": sim.n_ticks, "sensors": sim.sensors},
     }
     times = np.arange(sim.n_ticks, dtype=np.int64) * sim.tick_ms
     intentions = dict(sim.intentions)

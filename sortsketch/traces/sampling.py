@@ -31,7 +31,7 @@ from typing import Any, get_args
 import numpy as np
 
 from sortsketch.errors import SortsketchError, TraceFormatError, UsageError
-from sortsketch.language.program import InputKind
+from sortsketch.kinds import InputKind
 from sortsketch.limits import MAX_TICKS
 from sortsketch.traces.recording import Recording, StreamData, read_recording, ticks_before
 from sortsketch.traces.table import (
