@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+from typing import Any
 
 import numpy as np
 import pytest
@@ -124,18 +125,30 @@ def test_a_tap_with_a_known_delay_moves_the_threshold_to_the_right_place() -> No
     assert repair(program, [window.example], method="search").holes["th"] < 14
 
 
-def test_the_broad_prior_is_uniform_over_zero_to_four_seconds() -> None:
+def test_the_broad_prior_is_uniform_over_half_a_second_to_four_seconds() -> None:
     prior = DelayPrior.broad(100.0)
-    assert prior.max_ticks == 40
-    assert prior.probs.tolist() == pytest.approx([1 / 41] * 41)
-    assert prior.median_ms() == 2000.0
+    assert (prior.min_ticks, prior.max_ticks) == (5, 40)
+    assert prior.probs[:5].tolist() == [0.0] * 5  # nobody taps within 0.5 s
+    assert prior.probs[5:].tolist() == pytest.approx([1 / 36] * 36)
+    assert prior.median_ms() == 2200.0
     assert prior.counts.sum() == pytest.approx(5.0)  # worth five taps
-    updated = prior.updated([20, 20, 20, 20, 20, 20, 20, 20, 20, 20, 99])
-    assert updated.taps == 11
+    updated = prior.updated([20, 20, 20, 20, 20, 20, 20, 20, 20, 20, 99, 2])
+    assert updated.taps == 12
     assert updated.median_ms() == 2000.0
     assert updated.counts[40] == pytest.approx(prior.counts[40] + 1)  # past D counts at D
+    assert updated.counts[5] == pytest.approx(prior.counts[5] + 1)  # below the floor at it
+    assert updated.counts[:5].tolist() == [0.0] * 5
     with pytest.raises(UsageError, match="positive number of ms"):
         DelayPrior.broad(0)
+
+
+def test_a_tap_sooner_after_the_run_began_than_anyone_taps_asks_for_the_whole_run() -> None:
+    # The run of "a" began one tick before the Next tap; no delay of at least the floor
+    # (5 ticks) fits in it, so the person wanted "b" before "a" began: all of it is b.
+    states = ["c", "c", "a", "b"]
+    soft = credit_correction(["a", "b", "c"], states, [("next", taps(4, 3))],
+                             DelayPrior.broad(100.0).probs)
+    assert soft.tolist() == [[0, 0, 1], [0, 0, 1], [0, 1, 0], [0, 1, 0]]
 
 
 def test_the_delay_prior_round_trips_through_its_file(tmp_path) -> None:
@@ -161,7 +174,9 @@ def test_the_delay_prior_round_trips_through_its_file(tmp_path) -> None:
         ('{"format": "sortsketch-delays", "version": 1, "tick_ms": 100, "taps": -1, '
          '"counts": [1]}', "\"taps\" must be a whole number"),
         ('{"format": "sortsketch-delays", "version": 1, "tick_ms": 100, "taps": 0, '
-         '"counts": [1, 0]}', "\"counts\" must be 1 to 41 positive finite numbers"),
+         '"counts": [1, -1]}', "\"counts\" must be 1 to 41 finite numbers >= 0, not all 0"),
+        ('{"format": "sortsketch-delays", "version": 1, "tick_ms": 100, "taps": 0, '
+         '"counts": [0, 0]}', "\"counts\" must be 1 to 41 finite numbers >= 0, not all 0"),
         ('{"format": "sortsketch-delays", "version": 1, "tick_ms": 50, "taps": 0, '
          '"counts": [1]}', "ticks of 50 ms, the sketch ticks every 100 ms"),
     ],
@@ -278,17 +293,65 @@ def test_the_experiment_table_compares_credit_with_the_best_window() -> None:
     from sortsketch.experiments import credit as experiment
 
     names = experiment.models()
-    assert names[-2:] == ["credit", "credit fixed"] and "window 2000" in names
+    assert names[-3:] == ["credit", "credit re-read", "credit fixed"]
+    assert "window 2000" in names
 
-    def cell(first: float, last: float) -> dict[str, list[float]]:
-        return {"overlap_mean": [first, last], "overlap_sd": [0.0, 0.0], "taps_mean": [1, 0]}
+    def cell(*runs: tuple[float, float]) -> dict[str, Any]:
+        arr = np.array(runs)
+        return {"overlap_mean": arr.mean(axis=0).tolist(), "overlap_sd": [0.0, 0.0],
+                "taps_mean": [1, 0], "overlap_runs": arr.tolist()}
 
-    per = {m: cell(0.5, 0.5) for m in names}
-    per["window 1500"] = cell(0.8, 0.9)
-    per["credit"] = cell(0.85, 0.95)
+    per = {m: cell((0.5, 0.5), (0.5, 0.5)) for m in names}
+    per["window 1500"] = cell((0.8, 0.9), (0.8, 0.9))
+    # Person by person, credit is 0.1 above and 0.0 below the best window at the end.
+    per["credit"] = cell((0.85, 1.0), (0.85, 0.9))
     results = {"models": names, "people": {"plain": {"neck": per}}}
     assert experiment.best_window(per, names) == "window 1500"
     text = experiment.table(results)
     assert ("| plain | neck | 0.500 → 0.500 | W = 1500 ms: 0.800 → 0.900 | 0.850 → 0.950 | "
-            "0.500 → 0.500 | +0.050, +0.050 |") in text
+            "0.500 → 0.500 | 0.500 → 0.500 | +0.050 ± 0.050 | -0.400 ± 0.000 | "
+            "-0.400 ± 0.000 |") in text
     assert set(experiment.figures(results)) == {"credit"}
+
+
+# x steps (sessions 1-6: when the person wanted "b", the inputs say) or ramps (session 7:
+# they do not); every session ends in a Next tap 8 ticks after the wish.
+STEP_OR_RAMP = """
+program steps;
+tick 100;
+states "a", "b";
+input x: number;
+input nextTapped: event;
+feedback nextTapped: next;
+hole th ~ uniform(0, 30, step=1) = 30;
+transition {
+  if (curState == "a") { if (x > th || nextTapped) { return "b"; } }
+}
+"""
+
+
+def test_re_reading_carries_the_delay_the_steps_pin_down_to_the_ramp_they_do_not() -> None:
+    from sortsketch.experiments.credit import read_with, reread_repair
+
+    program = compile_source(STEP_OR_RAMP)
+    n = 45
+    recorded = ["a"] * 38 + ["b"] * 7
+    step = np.where(np.arange(n) >= 30, 100.0, 0.0)
+    ramp = np.arange(n, dtype=np.float64)
+    sessions = [
+        evidence_of(program, {"x": x, "nextTapped": taps(n, 38)}, n, label=f"s{k}",
+                    states=recorded, feedback_model="credit")
+        for k, x in enumerate([step] * 6 + [ramp])
+    ]
+    engine = VectorizedEngine(program)
+    # Read with the broad prior (median 2.2 s), the ramp asks for "b" about 22 ticks before
+    # the tap: th = 14 or 15 (tick 15 is b with probability exactly 1/2).
+    broad = repair(program, read_with(program, sessions, DelayPrior.broad(100.0)),
+                   engine=engine)
+    assert broad.holes["th"] in (14, 15)
+    # Those holes explain the six steps' taps with 8 ticks (the step at 30 is the earliest
+    # they can switch) and the ramp's with 22 or 23: the delays learned have median 0.8 s,
+    # and the ramp re-read with them asks for "b" from tick 30: th = 29.
+    outcome, delays = reread_repair(program, sessions, program.initial_holes(), engine)
+    assert delays.taps == 7 and delays.median_ms() == 800.0
+    assert outcome.holes["th"] == 29

@@ -8,16 +8,18 @@ after each interaction the taps become the desired trace by a *feedback model*
 and the holes are Bayes-repaired (the posterior is the next prior). Models:
 Alg. 1 with each window of :data:`WINDOWS_MS` (``window 2000`` is today's
 default), and credit assignment (:mod:`sortsketch.repair.credit`) with the
-delay prior refined across the person's sessions (``credit``) or kept broad
-(``credit fixed``).
+delay prior refined across the person's sessions (``credit``), learned from
+all of them and every session re-read with it (``credit re-read``, the joint
+inference of holes and delays in two stages: :func:`reread_repair`), or kept
+broad (``credit fixed``).
 Every model sees the same person (the same seed); the interactions differ as
 the robots do. Measured per iteration: the repaired holes' mean overlap on the
-test traces.
+test traces; per person too, so that models are compared person by person.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, field, replace
 from functools import partial
@@ -28,11 +30,19 @@ import numpy as np
 from sortsketch.errors import UsageError
 from sortsketch.experiments import common
 from sortsketch.experiments.common import config_json, pyplot, run_jobs
-from sortsketch.repair.credit import DelayPrior, observed_delays
-from sortsketch.repair.pipeline import engine_for, evidence_of, repair
+from sortsketch.repair import Example
+from sortsketch.repair.credit import DelayPrior, credit_correction
+from sortsketch.repair.evidence import Evidence, evidence_of, refine_delays
+from sortsketch.repair.exhaustive import engine_for
+from sortsketch.repair.outcome import Outcome
+from sortsketch.repair.pipeline import repair
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
+
+    from sortsketch.engine.vectorized import VectorizedEngine
+    from sortsketch.language import Program
+    from sortsketch.language.ast import Value
 
 TASKS = ("storytelling", "neck", "qa")
 
@@ -73,10 +83,11 @@ def quick(config: Config) -> Config:
 
 
 def models() -> list[str]:
-    """The feedback models compared, by name: ``window MS`` for each window, ``credit``
-    (the delay prior refined across a person's sessions) and ``credit fixed`` (the broad
-    prior throughout)."""
-    return [f"window {w}" for w in WINDOWS_MS] + ["credit", "credit fixed"]
+    """The feedback models compared, by name: ``window MS`` for each window; ``credit``
+    (each session read with the delays refined from the sessions before), ``credit
+    re-read`` (every session re-read with the delays learned from all of them,
+    :func:`reread_repair`) and ``credit fixed`` (the broad delay prior throughout)."""
+    return [f"window {w}" for w in WINDOWS_MS] + ["credit", "credit re-read", "credit fixed"]
 
 
 def test_overlap(task: str, seeds: list[int]) -> list[float]:
@@ -94,8 +105,8 @@ def test_overlap(task: str, seeds: list[int]) -> list[float]:
 def one_run(task: str, model: str, iterations: int, seed: int,
             people: str = "plain") -> dict[str, Any]:
     """One person's sessions under one feedback model: per iteration the repaired holes'
-    grid index, the taps, and (credit) the delay prior's median before the session in ms."""
-    from sortsketch.engine.interpreter import run_trace
+    grid index, the taps, and (credit) the median of the delays the session was read with,
+    in ms."""
     from sortsketch.simulation.behaviours import with_behaviours
     from sortsketch.simulation.humans import sketch_for
     from sortsketch.simulation.scenario import bundled_scenario
@@ -103,15 +114,17 @@ def one_run(task: str, model: str, iterations: int, seed: int,
 
     program = sketch_for(task)
     scenario = with_behaviours(bundled_scenario(task, program), program, PEOPLE[people])
-    engine = engine_for(program)
     rng = np.random.default_rng(seed)
     holes = program.initial_holes()
     posterior = None
     delays = DelayPrior.broad(program.tick_ms)
     credit = model.startswith("credit")
-    refine = model == "credit"
     window = 0.0 if credit else float(model.split()[1])
+    # Re-reading scores each session's inputs once per stage and session: keep their runs.
+    reread = model == "credit re-read"
+    engine = common.TraceMemoEngine(program) if reread else engine_for(program)
     out: dict[str, Any] = {"index": [], "taps": [], "median_delay_ms": []}
+    sessions: list[Evidence] = []
     for i in range(iterations):
         user = SimulatedUser(scenario, rng, program.tick_ms, program=program)
         run = run_closed_loop(program, user, holes)
@@ -120,21 +133,55 @@ def one_run(task: str, model: str, iterations: int, seed: int,
             holes=holes, window_ms=window, feedback_model="credit" if credit else "window",
             delays=delays,
         )
-        outcome = repair(program, [evidence.example], current=holes, prior=posterior,
-                         engine=engine)
-        posterior, holes = outcome.posterior, outcome.holes
         if credit:
             out["median_delay_ms"].append(delays.median_ms())
-            if refine and outcome.verdict != "nothing to repair":
-                ex = evidence.example
-                repaired = run_trace(program, ex.inputs, ex.n_ticks, holes).states
-                delays = delays.updated(
-                    observed_delays(evidence.recorded, evidence.feedback, repaired,
-                                    delays.max_ticks)
-                )
+        if reread:
+            sessions.append(evidence)
+            outcome, delays = reread_repair(program, sessions, holes, engine)
+        else:
+            outcome = repair(program, [evidence.example], current=holes, prior=posterior,
+                             engine=engine)
+            posterior = outcome.posterior
+            if model == "credit" and outcome.verdict != "nothing to repair":
+                delays = refine_delays(program, [evidence], outcome.holes, delays)
+        holes = outcome.holes
         out["index"].append(outcome.index)
         out["taps"].append(run.taps)
     return out
+
+
+def read_with(program: Program, sessions: Sequence[Evidence], delays: DelayPrior
+              ) -> list[Example]:
+    """Every session's taps read by credit assignment with ``delays``: one example each,
+    on the session's own scoring inputs (the same object, so a memoising engine runs it
+    once)."""
+    examples = []
+    for e in sessions:
+        soft = credit_correction(program.states, e.recorded, e.feedback, delays.probs)
+        likely = [program.states[k] for k in np.argmax(soft, axis=1).tolist()]
+        examples.append(Example(e.example.inputs, e.example.n_ticks, likely, soft, e.recorded))
+    return examples
+
+
+def reread_repair(program: Program, sessions: Sequence[Evidence], holes: Mapping[str, Value],
+                  engine: VectorizedEngine) -> tuple[Outcome, DelayPrior]:
+    """Holes and delays inferred together, in two stages: every session so far read with
+    the broad prior and Bayes-repaired from the holes' prior; the delays those holes
+    explain the taps with (the broad prior updated by them); every session re-read with
+    those delays and repaired again. The outcome and the delays.
+
+    Why re-read: the taps that pin their delay down (the inputs change once, and the
+    broad prior asks for earlier than that) teach the delays that the other taps are
+    then read with, the first session's included. Why not iterate to a fixed point:
+    each round's holes teach the next round's delays, and a later program explains
+    shorter delays, which favour later programs (tried without the floor: plain
+    storytelling 0.937 at the last session, one person's delays drifting to 0.7 s).
+    """
+    broad = DelayPrior.broad(program.tick_ms)
+    first = repair(program, read_with(program, sessions, broad), current=holes, engine=engine)
+    delays = refine_delays(program, sessions, first.holes, broad)
+    again = repair(program, read_with(program, sessions, delays), current=holes, engine=engine)
+    return again, delays
 
 
 def run(config: Config, executor: Executor | None = None, progress: bool = False) -> dict[str, Any]:
@@ -165,6 +212,7 @@ def run(config: Config, executor: Executor | None = None, progress: bool = False
             for m in names:
                 got = runs[(c, t, m)]
                 per[m] = common.session_summary(test, got)
+                per[m]["overlap_runs"] = [[float(test[i]) for i in r["index"]] for r in got]
                 if m.startswith("credit"):
                     per[m]["median_delay_ms"] = [r["median_delay_ms"] for r in got]
             results["people"][c][t] = per
@@ -194,8 +242,11 @@ def table(results: dict[str, Any]) -> str:
                 cells = [f"{a:.3f} ± {s:.3f}" for a, s in
                          zip(per[m]["overlap_mean"], per[m]["overlap_sd"], strict=True)]
                 lines.append(f"| {c} | {task} | {m} | " + " | ".join(cells) + " |")
-    lines += ["", "| people | task | W = 2 s | best fixed W | credit | credit fixed | "
-              "credit vs best W |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    credits = [m for m in names if m.startswith("credit")]
+    lines += ["", "| people | task | W = 2 s | best fixed W | "
+              + " | ".join(credits) + " | "
+              + " | ".join(f"{m} − best W" for m in credits) + " |",
+              "| --- | --- | --- | --- | " + " | ".join("---" for _ in credits * 2) + " |"]
 
     def pair(r: dict[str, Any]) -> str:
         return f"{r['overlap_mean'][0]:.3f} → {r['overlap_mean'][-1]:.3f}"
@@ -203,19 +254,29 @@ def table(results: dict[str, Any]) -> str:
     for c, tasks in results["people"].items():
         for task, per in tasks.items():
             best = best_window(per, names)
-            gaps = [a - b for a, b in zip(per["credit"]["overlap_mean"],
-                                          per[best]["overlap_mean"], strict=True)]
             lines.append(
                 f"| {c} | {task} | {pair(per['window 2000'])} | "
                 f"{best.replace('window ', 'W = ')} ms: {pair(per[best])} | "
-                f"{pair(per['credit'])} | {pair(per['credit fixed'])} | "
-                + ", ".join(f"{g:+.3f}" for g in gaps) + " |"
+                + " | ".join(pair(per[m]) for m in credits) + " | "
+                + " | ".join(paired_gap(per[m], per[best]) for m in credits) + " |"
             )
     lines += ["", "Cells: mean ± SD over the runs of the repaired holes' mean overlap on the "
               "open-loop test traces (Fig. 5's measure), after each closed-loop session. "
               "Summary: first → last iteration; the best fixed W has the highest "
-              "last-iteration overlap; the last column is per iteration."]
+              "last-iteration overlap (chosen after the fact, on these runs); the last "
+              "columns are the last session's difference from it per person (the same "
+              "person and first session under every model), mean ± standard error."]
     return "\n".join(lines) + "\n"
+
+
+def paired_gap(model: dict[str, Any], best: dict[str, Any]) -> str:
+    """``model`` minus ``best`` at the last session, person by person: ``mean ± SE``
+    (just the mean with one person)."""
+    diff = np.array([a[-1] - b[-1] for a, b in
+                     zip(model["overlap_runs"], best["overlap_runs"], strict=True)])
+    if len(diff) < 2:
+        return f"{diff.mean():+.3f}"
+    return f"{diff.mean():+.3f} ± {diff.std(ddof=1) / np.sqrt(len(diff)):.3f}"
 
 
 def figures(results: dict[str, Any]) -> dict[str, Figure]:

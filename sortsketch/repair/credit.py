@@ -25,15 +25,19 @@ every grid point is scored from the vectorized engine's per-point traces once
 Alg. 1's reading (the run the wrong transition started is undone): the
 transition they blame is the recorded one, whose time is known.
 
-**Why the prior is broad and flat.** The taps alone do not say how long the
-person took: a sketch whose debounce window makes it late explains a Next tap
-as well as a timely one with a slower person. What breaks the tie is that a
-sketch cannot switch before its inputs change. A delay prior that reaches past
-the plausible delays (uniform over 0–4 s, :meth:`DelayPrior.broad`) asks for
-the transition earlier than it could be made, and the best grid point is then
-the one that switches as soon as the inputs allow, without the reward a fixed
-window gives a hair-trigger setting for switching on noise seconds earlier
-(the expected overlap of a too-early tick is at most its probability).
+**Why the prior is broad and flat, with a floor.** The taps alone do not say
+how long the person took: a sketch whose debounce window makes it late
+explains a Next tap as well as a timely one with a slower person. What breaks
+the tie is that a sketch cannot switch before its inputs change. A delay prior
+that reaches past the plausible delays (uniform over 0.5–4 s,
+:meth:`DelayPrior.broad`) asks for the transition earlier than it could be
+made, and the best grid point is then the one that switches as soon as the
+inputs allow, without the reward a fixed window gives a hair-trigger setting
+for switching on noise seconds earlier (the expected overlap of a too-early
+tick is at most its probability). The floor (:data:`MIN_DELAY_MS`) is what
+every person needs to see, decide and reach the button: with no mass below
+it, the ticks just before a tap are the tap's state for certain, and a sketch
+that is late by a debounce no longer explains a tap as a fast reaction.
 
 **Refined from the taps** (:func:`observed_delays`, :meth:`DelayPrior.updated`):
 after a repair, each Next tap's delay is read off the repaired program's own
@@ -42,6 +46,10 @@ and the tap. These counts update a Dirichlet over the delay grid (the prior
 worth :data:`PRIOR_WEIGHT` taps); its posterior predictive is the next
 session's delay distribution. It is saved beside the holes' posterior
 (:func:`delay_path`, :func:`save_delay_prior`, :func:`load_delay_prior`).
+The delays read off a repaired program are as confounded as the taps: they
+are right where the inputs pin the transition down (a step the sketch can
+only follow) and carry the program's own lateness elsewhere, so the refined
+prior is no better a reading than the broad one (README, "Credit assignment").
 """
 
 from __future__ import annotations
@@ -63,6 +71,7 @@ from sortsketch.traces.recording import write_json_atomic
 __all__ = [
     "DELAY_FORMAT",
     "MAX_DELAY_MS",
+    "MIN_DELAY_MS",
     "PRIOR_WEIGHT",
     "DelayPrior",
     "credit_correction",
@@ -77,6 +86,11 @@ __all__ = [
 MAX_DELAY_MS = 4000.0
 """The longest delay between the moment a person wanted a transition and their tap."""
 
+MIN_DELAY_MS = 500.0
+"""The shortest: a person has to see that the robot missed the transition, decide and reach
+the button (a choice reaction of about 0.35-0.5 s before any movement). The same for every
+task; no delay below it has prior mass."""
+
 PRIOR_WEIGHT = 5.0
 """How many taps the broad prior counts for: a session's taps soon outweigh it."""
 
@@ -89,9 +103,13 @@ MAX_DELAY_FILE_BYTES = 1 << 20
 class DelayPrior:
     """A Dirichlet over the person's delay in ticks, ``0 .. len(counts) - 1``.
 
+    Delays below the first positive count (the floor, :attr:`min_ticks`) have no
+    prior mass and stay without: an observed delay below it counts at it.
+
     Attributes:
         tick_ms: the tick the delays are counted in.
-        counts: pseudo-counts per delay, shape ``(D + 1,)``, all > 0.
+        counts: pseudo-counts per delay, shape ``(D + 1,)``, all >= 0, zero
+            exactly below the floor.
         taps: how many observed delays the counts hold beyond the prior's.
     """
 
@@ -101,8 +119,8 @@ class DelayPrior:
 
     @classmethod
     def broad(cls, tick_ms: float) -> DelayPrior:
-        """The prior before any tap: uniform over ``0 .. MAX_DELAY_MS``, worth
-        :data:`PRIOR_WEIGHT` taps.
+        """The prior before any tap: uniform over ``MIN_DELAY_MS .. MAX_DELAY_MS``,
+        worth :data:`PRIOR_WEIGHT` taps.
 
         Raises:
             UsageError: a non-positive tick.
@@ -110,12 +128,20 @@ class DelayPrior:
         if not (math.isfinite(tick_ms) and tick_ms > 0):
             raise UsageError(f"the tick must be a positive number of ms, got {tick_ms}")
         n = math.floor(MAX_DELAY_MS / tick_ms + 0.5) + 1
-        return cls(float(tick_ms), np.full(n, PRIOR_WEIGHT / n), 0)
+        floor = min(math.floor(MIN_DELAY_MS / tick_ms + 0.5), n - 1)
+        counts = np.zeros(n)
+        counts[floor:] = PRIOR_WEIGHT / (n - floor)
+        return cls(float(tick_ms), counts, 0)
 
     @property
     def probs(self) -> np.ndarray:
         """The posterior predictive delay distribution, shape ``(D + 1,)``, sums to 1."""
         return self.counts / self.counts.sum()
+
+    @property
+    def min_ticks(self) -> int:
+        """The floor: the shortest delay with prior mass, in ticks."""
+        return int(np.flatnonzero(self.counts > 0)[0])
 
     @property
     def max_ticks(self) -> int:
@@ -132,10 +158,10 @@ class DelayPrior:
 
     def updated(self, delays: Sequence[int]) -> DelayPrior:
         """The Dirichlet posterior after observing ``delays`` (ticks; those past ``D`` count
-        at ``D``)."""
+        at ``D``, those below the floor at the floor)."""
         counts = self.counts.copy()
         for d in delays:
-            counts[min(max(int(d), 0), self.max_ticks)] += 1.0
+            counts[min(max(int(d), self.min_ticks), self.max_ticks)] += 1.0
         return DelayPrior(self.tick_ms, counts, self.taps + len(delays))
 
 
@@ -206,7 +232,9 @@ def credit_correction(
         reach = min(i - start, len(p) - 1)
         cond = p[: reach + 1]
         if not cond.sum() > 0:
-            continue  # no delay this short is possible: the tap moves nothing
+            # The run is shorter than any delay: they wanted b before it began.
+            soft[start:i] = b
+            continue
         cond = cond / cond.sum()
         survival = 1.0 - np.cumsum(cond)[:-1]  # P(d >= j), j = 1 .. reach
         for j, s in enumerate(survival.tolist(), start=1):
@@ -346,10 +374,10 @@ def load_delay_prior(path: str | os.PathLike[str], tick_ms: float | None = None)
     if (
         not isinstance(counts, list) or not 1 <= len(counts) <= limit
         or not all(isinstance(c, int | float) and not isinstance(c, bool) for c in counts)
-        or not all(math.isfinite(c) and c > 0 for c in counts)
+        or not all(math.isfinite(c) and c >= 0 for c in counts) or not sum(counts) > 0
     ):
         raise SortsketchError(
-            f"{name}: \"counts\" must be 1 to {limit} positive finite numbers"
+            f"{name}: \"counts\" must be 1 to {limit} finite numbers >= 0, not all 0"
         )
     if tick_ms is not None and float(tick) != float(tick_ms):
         raise SortsketchError(
