@@ -168,6 +168,32 @@ def test_adaptation_cuts_the_taps_after_a_repair_in_each_environment():
         assert r["truth_after"] > r["truth_before"]
 
 
+def test_adaptation_weighs_the_evidence_for_a_change_before_each_update():
+    rows = adaptation(iterations=3, noisy_from=3, seed=0)
+    # the first update starts from the prior itself: no evidence either way
+    assert rows[0]["change_log_bf"] == 0.0
+    # in a room that stays quiet, the posterior explains the next trace better than the prior
+    assert rows[1]["change_log_bf"] < 0 and rows[2]["change_log_bf"] < 0
+    assert all(0 <= r["wish_before"] <= 1 for r in rows)
+    # repaired after the first interaction, the robot the person meets next does better
+    assert rows[1]["wish_before"] > rows[0]["wish_before"]
+
+
+def test_recovery_counts_the_loud_interactions_until_the_level_is_reached():
+    from sortsketch.experiments.adaptation import interactions_to_recover
+
+    def chain(*before: float) -> list[dict]:
+        return [{"room": "quiet", "overlap_before": 1.0}] + [
+            {"room": "noisy", "overlap_before": b} for b in before]
+
+    assert interactions_to_recover(chain(0.1, 0.6, 0.8), "overlap_before", 0.75) == 3
+    assert interactions_to_recover(chain(0.1, 0.75, 0.2), "overlap_before", 0.75) == 2
+    assert interactions_to_recover(chain(0.1, 0.6, 0.7), "overlap_before", 0.75) is None
+    # the paper's Table I: 0.179, 0.577, 0.754 after the change
+    paper = [{"room": "noisy", "overlap_before": v} for v in (0.179, 0.577, 0.754)]
+    assert interactions_to_recover(paper, "overlap_before", 0.75) == 3
+
+
 def test_the_adaptation_table_puts_the_papers_table_i_beside_ours():
     rows = [
         {"iteration": i + 1, "room": "quiet" if i < 3 else "noisy", "taps": 1,
@@ -194,8 +220,10 @@ def test_experiment_adaptation_writes_the_paper_columns_and_table1_png(tmp_path,
     assert [r["room"] for r in results["rows"]] == ["quiet"] * 3 + ["noisy"] * 3
     assert results["config"] == {"iterations": 6, "noisy_from": 3, "seed": 0,
                                  "window_ms": 2000.0, "forget": 0.5, "runs": 1,
-                                 "people_model": "plain"}
+                                 "people_model": "plain", "recovered_at": 0.75}
     assert list(results["forgetting"]) == ["no forgetting", "forget λ=0.5"]
+    printed_recovery = "| loud interactions until overlap before ≥ 0.75 | 3 |"
+    assert printed_recovery in printed
     assert (out / "table1.png").read_bytes()[:8] == PNG
 
 
@@ -248,3 +276,25 @@ def test_the_users_table_has_the_papers_first_and_last_iterations_in_brackets():
     assert "[5.00]" in taps[0] and "[2.88 ± 2.88]" in taps[3]
     assert "[" not in rows[("qa", "overlap after")]
     assert "subjective ratings" in lines[-1]
+
+
+def test_the_shared_engine_runs_a_trace_once_and_counts_what_each_reuse_saved() -> None:
+    from itertools import count
+
+    from sortsketch.language import load
+    from sortsketch.simulation.humans import simulate
+
+    program = load("neck")
+    ticks = count()
+    engine = common.TraceMemoEngine(program, clock=lambda: float(next(ticks)))
+    sim = simulate("neck", np.random.default_rng(0))
+    first = engine.run(sim.inputs, sim.n_ticks)  # the clock reads 0 and 1: one second
+    assert engine.reused_seconds == 0.0
+    assert engine.run(sim.inputs, sim.n_ticks) is first
+    assert engine.run(sim.inputs, sim.n_ticks) is first
+    assert engine.reused_seconds == 2.0
+    copy = {k: v.copy() for k, v in sim.inputs.items()}  # known by identity: run again
+    assert engine.run(copy, sim.n_ticks) is not first
+    assert engine.reused_seconds == 2.0
+    assert np.array_equal(engine.run(copy, sim.n_ticks).states, first.states)
+

@@ -16,11 +16,25 @@ printed beside the paper's Table I (:func:`forgetting_table`, ``forgetting.png``
 ``people_model`` switches on the people the paper describes
 (:mod:`sortsketch.simulation.behaviours`; its noisy room left out: the room is
 this experiment's variable).
+
+**Recovered**, stated: a person's program has recovered from the change at
+the first loud-room interaction whose overlap before repair (the paper's
+metric) reaches ``recovered_at`` (0.75 by default: the paper's Table I reaches
+0.754 at its third loud interaction, so the paper takes 3); the same is
+counted on the person's own wish (the old holes on the tap-free inputs against
+what the person wanted, :func:`adaptation`'s ``wish_before``), which the
+person's tapping habits do not blur.
+
+**Was the change visible in the evidence?** Before each update the rows hold
+the log Bayes factor of "the room changed just now" against "it did not"
+(``change_log_bf``): the trace's marginal likelihood under the sketch's prior
+over that under the posterior the update starts from, the quantity an online
+change-point detector (Adams & MacKay 2007) weighs against its hazard rate.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, field, replace
 from functools import partial
@@ -37,6 +51,13 @@ from sortsketch.repair.pipeline import repair
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
+
+    from sortsketch.engine.interpreter import Value
+    from sortsketch.language import Program
+    from sortsketch.repair import Example
+    from sortsketch.repair.outcome import Outcome
+    from sortsketch.repair.posterior import Posterior
+    from sortsketch.simulation.user import ClosedLoopRun
 
 QUIET_ROOM_DB = None
 NOISY_ROOM_DB = (-78.0, -62.0)
@@ -65,6 +86,10 @@ class Config:
     runs: int = field(default=8, metadata={"help": "people (seeds) per arm"})
     people_model: str = field(default="plain", metadata={
         "help": "plain, or paper: the people of sortsketch.simulation.behaviours"})
+    recovered_at: float = field(default=0.75, metadata={
+        "help": "recovered: the first loud-room interaction whose overlap before repair "
+                "reaches this (the paper's Table I: 0.754 at its third)",
+        "low": 0.0, "high": 1.0})
 
     def __post_init__(self) -> None:
         """Refuse bad values with a one-line :class:`~sortsketch.errors.UsageError`."""
@@ -100,7 +125,7 @@ def run(
     by_arm: dict[str, list[list[dict[str, Any]]]] = {}
     for (lam, _), c in zip(keys, chains, strict=True):
         by_arm.setdefault(arm_name(lam), []).append(c)
-    forgetting = {name: _arm_means(cs) for name, cs in by_arm.items()}
+    forgetting = {name: _arm_means(cs, config.recovered_at) for name, cs in by_arm.items()}
     return {"experiment": "adaptation", "config": config_json(config), "rows": rows,
             "forgetting": forgetting}
 
@@ -122,13 +147,41 @@ def arm_name(forget: float) -> str:
     return "no forgetting" if forget == 1 else f"forget λ={forget:g}"
 
 
-def _arm_means(chains: Sequence[Sequence[dict[str, Any]]]) -> dict[str, Any]:
-    """Per iteration, the mean over the people of the taps and overlaps, and the room."""
+MEASURES = ("taps", "overlap_before", "overlap_after", "wish_before", "truth_after",
+            "change_log_bf")
+"""The per-iteration measures averaged over the people of an arm."""
+
+
+def interactions_to_recover(chain: Sequence[dict[str, Any]], measure: str,
+                            level: float) -> int | None:
+    """The loud-room interactions until the first whose ``measure`` reaches ``level``
+    (1: the first loud one already does), or None when none of them does."""
+    noisy = [r for r in chain if r["room"] == "noisy"]
+    for k, r in enumerate(noisy, start=1):
+        if r[measure] >= level:
+            return k
+    return None
+
+
+def _recovery(chains: Sequence[Sequence[dict[str, Any]]], measure: str,
+              level: float) -> dict[str, Any]:
+    """Over the people: how many recovered, and the mean interactions the recovered took."""
+    ks = [interactions_to_recover(c, measure, level) for c in chains]
+    done = [k for k in ks if k is not None]
+    return {"recovered": len(done), "people": len(ks),
+            "mean": float(np.mean(done)) if done else None}
+
+
+def _arm_means(chains: Sequence[Sequence[dict[str, Any]]], level: float) -> dict[str, Any]:
+    """Per iteration, the mean and SD over the people of each of :data:`MEASURES`, the
+    room, and the recovery (:func:`interactions_to_recover`) by overlap before and by
+    the person's wish."""
     out: dict[str, Any] = {"room": [r["room"] for r in chains[0]], "people": len(chains)}
-    for measure in ("taps", "overlap_before", "overlap_after", "truth_after"):
+    for measure in MEASURES:
         values = np.array([[r[measure] for r in c] for c in chains], dtype=np.float64)
         out[measure] = values.mean(axis=0).tolist()
         out[f"{measure}_sd"] = values.std(axis=0).tolist()
+    out["recovery"] = {m: _recovery(chains, m, level) for m in ("overlap_before", "wish_before")}
     return out
 
 
@@ -150,14 +203,15 @@ def forgetting_table(results: dict[str, Any]) -> str:
     names = list(arms)
     first = arms[names[0]]
     head = "| iteration | room | paper: taps, before | " + " | ".join(
-        f"{n}: taps, before, vs truth after" for n in names) + " |"
+        f"{n}: taps, before, wish before, truth after, change log BF" for n in names) + " |"
     lines = [head, "| --- | --- | --- | " + " | ".join("---" for _ in names) + " |"]
     for i, room in enumerate(first["room"]):
         has = i < len(PAPER_TABLE_I["taps"])
         paper = (f"{PAPER_TABLE_I['taps'][i]:g}, {PAPER_TABLE_I['overlap_before'][i]:.3f}"
                  if has else "")
         cells = [f"{arms[n]['taps'][i]:.2f}, {arms[n]['overlap_before'][i]:.3f}, "
-                 f"{arms[n]['truth_after'][i]:.3f}" for n in names]
+                 f"{arms[n]['wish_before'][i]:.3f}, {arms[n]['truth_after'][i]:.3f}, "
+                 f"{arms[n]['change_log_bf'][i]:+.2f}" for n in names]
         lines.append(f"| {i + 1} | {room} | {paper} | " + " | ".join(cells) + " |")
     lines += ["", "| | paper | " + " | ".join(names) + " |",
               "| --- | --- | " + " | ".join("---" for _ in names) + " |"]
@@ -172,12 +226,33 @@ def forgetting_table(results: dict[str, Any]) -> str:
                  f"{sum(PAPER_TABLE_I['taps'][i] for i in quiet if i < 6):g} | "
                  + " | ".join(f"{sum(arms[n]['taps'][i] for i in quiet):.2f}"
                               for n in names) + " |")
+    level = results["config"]["recovered_at"]
+    paper_k = interactions_to_recover(
+        [{"room": "noisy", "overlap_before": v} for v in PAPER_TABLE_I["overlap_before"][3:]],
+        "overlap_before", level)
+    for measure, what in (("overlap_before", "overlap before"), ("wish_before", "wish before")):
+        paper_cell = (f"{paper_k if paper_k is not None else 'not in 3'}"
+                      if measure == "overlap_before" else "")
+        lines.append(f"| loud interactions until {what} ≥ {level:g} | {paper_cell} | "
+                     + " | ".join(_recovery_cell(arms[n]["recovery"][measure]) for n in names)
+                     + " |")
     people = first["people"]
     lines += ["", f"Means over {people} simulated people per arm (the same seeds in each arm). "
               "Before: the old holes on the tap-free inputs against the corrected trace "
-              "(the paper's); vs truth after: the repaired holes against the person's own "
-              "wish. The paper's Table I is one person."]
+              "(the paper's); wish before: the same against the person's own wish; truth "
+              "after: the repaired holes against the person's wish; change log BF: the log "
+              "Bayes factor of 'the room changed' (the trace's marginal likelihood under the "
+              "sketch's prior over that under the posterior the update starts from; > 0 "
+              "favours a change). Recovery: the mean over the people who recovered (how "
+              "many of all, in brackets) of the loud interactions until the first that "
+              "reaches the level (1: the first loud one). The paper's Table I is one person."]
     return "\n".join(lines) + "\n"
+
+
+def _recovery_cell(r: dict[str, Any]) -> str:
+    """``2.1 (7 of 8)``: the mean interactions of the recovered, and how many recovered."""
+    mean = "-" if r["mean"] is None else f"{r['mean']:.2f}"
+    return f"{mean} ({r['recovered']} of {r['people']})"
 
 
 def adaptation(
@@ -197,17 +272,26 @@ def adaptation(
     recorded and repaired traces against the user's own truth. ``forget``: the
     repairs' forgetting factor λ (1: the paper's); ``behaviours``: switched on in
     the person (:func:`~sortsketch.simulation.behaviours.with_behaviours`).
+
+    Also per iteration: ``wish_before``, the old holes on the tap-free inputs
+    against the person's wish (the paper's "before" without the person's
+    tapping habits in it), and ``change_log_bf``, the log Bayes factor of "the
+    room changed before this interaction": ``log Σ p0(θ) L(θ) − log Σ p(θ) L(θ)``
+    with ``L`` the trace's likelihood (its overlap, Eq. 3), ``p0`` the sketch's
+    prior and ``p`` the (forgotten) posterior the update starts from; 0 on the
+    first interaction, where the two are one.
     """
-    from sortsketch.engine.interpreter import run_trace
-    from sortsketch.repair.corrections import overlap
-    from sortsketch.repair.pipeline import evidence_of
+    from sortsketch.repair import joint_prior
+    from sortsketch.repair.evidence import evidence_of
+    from sortsketch.repair.posterior import Posterior
     from sortsketch.simulation.behaviours import with_behaviours
     from sortsketch.simulation.scenario import bundled_scenario
     from sortsketch.simulation.user import SimulatedUser, run_closed_loop
 
     program = load("qa")
     engine = VectorizedEngine(program)
-    posterior = None
+    base = joint_prior(program)
+    posterior: Posterior | None = None  # the Q&A grid is enumerated: a dense posterior
     holes = program.initial_holes()
     rng = np.random.default_rng(seed)
     scenario = with_behaviours(bundled_scenario("qa", program), program, behaviours)
@@ -223,30 +307,69 @@ def adaptation(
             program, run.inputs, run.n_ticks, label=f"adaptation {i + 1}", states=run.states,
             holes=holes, window_ms=window_ms,
         )
-        outcome = repair(
-            program, [evidence.example], current=holes, prior=posterior, engine=engine,
-            forget=forget,
-        )
-        posterior = outcome.posterior
         ex = evidence.example
-        after = run_trace(program, ex.inputs, ex.n_ticks, outcome.holes).states
-        rows.append(
-            {
-                "iteration": i + 1,
-                "room": "noisy" if room else "quiet",
-                "taps": run.taps,
-                "overlap_before": outcome.overlap_before[0],
-                "overlap_recorded": overlap(run.states, ex.target),
-                "overlap_after": outcome.overlap_after[0],
-                "truth_before": overlap(run.states, run.truth),
-                "truth_after": overlap(after, run.truth),
-                "seconds": outcome.seconds,
-                "verdict": outcome.verdict,
-                "holes": dict(outcome.holes),
-            }
+        change_log_bf = _change_log_bf(engine, ex, base, posterior, forget)
+        outcome = repair(
+            program, [ex], current=holes, prior=posterior, engine=engine, forget=forget,
         )
+        assert outcome.posterior is None or isinstance(outcome.posterior, Posterior)
+        posterior = outcome.posterior
+        rows.append(_row(i, room, program, run, ex, holes, outcome, change_log_bf))
         holes = outcome.holes
     return rows
+
+
+def _change_log_bf(
+    engine: VectorizedEngine,
+    ex: Example,
+    base: np.ndarray,
+    posterior: Posterior | None,
+    forget: float,
+) -> float:
+    """The log Bayes factor of "the room changed before ``ex``" (see :func:`adaptation`).
+
+    ``base``, the prior, shape ``(n_points,)``; ``posterior``, the one the update
+    starts from, forgotten by ``forget`` (``None``: the first interaction, 0).
+    """
+    from sortsketch.repair.posterior import forgotten
+
+    likelihood = ex.score(engine.run(ex.inputs, ex.n_ticks))
+    start = base if posterior is None else forgotten(posterior.probs, base, forget)
+    return float(np.log(np.dot(base, likelihood)) - np.log(np.dot(start, likelihood)))
+
+
+def _row(
+    i: int,
+    room: tuple[float, float] | None,
+    program: Program,
+    run: ClosedLoopRun,
+    ex: Example,
+    holes: Mapping[str, Value],
+    outcome: Outcome,
+    change_log_bf: float,
+) -> dict[str, Any]:
+    """Iteration ``i``'s row of :func:`adaptation`: the interaction ``run`` under
+    ``holes``, its corrected example ``ex`` and the repair's ``outcome``."""
+    from sortsketch.engine.interpreter import run_trace
+    from sortsketch.repair.corrections import overlap
+
+    after = run_trace(program, ex.inputs, ex.n_ticks, outcome.holes).states
+    before = run_trace(program, ex.inputs, ex.n_ticks, holes).states
+    return {
+        "iteration": i + 1,
+        "room": "noisy" if room else "quiet",
+        "taps": run.taps,
+        "overlap_before": outcome.overlap_before[0],
+        "overlap_recorded": overlap(run.states, ex.target),
+        "overlap_after": outcome.overlap_after[0],
+        "truth_before": overlap(run.states, run.truth),
+        "wish_before": overlap(before, run.truth),
+        "change_log_bf": change_log_bf,
+        "truth_after": overlap(after, run.truth),
+        "seconds": outcome.seconds,
+        "verdict": outcome.verdict,
+        "holes": dict(outcome.holes),
+    }
 
 
 def adaptation_table(rows: Sequence[dict[str, Any]]) -> str:

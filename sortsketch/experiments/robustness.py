@@ -9,18 +9,23 @@ Bayes-repaired after each interaction from the implicit correction of its taps
 probability ``p`` a due tap is not made (``miss``: they try again later),
 or the other button is tapped (``wrong``), or each of both at ``p / 2``
 (``both``): the scenario's ``[feedback] miss`` and ``wrong``. Each condition is
-repaired twice on the same people (the same seeds): with the paper's
+repaired on the same people (the same seeds) in each *arm*: with the paper's
 likelihood (ε = 0) and with the feedback-error likelihood at ``feedback_error``
-(:mod:`sortsketch.repair.robust`); the interactions differ as the robots do.
+(:mod:`sortsketch.repair.robust`), each with every feedback model of
+``feedback_models`` (Alg. 1's window, or credit assignment's delay
+distribution, :mod:`sortsketch.repair.credit`, refined across the person's
+sessions as ``session`` does); the interactions differ as the robots do.
 
 Measured per iteration: the repaired holes' mean overlap on the test traces,
 and the taps the person made. The bar (issue #15): at 20 % the final overlap
-within 3 points of clean feedback.
+within 3 points of clean feedback. Because every condition has the same
+people (seeds), the gap to clean is measured per person (paired), and its
+standard error says whether the people are enough to tell a gap from noise.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, field, replace
 from functools import partial
@@ -31,13 +36,19 @@ import numpy as np
 from sortsketch.errors import UsageError
 from sortsketch.experiments import common
 from sortsketch.experiments.common import config_json, pyplot, run_jobs
-from sortsketch.repair.pipeline import engine_for, evidence_of, repair
+from sortsketch.repair.credit import DelayPrior
+from sortsketch.repair.evidence import evidence_of, refine_delays
+from sortsketch.repair.exhaustive import engine_for
+from sortsketch.repair.pipeline import repair
 from sortsketch.repair.posterior import check_feedback_error
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
 TASKS = ("storytelling", "neck", "qa")
+
+FEEDBACK_MODELS = ("window", "credit")
+"""How taps are read: Alg. 1's fixed window W, or credit assignment's delay distribution."""
 
 KINDS = ("miss", "wrong", "both")
 """How the person errs: misses taps, taps the other button, or each at half the level."""
@@ -64,6 +75,10 @@ class Config:
         metadata={"help": "ε of the robust arm (the paper's arm has 0)", "low": 0.0,
                   "high": 0.99},
     )
+    feedback_models: tuple[str, ...] = field(default=("window",), metadata={
+        "help": "how taps are read, each an arm with each ε: window (Alg. 1, W = 2 s) or "
+                "credit (a delay distribution refined across sessions)",
+        "choices": FEEDBACK_MODELS})
     runs: int = field(default=8, metadata={"help": "simulated people per task and condition"})
     iterations: int = field(default=5, metadata={"help": "sessions per person"})
     test_traces: int = field(default=30, metadata={"help": "open-loop test traces per task"})
@@ -77,6 +92,12 @@ class Config:
             raise UsageError(
                 f"experiment robustness: unknown kind '{(bad or [''])[0][:40]}' "
                 f"(kinds: {', '.join(KINDS)})"
+            )
+        bad = [m for m in self.feedback_models if m not in FEEDBACK_MODELS]
+        if bad or not self.feedback_models:
+            raise UsageError(
+                f"experiment robustness: unknown feedback model '{(bad or [''])[0][:40]}' "
+                f"(models: {', '.join(FEEDBACK_MODELS)})"
             )
         for level in self.levels:
             if isinstance(level, bool) or not isinstance(level, int | float) or not (
@@ -116,10 +137,13 @@ def feedback_rates(kind: str, level: float) -> tuple[float, float]:
 
 
 def one_run(
-    task: str, kind: str, level: float, feedback_error: float, iterations: int, seed: int
+    task: str, kind: str, level: float, feedback_error: float, iterations: int, seed: int,
+    feedback_model: str = "window",
 ) -> dict[str, Any]:
-    """One person's sessions in one condition, repaired with error rate ``feedback_error``:
-    per iteration the repaired holes' grid index and the taps made."""
+    """One person's sessions in one condition, repaired with error rate ``feedback_error``
+    and taps read by ``feedback_model`` (credit: the delay prior refined after each
+    repair, as ``session`` does): per iteration the repaired holes' grid index and the
+    taps made."""
     from sortsketch.simulation.humans import sketch_for
     from sortsketch.simulation.scenario import bundled_scenario
     from sortsketch.simulation.user import SimulatedUser, run_closed_loop
@@ -131,23 +155,56 @@ def one_run(
     scenario = replace(bundled_scenario(task, program), miss=miss, wrong=wrong)
     holes = program.initial_holes()
     posterior = None
+    delays = DelayPrior.broad(program.tick_ms)
+    credit = feedback_model == "credit"
     out: dict[str, Any] = {"index": [], "taps": []}
     for i in range(iterations):
         user = SimulatedUser(scenario, rng, program.tick_ms, program=program)
         run = run_closed_loop(program, user, holes)
         evidence = evidence_of(program, run.inputs, run.n_ticks, label=f"{task} {i + 1}",
-                               states=run.states, holes=holes)
+                               states=run.states, holes=holes,
+                               feedback_model="credit" if credit else "window", delays=delays)
         outcome = repair(program, [evidence.example], current=holes, prior=posterior,
                          engine=engine, feedback_error=feedback_error)
         posterior, holes = outcome.posterior, outcome.holes
+        if credit and outcome.verdict != "nothing to repair":
+            delays = refine_delays(program, [evidence], holes, delays)
         out["index"].append(outcome.index)
         out["taps"].append(run.taps)
     return out
 
 
-def arms(config: Config) -> list[float]:
-    """The error rates ε repaired with: the paper's 0, and ``feedback_error`` if not 0."""
-    return [0.0] if config.feedback_error == 0 else [0.0, float(config.feedback_error)]
+def arms(config: Config) -> list[tuple[float, str]]:
+    """The arms ``(ε, feedback model)``: the paper's ε = 0, and ``feedback_error`` if not 0,
+    each with every feedback model."""
+    eps = [0.0] if config.feedback_error == 0 else [0.0, float(config.feedback_error)]
+    return [(e, m) for m in config.feedback_models for e in eps]
+
+
+def arm_name(feedback_error: float, feedback_model: str) -> str:
+    """``eps=0`` and the like for the window, ``eps=0.2 credit`` for credit assignment."""
+    return f"eps={feedback_error:g}" + ("" if feedback_model == "window" else f" {feedback_model}")
+
+
+def paired_gap(test: np.ndarray, clean: Sequence[dict[str, Any]],
+               other: Sequence[dict[str, Any]]) -> dict[str, float]:
+    """The final test overlap's gap to clean feedback, person by person (the same seeds).
+
+    Args:
+        test: ``(n_points,)`` the test overlap of every grid point.
+        clean, other: the runs of one arm, clean and in one condition, person ``r``
+            at position ``r`` of both.
+
+    Returns:
+        ``gap_mean`` (mean over people of other − clean) and ``gap_se`` (its standard
+        error, the SD of the differences over sqrt(n), 0 for one person).
+    """
+    if len(clean) != len(other):
+        raise ValueError(f"{len(clean)} clean runs against {len(other)}")
+    diffs = np.array([test[o["index"][-1]] - test[c["index"][-1]]
+                      for c, o in zip(clean, other, strict=True)], dtype=np.float64)
+    se = float(diffs.std(ddof=1) / np.sqrt(len(diffs))) if len(diffs) > 1 else 0.0
+    return {"gap_mean": float(diffs.mean()), "gap_se": se}
 
 
 def run(config: Config, executor: Executor | None = None, progress: bool = False) -> dict[str, Any]:
@@ -164,18 +221,18 @@ def run(config: Config, executor: Executor | None = None, progress: bool = False
     ]
     keys = [(t, e, c, r) for t in config.tasks for e in eps_arms for c in conds
             for r in range(config.runs)]
-    calls = [partial(one_run, t, c[0], c[1], e, config.iterations, config.seed * 7919 + r)
-             for t, e, c, r in keys]
+    calls = [partial(one_run, t, c[0], c[1], e[0], config.iterations, config.seed * 7919 + r,
+                     e[1]) for t, e, c, r in keys]
     jobs: list[Callable[[], Any]] = [*test_jobs, *calls]
     done: list[Any] = run_jobs(jobs, executor, progress, desc="experiment robustness")
     tests = dict(zip(config.tasks, done[: len(test_jobs)], strict=True))
-    runs: dict[tuple[str, float, str], list[dict[str, Any]]] = {}
+    runs: dict[tuple[str, tuple[float, str], str], list[dict[str, Any]]] = {}
     for (t, e, c, _), result in zip(keys, done[len(test_jobs):], strict=True):
         runs.setdefault((t, e, condition_name(*c)), []).append(result)
     names = [condition_name(*c) for c in conds]
     results: dict[str, Any] = {
         "experiment": "robustness", "config": config_json(config), "conditions": names,
-        "arms": [f"eps={e:g}" for e in eps_arms], "tasks": {},
+        "arms": [arm_name(*e) for e in eps_arms], "tasks": {},
     }
     for t in config.tasks:
         test = np.asarray(tests[t])
@@ -184,13 +241,18 @@ def run(config: Config, executor: Executor | None = None, progress: bool = False
             arm: dict[str, Any] = {}
             for name in names:
                 arm[name] = common.session_summary(test, runs[(t, e, name)])
-            per[f"eps={e:g}"] = arm
+                arm[name].update(paired_gap(test, runs[(t, e, "clean")], runs[(t, e, name)]))
+            per[arm_name(*e)] = arm
         results["tasks"][t] = per
     return results
 
 
-def _meets(final: float, clean: float) -> str:
-    return "meets" if final >= clean - BAR_POINTS else "short"
+def verdict(gap: float, se: float) -> str:
+    """``meets`` or ``short`` of the bar (a mean gap to clean of at least −3 points), and
+    ``, within noise`` when the bar lies within two standard errors of the gap (the people
+    are too few to tell)."""
+    word = "meets" if gap >= -BAR_POINTS else "short"
+    return word + (", within noise" if abs(gap + BAR_POINTS) < 2 * se else "")
 
 
 def table(results: dict[str, Any]) -> str:
@@ -208,9 +270,8 @@ def table(results: dict[str, Any]) -> str:
             cells, taps = [], []
             for a in arm_names:
                 r = per[a][name]
-                clean = per[a]["clean"]["overlap_mean"][-1]
                 final = r["overlap_mean"][-1]
-                gap = "" if name == "clean" else f" ({final - clean:+.3f})"
+                gap = "" if name == "clean" else f" ({r['gap_mean']:+.3f} ± {r['gap_se']:.3f})"
                 cells.append(f"{final:.3f} ± {r['overlap_sd'][-1]:.3f}{gap}")
                 taps.append(", ".join(f"{x:.1f}" for x in r["taps_mean"]))
             lines.append(f"| {task} | {name} | " + " | ".join(cells) + " | "
@@ -225,16 +286,18 @@ def table(results: dict[str, Any]) -> str:
             for name in bar:
                 cells = []
                 for a in arm_names:
-                    clean = per[a]["clean"]["overlap_mean"][-1]
-                    final = per[a][name]["overlap_mean"][-1]
-                    cells.append(f"{final - clean:+.3f} ({_meets(final, clean)})")
+                    r = per[a][name]
+                    cells.append(f"{r['gap_mean']:+.3f} ± {r['gap_se']:.3f} "
+                                 f"({verdict(r['gap_mean'], r['gap_se'])})")
                 lines.append(f"| {task} | {name} | " + " | ".join(cells) + " |")
     n = results["config"]["runs"]
     lines += ["", f"Cells: mean ± SD over {n} simulated people of the repaired holes' mean "
               "overlap on the open-loop test traces (Fig. 5's measure) after the last "
               "closed-loop session; in brackets the difference to clean feedback in the same "
-              "arm. Taps: the person's taps in each session (mean). eps=0: the paper's "
-              "likelihood; eps>0: the feedback-error likelihood (sortsketch.repair.robust)."]
+              "arm, person by person (the same people), ± its standard error. Taps: the person's taps in each session (mean). eps=0: the paper's "
+              "likelihood; eps>0: the feedback-error likelihood (sortsketch.repair.robust); credit: taps "
+              "read by credit assignment (sortsketch.repair.credit) instead of Alg. 1's window. "
+              "'within noise': the bar lies within two standard errors of the gap."]
     return "\n".join(lines) + "\n"
 
 
@@ -263,5 +326,33 @@ def figures(results: dict[str, Any]) -> dict[str, Figure]:
         ax.set_title(task)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    return {"robustness": fig}
+    return {"robustness": fig, "robustness_gap": gap_figure(results)}
+
+
+def gap_figure(results: dict[str, Any]) -> Figure:
+    """``robustness_gap.png``: each condition's gap to clean feedback (paired, person by
+    person) with two standard errors, per arm, one panel per task; the bar at −3 points."""
+    plt = pyplot()
+    tasks = list(results["tasks"])
+    names = [n for n in results["conditions"] if n != "clean"]
+    arm_names: list[str] = results["arms"]
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.5 * len(tasks), 3.4), squeeze=False)
+    width = 0.8 / len(arm_names)
+    x = np.arange(len(names))
+    for ax, task in zip(axes[0], tasks, strict=True):
+        per = results["tasks"][task]
+        for k, a in enumerate(arm_names):
+            gaps = [per[a][n]["gap_mean"] for n in names]
+            errs = [2 * per[a][n]["gap_se"] for n in names]
+            ax.errorbar(x + (k - (len(arm_names) - 1) / 2) * width, gaps, yerr=errs, fmt="o",
+                        capsize=3, color=f"C{k}", label=f"{a} (± 2 SE)")
+        ax.axhline(-BAR_POINTS, color="0.5", linestyle=":", label="the bar (-3 points)")
+        ax.axhline(0, color="0.8", linewidth=0.8)
+        ax.set_xticks(x)
+        ax.set_xticklabels(names, rotation=45, fontsize=8, ha="right")
+        ax.set_ylabel("final test overlap - clean's")
+        ax.set_title(task)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
 
