@@ -136,7 +136,12 @@ class MaskedFsm:
             return binary(e.op, left, self.eval(e.right, mask))
         if isinstance(e, ast.Ternary):
             c = self.eval(e.cond, mask)
-            return np.where(c, self.eval(e.then, mask & c), self.eval(e.orelse, mask & ~c))
+            then_mask, else_mask = mask & c, mask & ~c
+            if not then_mask.any():  # a branch no point in the mask takes is not evaluated
+                return self.eval(e.orelse, else_mask)
+            if not else_mask.any():
+                return self.eval(e.then, then_mask)
+            return np.where(c, self.eval(e.then, then_mask), self.eval(e.orelse, else_mask))
         if isinstance(e, ast.Index):
             seq = self.static.list_array(e.target)
             idx = np.broadcast_to(self.eval(e.index, mask), mask.shape)

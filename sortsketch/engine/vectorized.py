@@ -294,9 +294,10 @@ class VectorizedEngine:
         states = np.empty((len(first), n_ticks), dtype=state_dtype(self.program))
         for lo in range(0, len(first), CHUNK_POINTS):
             reps = first[lo : lo + CHUNK_POINTS]
-            leaves = {ast.node_key(g.expr): g.table[g.ids[reps]] for g in guards}
+            leaves = {ast.node_key(g.expr): _rows(g.table, g.ids[reps]) for g in guards}
             poisons = {
-                ast.node_key(g.expr): g.poison[g.ids[reps]] for g in guards if g.poison is not None
+                ast.node_key(g.expr): _rows(g.poison, g.ids[reps])
+                for g in guards if g.poison is not None
             }
             fsm = MaskedFsm(self.program, self.codes, static, leaves, poisons, len(reps))
             try:
@@ -369,6 +370,14 @@ class VectorizedEngine:
             u = int(bad[np.argmin(err[bad])])
             raise BadIndexError(index=int(first[u]))
         return states
+
+
+def _rows(table: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """``table[ids]``; a read-only broadcast view when the table has one row (a guard
+    no hole moves: an input alone, say), which would otherwise be copied per point."""
+    if len(table) == 1:
+        return np.broadcast_to(table[0], (len(ids), *table.shape[1:]))
+    return table[ids]
 
 
 def _is_bool(program: Program, e: ast.Expr) -> bool:
