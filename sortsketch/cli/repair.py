@@ -54,6 +54,7 @@ def _evidence_args(program: Program, args: argparse.Namespace) -> list[Any]:
             holes=overrides or None,
             feedback_model=getattr(args, "feedback_model", "window"),
             delays=getattr(args, "delay_prior", None),
+            speech=getattr(args, "speech", "recorded"),
         )
         for i, path in enumerate(inputs)
     ]
@@ -99,6 +100,7 @@ def cmd_repair(args: argparse.Namespace) -> int:
         max_grid=args.max_grid,
         forget=args.forget,
         feedback_error=args.feedback_error,
+        speech=args.speech,
     )
     delays_saved = _save_delays(program, args, evidence, outcome)
     if args.json:
@@ -223,6 +225,9 @@ def register(sub: Any) -> None:
     p.add_argument("--delays", metavar="FILE", help="credit: the delay prior to start from "
                    "(default: the one beside --prior, else uniform over 0.5-4 s); the refined "
                    "one is saved beside --save-posterior as FILE.delays.json")
+    p.add_argument("--speech", choices=("recorded", "model"), default="recorded",
+                   help="how a re-run candidate hears sayFinished: as recorded (default), or "
+                   "from its own say outputs, timed as the recording's (an enumerated grid)")
     p.add_argument("--algorithm", choices=("auto", "exhaustive", "coordinate"), default="auto",
                    help="exhaustive (exact) up to --max-grid points, coordinate ascent beyond "
                    "(auto, the default), or either one forced")

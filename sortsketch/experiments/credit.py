@@ -36,6 +36,14 @@ from sortsketch.repair.evidence import Evidence, evidence_of, refine_delays
 from sortsketch.repair.exhaustive import engine_for
 from sortsketch.repair.outcome import Outcome
 from sortsketch.repair.pipeline import repair
+from sortsketch.repair.speech import (
+    SPEECH_MODELS,
+    Speech,
+    check_speech,
+    durations_of,
+    speaker_for,
+    speaks,
+)
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -65,6 +73,9 @@ class Config:
     seed: int = 0
     people: tuple[str, ...] = field(default=tuple(PEOPLE), metadata={
         "help": "plain noisy", "choices": tuple(PEOPLE)})
+    speech: str = field(default="recorded", metadata={
+        "help": "how re-run candidates hear sayFinished (sketches that hear it): as "
+                "recorded, or from their own speech", "choices": SPEECH_MODELS})
 
     def __post_init__(self) -> None:
         """Refuse unknown tasks and people (a one-line :class:`UsageError`)."""
@@ -74,6 +85,7 @@ class Config:
             raise UsageError(f"experiment credit: unknown people '{bad[0]}' "
                              f"(people: {', '.join(PEOPLE)})")
         object.__setattr__(self, "people", tuple(self.people))
+        check_speech(self.speech)
 
 
 def quick(config: Config) -> Config:
@@ -90,23 +102,37 @@ def models() -> list[str]:
     return [f"window {w}" for w in WINDOWS_MS] + ["credit", "credit re-read", "credit fixed"]
 
 
-def test_overlap(task: str, seeds: list[int]) -> list[float]:
-    """Every grid point's mean overlap on the open-loop test traces (Fig. 5's measure)."""
-    from sortsketch.simulation.humans import simulate, sketch_for
+def test_overlap(task: str, seeds: list[int], speech: Speech = "recorded") -> list[float]:
+    """Every grid point's mean overlap on the open-loop test traces (Fig. 5's measure).
 
-    engine = engine_for(sketch_for(task))
+    ``speech="model"``: each point runs hearing its own speech, timed as the test
+    trace's reference robot spoke (:mod:`sortsketch.repair.speech`), as a deployed robot
+    would hear it, instead of the reference robot's ``sayFinished``.
+    """
+    from sortsketch.simulation.humans import simulate, sketch_for
+    from sortsketch.simulation.scenario import bundled_scenario
+
+    program = sketch_for(task)
+    speaker = speaker_for(program) if speech == "model" else None
+    engine = engine_for(speaker.program if speaker else program)
+    reference = program.bind(bundled_scenario(task, program).reference)
     total = np.zeros(engine.grid.size)
     for seed in seeds:
         sim = simulate(task, np.random.default_rng(seed))
-        total += engine.run(sim.inputs, sim.n_ticks).overlap(sim.truth)
+        inputs = sim.inputs
+        if speaker is not None:
+            durations = durations_of(program, speaker, inputs, sim.n_ticks, reference)
+            inputs = speaker.inputs(inputs, durations)
+        total += engine.run(inputs, sim.n_ticks).overlap(sim.truth)
     return (total / len(seeds)).tolist()
 
 
 def one_run(task: str, model: str, iterations: int, seed: int,
-            people: str = "plain") -> dict[str, Any]:
+            people: str = "plain", speech: Speech = "recorded") -> dict[str, Any]:
     """One person's sessions under one feedback model: per iteration the repaired holes'
     grid index, the taps, and (credit) the median of the delays the session was read with,
-    in ms."""
+    in ms. ``speech="model"`` re-runs candidates with their own speech where the sketch
+    hears it (:mod:`sortsketch.repair.speech`)."""
     from sortsketch.simulation.behaviours import with_behaviours
     from sortsketch.simulation.humans import sketch_for
     from sortsketch.simulation.scenario import bundled_scenario
@@ -122,7 +148,9 @@ def one_run(task: str, model: str, iterations: int, seed: int,
     window = 0.0 if credit else float(model.split()[1])
     # Re-reading scores each session's inputs once per stage and session: keep their runs.
     reread = model == "credit re-read"
-    engine = common.TraceMemoEngine(program) if reread else engine_for(program)
+    speech = speech if speaks(program) else "recorded"
+    scoring = speaker_for(program).program if speech == "model" else program
+    engine = common.TraceMemoEngine(scoring) if reread else engine_for(scoring)
     out: dict[str, Any] = {"index": [], "taps": [], "median_delay_ms": []}
     sessions: list[Evidence] = []
     for i in range(iterations):
@@ -131,19 +159,19 @@ def one_run(task: str, model: str, iterations: int, seed: int,
         evidence = evidence_of(
             program, run.inputs, run.n_ticks, label=f"{task} {i + 1}", states=run.states,
             holes=holes, window_ms=window, feedback_model="credit" if credit else "window",
-            delays=delays,
+            delays=delays, speech=speech,
         )
         if credit:
             out["median_delay_ms"].append(delays.median_ms())
         if reread:
             sessions.append(evidence)
-            outcome, delays = reread_repair(program, sessions, holes, engine)
+            outcome, delays = reread_repair(program, sessions, holes, engine, scoring)
         else:
             outcome = repair(program, [evidence.example], current=holes, prior=posterior,
                              engine=engine)
             posterior = outcome.posterior
             if model == "credit" and outcome.verdict != "nothing to repair":
-                delays = refine_delays(program, [evidence], outcome.holes, delays)
+                delays = refine_delays(scoring, [evidence], outcome.holes, delays)
         holes = outcome.holes
         out["index"].append(outcome.index)
         out["taps"].append(run.taps)
@@ -164,7 +192,8 @@ def read_with(program: Program, sessions: Sequence[Evidence], delays: DelayPrior
 
 
 def reread_repair(program: Program, sessions: Sequence[Evidence], holes: Mapping[str, Value],
-                  engine: VectorizedEngine) -> tuple[Outcome, DelayPrior]:
+                  engine: VectorizedEngine, scoring: Program | None = None
+                  ) -> tuple[Outcome, DelayPrior]:
     """Holes and delays inferred together, in two stages: every session so far read with
     the broad prior and Bayes-repaired from the holes' prior; the delays those holes
     explain the taps with (the broad prior updated by them); every session re-read with
@@ -176,10 +205,12 @@ def reread_repair(program: Program, sessions: Sequence[Evidence], holes: Mapping
     each round's holes teach the next round's delays, and a later program explains
     shorter delays, which favour later programs (tried without the floor: plain
     storytelling 0.937 at the last session, one person's delays drifting to 0.7 s).
+    ``scoring`` is the sketch ``engine`` runs (default ``program``; the speaking sketch of
+    :mod:`sortsketch.repair.speech`), which reads the delays off the repaired holes.
     """
     broad = DelayPrior.broad(program.tick_ms)
     first = repair(program, read_with(program, sessions, broad), current=holes, engine=engine)
-    delays = refine_delays(program, sessions, first.holes, broad)
+    delays = refine_delays(scoring or program, sessions, first.holes, broad)
     again = repair(program, read_with(program, sessions, delays), current=holes, engine=engine)
     return again, delays
 
@@ -187,18 +218,21 @@ def reread_repair(program: Program, sessions: Sequence[Evidence], holes: Mapping
 def run(config: Config, executor: Executor | None = None, progress: bool = False) -> dict[str, Any]:
     """Run the comparison; the ``results.json`` structure."""
     names = models()
-    test_jobs = [
-        partial(test_overlap, t, [config.seed * 1_000_003 + 10_000 + i
-                                  for i in range(config.test_traces)])
-        for t in config.tasks
-    ]
+    from sortsketch.simulation.humans import sketch_for
+
+    seeds = [config.seed * 1_000_003 + 10_000 + i for i in range(config.test_traces)]
+    speaking = [t for t in config.tasks if speaks(sketch_for(t))]
+    test_jobs = [partial(test_overlap, t, seeds) for t in config.tasks]
+    test_jobs += [partial(test_overlap, t, seeds, "model") for t in speaking]
     keys = [(c, t, m, r) for c in config.people for t in config.tasks for m in names
             for r in range(config.runs)]
-    run_calls = [partial(one_run, t, m, config.iterations, config.seed * 7919 + r, c)
+    run_calls = [partial(one_run, t, m, config.iterations, config.seed * 7919 + r, c,
+                         config.speech)  # type: ignore[arg-type]
                  for c, t, m, r in keys]
     jobs: list[Callable[[], Any]] = [*test_jobs, *run_calls]
     done: list[Any] = run_jobs(jobs, executor, progress, desc="experiment credit")
-    tests = dict(zip(config.tasks, done[: len(test_jobs)], strict=True))
+    tests = dict(zip(config.tasks, done[: len(config.tasks)], strict=True))
+    own_tests = dict(zip(speaking, done[len(config.tasks): len(test_jobs)], strict=True))
     runs: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
     for (c, t, m, _), result in zip(keys, done[len(test_jobs):], strict=True):
         runs.setdefault((c, t, m), []).append(result)
@@ -215,6 +249,11 @@ def run(config: Config, executor: Executor | None = None, progress: bool = False
                 per[m]["overlap_runs"] = [[float(test[i]) for i in r["index"]] for r in got]
                 if m.startswith("credit"):
                     per[m]["median_delay_ms"] = [r["median_delay_ms"] for r in got]
+                if t in own_tests:
+                    own = np.asarray(own_tests[t])
+                    per[m]["own_speech"] = common.session_summary(own, got)
+                    per[m]["own_speech"]["overlap_runs"] = [
+                        [float(own[i]) for i in r["index"]] for r in got]
             results["people"][c][t] = per
     return results
 
@@ -242,24 +281,14 @@ def table(results: dict[str, Any]) -> str:
                 cells = [f"{a:.3f} ± {s:.3f}" for a, s in
                          zip(per[m]["overlap_mean"], per[m]["overlap_sd"], strict=True)]
                 lines.append(f"| {c} | {task} | {m} | " + " | ".join(cells) + " |")
-    credits = [m for m in names if m.startswith("credit")]
-    lines += ["", "| people | task | W = 2 s | best fixed W | "
-              + " | ".join(credits) + " | "
-              + " | ".join(f"{m} − best W" for m in credits) + " |",
-              "| --- | --- | --- | --- | " + " | ".join("---" for _ in credits * 2) + " |"]
-
-    def pair(r: dict[str, Any]) -> str:
-        return f"{r['overlap_mean'][0]:.3f} → {r['overlap_mean'][-1]:.3f}"
-
-    for c, tasks in results["people"].items():
-        for task, per in tasks.items():
-            best = best_window(per, names)
-            lines.append(
-                f"| {c} | {task} | {pair(per['window 2000'])} | "
-                f"{best.replace('window ', 'W = ')} ms: {pair(per[best])} | "
-                + " | ".join(pair(per[m]) for m in credits) + " | "
-                + " | ".join(paired_gap(per[m], per[best]) for m in credits) + " |"
-            )
+    lines += ["", *_against_windows(results, lambda per: per)]
+    if any("own_speech" in per[names[0]] for tasks in results["people"].values()
+           for per in tasks.values()):
+        lines += ["", "The same runs held out with each robot hearing its own speech "
+                  "(`sortsketch.repair.speech`, timed as the test trace's reference robot "
+                  "spoke):", "",
+                  *_against_windows(results, lambda per: {m: r.get("own_speech", {})
+                                                          for m, r in per.items()})]
     lines += ["", "Cells: mean ± SD over the runs of the repaired holes' mean overlap on the "
               "open-loop test traces (Fig. 5's measure), after each closed-loop session. "
               "Summary: first → last iteration; the best fixed W has the highest "
@@ -267,6 +296,34 @@ def table(results: dict[str, Any]) -> str:
               "columns are the last session's difference from it per person (the same "
               "person and first session under every model), mean ± standard error."]
     return "\n".join(lines) + "\n"
+
+
+def _against_windows(results: dict[str, Any],
+                     measure: Callable[[dict[str, Any]], dict[str, Any]]) -> list[str]:
+    """The table of credit against W = 2 s and the best fixed W, on ``measure`` (a task's
+    models to the summaries compared), for the tasks that have it."""
+    names = results["models"]
+    credits = [m for m in names if m.startswith("credit")]
+    lines = ["| people | task | W = 2 s | best fixed W | " + " | ".join(credits) + " | "
+             + " | ".join(f"{m} − best W" for m in credits) + " |",
+             "| --- | --- | --- | --- | " + " | ".join("---" for _ in credits * 2) + " |"]
+
+    def pair(r: dict[str, Any]) -> str:
+        return f"{r['overlap_mean'][0]:.3f} → {r['overlap_mean'][-1]:.3f}"
+
+    for c, tasks in results["people"].items():
+        for task, raw in tasks.items():
+            per = measure(raw)
+            if any("overlap_runs" not in per[m] for m in names):
+                continue  # a task without this measure
+            best = best_window(per, names)
+            lines.append(
+                f"| {c} | {task} | {pair(per['window 2000'])} | "
+                f"{best.replace('window ', 'W = ')} ms: {pair(per[best])} | "
+                + " | ".join(pair(per[m]) for m in credits) + " | "
+                + " | ".join(paired_gap(per[m], per[best]) for m in credits) + " |"
+            )
+    return lines
 
 
 def paired_gap(model: dict[str, Any], best: dict[str, Any]) -> str:

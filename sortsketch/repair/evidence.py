@@ -10,6 +10,7 @@ by credit assignment over the person's reaction delay (:func:`correct_credit`,
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -32,6 +33,7 @@ from sortsketch.repair.corrections import (
     window_ticks,
 )
 from sortsketch.repair.credit import DelayPrior, credit_correction, observed_delays
+from sortsketch.repair.speech import Speech, check_speech, durations_of, speaker_for
 
 __all__ = [
     "FEEDBACK_MODELS",
@@ -154,6 +156,7 @@ def evidence_of(
     keep_feedback: bool = False,
     feedback_model: FeedbackModel = "window",
     delays: DelayPrior | None = None,
+    speech: Speech = "recorded",
 ) -> Evidence:
     """One trace's evidence.
 
@@ -172,7 +175,12 @@ def evidence_of(
             delay over ``delays``, default the broad prior; ``window_ms`` unused;
             see :mod:`sortsketch.repair.credit`).
         delays: the delay prior for ``"credit"``.
+        speech: ``"model"`` to score candidates with ``sayFinished`` from their
+            own speech (:mod:`sortsketch.repair.speech`): the scoring inputs
+            gain the durations read off this trace, and the repair must run
+            with ``speech="model"`` too; ``"recorded"`` replays it as recorded.
     """
+    check_speech(speech)
     if feedback_model not in FEEDBACK_MODELS:
         raise UsageError(f"the feedback model must be window or credit, not {feedback_model!r}")
     if n_ticks < 1:
@@ -193,6 +201,10 @@ def evidence_of(
         _, corrected = correct(program, recorded, inputs, window_ms, corrections)
         scored = dict(inputs) if keep_feedback else without_feedback(program, dict(inputs))
         example = Example(scored, n_ticks, corrected, recorded=recorded)
+    if speech == "model":
+        speaker = speaker_for(program)
+        durations = durations_of(program, speaker, inputs, n_ticks, bound)
+        example = dataclasses.replace(example, inputs=speaker.inputs(example.inputs, durations))
     return Evidence(
         label, example, recorded, bound, taps, feedback_of(program, inputs), probs
     )
@@ -283,6 +295,7 @@ def load_evidence(
     holes: Mapping[str, Value] | None = None,
     feedback_model: FeedbackModel = "window",
     delays: DelayPrior | None = None,
+    speech: Speech = "recorded",
 ) -> Evidence:
     """:func:`evidence_of` a ``.csv`` tick table or ``.jsonl`` recording on disk.
 
@@ -317,4 +330,5 @@ def load_evidence(
         keep_feedback=keep_feedback,
         feedback_model=feedback_model,
         delays=delays,
+        speech=speech,
     )

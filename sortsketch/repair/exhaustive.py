@@ -88,7 +88,7 @@ def repair_exhaustive(
     if current_index is not None:
         before = per[:, current_index].tolist()
     else:
-        before = trace_overlaps(program, examples, old)
+        before = trace_overlaps(engine.source_program, examples, old)
     if all(b == 1.0 for b in before):
         return Outcome(
             method, "nothing to repair", old, dict(old), current_index, before, before,

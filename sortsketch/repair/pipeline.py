@@ -97,6 +97,7 @@ from sortsketch.repair.posterior_files import (
     save_any_posterior,
     settings_for,
 )
+from sortsketch.repair.speech import Speech, check_speech, speaker_for
 
 __all__ = [
     "ALGORITHMS",
@@ -153,6 +154,7 @@ def repair(
     forget: float = FORGET_DEFAULT,
     feedback_error: float = FEEDBACK_ERROR_DEFAULT,
     clock: Clock | None = None,
+    speech: Speech = "recorded",
 ) -> Outcome:
     """Repair the holes on ``examples``: search or a Bayes update from ``prior``.
 
@@ -182,6 +184,10 @@ def repair(
             an enumerated grid (a searched one reports the expected ones).
         clock: the clock ``seconds`` is read from (default ``time.perf_counter``),
             so a test can pass a fake one.
+        speech: ``"model"`` re-runs each candidate with ``sayFinished`` from its
+            own speech (:mod:`sortsketch.repair.speech`) on examples read with
+            the same setting (:func:`evidence_of`); the default engine is then
+            the rewritten sketch's, and the grid must be enumerable.
 
     Raises:
         RepairError: no examples, every grid point has zero posterior mass, or
@@ -195,6 +201,13 @@ def repair(
     forget = check_forget(forget)
     feedback_error = check_feedback_error(feedback_error)
     clock = clock or time.perf_counter
+    if check_speech(speech) == "model":
+        if chosen == "coordinate":
+            raise UsageError("the speech model needs a grid small enough to enumerate")
+        speaker = speaker_for(program)
+        if any(name not in ex.inputs for ex in examples for name in speaker.texts):
+            raise UsageError("the traces were read without the speech model (speech='model')")
+        engine = engine or engine_for(speaker.program)
     if chosen == "coordinate":
         return repair_coordinate(
             program, examples, method=method, current=current, prior=prior,
@@ -221,6 +234,7 @@ def repair_files(
     forget: float | None = None,
     feedback_error: float | None = None,
     clock: Clock | None = None,
+    speech: Speech = "recorded",
 ) -> Outcome:
     """:func:`repair` with the prior read from and the posterior saved to files.
 
@@ -230,7 +244,7 @@ def repair_files(
     written when there is nothing to repair. ``forget`` and ``feedback_error``
     (see :func:`repair`) default to those the prior's file records
     (:func:`settings_for`), so a posterior goes on as it was made. ``clock``: see
-    :func:`repair`.
+    :func:`repair`, as is ``speech``.
     """
     if save_path is not None and method != "bayes":
         raise UsageError("saving a posterior needs --method bayes")
@@ -245,7 +259,7 @@ def repair_files(
         lam, eps = settings_for(prior, forget, feedback_error)
         return repair(program, examples, method=method, current=current, prior=prior,
                       engine=engine, history=history, algorithm=algorithm, max_grid=max_grid,
-                      forget=lam, feedback_error=eps, clock=clock)
+                      forget=lam, feedback_error=eps, clock=clock, speech=speech)
 
     if save_path is None:
         return run(load_prior(program, prior_path) if prior_path is not None else None)

@@ -18,6 +18,7 @@ from typing import Any
 
 from sortsketch.errors import SortsketchError, TraceFormatError
 from sortsketch.language import Program
+from sortsketch.repair.speech import MIN_SPEECH_MS, MS_PER_CHAR
 from sortsketch.simulation.scenario.checks import (
     BadKeyError,
     as_duration,
@@ -191,8 +192,9 @@ def _speech(data: dict[str, Any]) -> tuple[float, float, Duration | None]:
     """``[speech]``: ``(ms_per_char, min_ms, utterance)``, how long the robot's speech lasts."""
     speech = as_table(("speech",), data.get("speech", {}))
     check_keys(("speech",), speech, _SPEECH_KEYS)
-    per_char = as_finite(("speech", "ms_per_char"), speech.get("ms_per_char", 60), "ms_per_char")
-    min_ms = as_finite(("speech", "min_ms"), speech.get("min_ms", 800), "min_ms")
+    per_char = as_finite(("speech", "ms_per_char"), speech.get("ms_per_char", MS_PER_CHAR),
+                          "ms_per_char")
+    min_ms = as_finite(("speech", "min_ms"), speech.get("min_ms", MIN_SPEECH_MS), "min_ms")
     if per_char < 0 or min_ms < 0:
         raise BadKeyError(("speech",), "speech durations must be >= 0")
     utterance = None
