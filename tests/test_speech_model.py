@@ -274,3 +274,12 @@ def test_the_credit_experiment_reports_both_held_out_measures_for_a_speaking_tas
     assert "| plain | storytelling |" in own_table and "| plain | neck |" not in own_table
     with pytest.raises(UsageError, match="speech model must be recorded or model"):
         experiment.Config(speech="shouted")
+
+
+def test_a_rewrite_past_the_language_s_limits_is_one_line() -> None:
+    many = ", ".join(f'"line {k}"' for k in range(250))
+    source = SKETCH.replace('const lines = ["one", "two two", "three three three"];',
+                            f"const lines = [{many}];")
+    with pytest.raises(UsageError, match="breaks a limit") as err:
+        speaker_for(compile_source(source, "talk.sks"))
+    assert len(str(err.value).splitlines()) == 1

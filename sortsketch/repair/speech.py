@@ -40,6 +40,7 @@ import json
 import math
 import statistics
 import threading
+from collections import OrderedDict
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import Literal
@@ -47,14 +48,24 @@ from typing import Literal
 import numpy as np
 
 from sortsketch.engine.interpreter import run_trace
-from sortsketch.errors import SketchError, UsageError
+from sortsketch.errors import SketchError, SketchErrors, UsageError
 from sortsketch.language import ast, compile_source
 from sortsketch.language.parser import parse
 from sortsketch.language.program import Program
 
 __all__ = [
-    "FINISHED", "MIN_SPEECH_MS", "MS_PER_CHAR", "QUEUE", "SAY", "SPEECH_MODELS", "Speech", "Speaker", "check_speech",
-    "durations_of", "speaker_for", "speaks",
+    "FINISHED",
+    "MIN_SPEECH_MS",
+    "MS_PER_CHAR",
+    "QUEUE",
+    "SAY",
+    "SPEECH_MODELS",
+    "Speaker",
+    "Speech",
+    "check_speech",
+    "durations_of",
+    "speaker_for",
+    "speaks",
 ]
 
 SAY = "say"
@@ -67,8 +78,9 @@ Speech = Literal["recorded", "model"]
 SPEECH_MODELS: tuple[Speech, ...] = ("recorded", "model")
 """How a re-run hears ``sayFinished``: as recorded, or from the candidate's own speech."""
 
-_SPEAKERS: dict[tuple[str, str], Speaker] = {}
+_SPEAKERS: OrderedDict[tuple[str, str], Speaker] = OrderedDict()
 _SPEAKERS_LOCK = threading.Lock()
+_SPEAKERS_KEPT = 32
 
 MS_PER_CHAR = 60.0
 """The speaking rate a scenario's ``[speech]`` defaults to, and the model's with no
@@ -118,8 +130,11 @@ def speaker_for(program: Program) -> Speaker:
         known = _SPEAKERS.get(key)
     if known is None:
         known = _Rewrite(program).speaker()
-        with _SPEAKERS_LOCK:
-            _SPEAKERS[key] = known
+    with _SPEAKERS_LOCK:
+        _SPEAKERS[key] = known
+        _SPEAKERS.move_to_end(key)
+        while len(_SPEAKERS) > _SPEAKERS_KEPT:
+            _SPEAKERS.popitem(last=False)
     return known
 
 
@@ -332,4 +347,11 @@ class _Rewrite:
         source = p.source
         for lo, hi, text in sorted(edits, key=lambda edit: edit[0], reverse=True):
             source = source[:lo] + text + source[hi:]
-        return Speaker(compile_source(source, p.filename), dict(self.texts))
+        try:
+            speaking = compile_source(source, p.filename)
+        except (SketchError, SketchErrors) as e:  # a size or nesting limit the longer text reaches
+            raise UsageError(
+                f"{p.filename}: the speech model's rewrite of the sketch breaks a limit: "
+                f"{str(e).splitlines()[0]}"
+            ) from None
+        return Speaker(speaking, dict(self.texts))
