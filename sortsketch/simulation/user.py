@@ -25,9 +25,9 @@ their :class:`~sortsketch.simulation.scenario.Scenario`:
   from the robot's state (the neck exercise: tilt the way the instruction
   says). ``times`` caps an intention's visits; its last visit lasts to the end.
 - **Sensors.** On every tick each sensor input is drawn from the current
-  intention's distribution (:class:`_Sensor`): uniform, normal, a choice or a
-  constant (NaN: no face), with a side drawn once per episode (``mirror``),
-  missing readings and pauses (speech).
+  intention's distribution (:class:`~sortsketch.simulation.sensors.SensorDraws`):
+  uniform, normal, a choice or a constant (NaN: no face), with a side drawn once
+  per episode (``mirror``), missing readings and pauses (speech).
 - **What they want.** Entering an intention (or ``want_after_ms`` later) sets
   the state the person wants: a named state, or ``"next"``, the state after the
   one they wanted (progress through the sketch's states in declaration order).
@@ -56,7 +56,8 @@ their :class:`~sortsketch.simulation.scenario.Scenario`:
   decided after tick ``t`` fires on tick ``t + 1``, where the sketch reacts to
   it, so the tap and the robot's transition share a tick as
   :func:`~sortsketch.repair.corrections.implicit_correction` expects.
-- **The speaker.** The user stands in for the robot's speaker: each ``say`` is
+- **The speaker.** The user stands in for the robot's speaker
+  (:class:`~sortsketch.simulation.speaker.Speaker`): each ``say`` is
   spoken for ``max(min_ms, ms_per_char * len(text))`` (or for a duration drawn
   from ``utterance_ms``, whatever its length) and then fires ``sayFinished``;
   utterances queue, one ``sayFinished`` each, in order.
@@ -74,7 +75,6 @@ change when they are added.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -87,7 +87,6 @@ from sortsketch.language.ast import Value
 from sortsketch.simulation.scenario import (
     FACE_INPUTS,
     SPEAKER_INPUT,
-    Distribution,
     Duration,
     Intention,
     Scenario,
@@ -95,6 +94,8 @@ from sortsketch.simulation.scenario import (
     sensor_inputs,
     with_sensor_model,
 )
+from sortsketch.simulation.sensors import SensorDraws, whole_ticks
+from sortsketch.simulation.speaker import Speaker
 
 __all__ = [
     "ClosedLoopRun",
@@ -104,95 +105,6 @@ __all__ = [
 ]
 
 Outputs = Sequence[tuple[str, Value]]
-
-
-class _Speaker:
-    """The robot's speaker: queued utterances, each firing ``sayFinished`` when it ends."""
-
-    def __init__(self, tick_ms: float, ms_per_char: float, min_ms: float,
-                 utterance: Duration | None = None, rng: np.random.Generator | None = None):
-        self.tick_ms = tick_ms
-        self.ms_per_char = ms_per_char
-        self.min_ms = min_ms
-        self.utterance = utterance
-        self.rng = rng
-        self._free_ms = 0.0
-        self._pending: deque[int] = deque()
-
-    def say(self, t: int, text: str) -> int:
-        """Queue ``text`` said on tick ``t`` (-1 for init); the tick its ``sayFinished`` fires."""
-        start = max((t + 1) * self.tick_ms, self._free_ms)
-        if self.utterance is not None and self.rng is not None:
-            length = self.utterance.draw_ms(self.rng)
-        else:
-            length = max(self.min_ms, self.ms_per_char * len(text))
-        self._free_ms = start + length
-        tick = math.floor(self._free_ms / self.tick_ms)
-        self._pending.append(tick)
-        return tick
-
-    def finished(self, t: int) -> bool:
-        """Whether an utterance ends during tick ``t`` (ticks are asked in order)."""
-        fired = False
-        while self._pending and self._pending[0] <= t:
-            fired = self._pending.popleft() == t or fired
-        return fired
-
-    def idle(self, t: int) -> bool:
-        """Whether everything said has ended by tick ``t`` (its ``sayFinished`` fired)."""
-        return math.floor(self._free_ms / self.tick_ms) <= t
-
-
-def _ticks(ms: float, tick_ms: float) -> int:
-    """A duration in whole ticks, at least one."""
-    return max(1, round(ms / tick_ms))
-
-
-class _Sensor:
-    """One input's draws, keeping what makes consecutive ticks coherent: the side of a
-    mirrored value (drawn once per episode) and the remaining ticks of a pause."""
-
-    def __init__(self, tick_ms: float):
-        self.tick_ms = tick_ms
-        self.side = 1.0
-        self.pause_ticks = 0
-        self.resumed = False
-
-    def new_episode(self, rng: np.random.Generator, dist: Distribution) -> None:
-        if dist.mirror:
-            self.side = 1.0 if rng.random() < 0.5 else -1.0
-
-    def draw(self, dist: Distribution, rng: np.random.Generator) -> float | bool:
-        if dist.pauses is None:
-            self.pause_ticks, self.resumed = 0, False
-            return self._plain(dist, rng)
-        pauses = dist.pauses
-        if self.pause_ticks == 0 and not self.resumed and rng.random() < pauses.probability:
-            self.pause_ticks = _ticks(pauses.ms.draw_ms(rng), self.tick_ms)
-        if self.pause_ticks > 0:
-            self.pause_ticks -= 1
-            self.resumed = self.pause_ticks == 0  # a pause is followed by a plain tick
-            return self._plain(pauses.value, rng)
-        self.resumed = False
-        return self._plain(dist, rng)
-
-    def _plain(self, dist: Distribution, rng: np.random.Generator) -> float | bool:
-        kind = dist.kind
-        if kind == "probability":
-            return bool(rng.random() < dist.a)
-        if kind == "constant":
-            return dist.value
-        if kind == "uniform":
-            value = float(rng.uniform(dist.a, dist.b))
-        elif kind == "normal":
-            value = float(rng.normal(dist.a, dist.b))
-        else:
-            value = float(dist.values[int(rng.integers(len(dist.values)))])
-        if dist.mirror:
-            value *= self.side
-        if dist.missing and rng.random() < dist.missing:
-            return math.nan
-        return value
 
 
 class SimulatedUser:
@@ -247,10 +159,10 @@ class SimulatedUser:
         self.tapping = taps
         self.states = program.states
         self._sensor_names = sensor_inputs(program)
-        self._sensors = {name: _Sensor(self.tick_ms) for name in self._sensor_names}
+        self._sensors = {name: SensorDraws(self.tick_ms) for name in self._sensor_names}
         self._tap_inputs: dict[str, str] = {kind: name for name, kind in program.feedback}
         self._final = {program.states.index(s) for s in scenario.final}
-        self._speaker = _Speaker(self.tick_ms, scenario.ms_per_char, scenario.min_speech_ms,
+        self._speaker = Speaker(self.tick_ms, scenario.ms_per_char, scenario.min_speech_ms,
                                  scenario.utterance, rng)
         self._intention: Intention = scenario.intentions[scenario.start]
         self._entered = 0
@@ -288,7 +200,7 @@ class SimulatedUser:
 
     def draw_ticks(self, duration: Duration) -> int:
         """A duration drawn from ``duration``, in whole ticks (at least one)."""
-        return _ticks(duration.draw_ms(self.rng), self.tick_ms)
+        return whole_ticks(duration.draw_ms(self.rng), self.tick_ms)
 
     def _enter(self, name: str, t: int) -> None:
         intention = self.scenario.intentions[name]
@@ -305,7 +217,7 @@ class SimulatedUser:
         self._want_due = None
         if intention.want is not None:
             after = intention.want_after_ms
-            self._want_due = t + (0 if after == 0 else _ticks(after, self.tick_ms))
+            self._want_due = t + (0 if after == 0 else whole_ticks(after, self.tick_ms))
         for name_, sensor in self._sensors.items():
             sensor.new_episode(self.rng, intention.inputs[name_])
         self._intentions.append((t * self.tick_ms, name))
@@ -415,7 +327,7 @@ class SimulatedUser:
         if self._truth and wish != self._truth[-1]:
             self._changes += 1
             if self._changes == self.scenario.stop_changes:
-                self._stop_at = t + _ticks(self.scenario.tail_ms, self.tick_ms)
+                self._stop_at = t + whole_ticks(self.scenario.tail_ms, self.tick_ms)
         self._truth.append(wish)
         if robot not in self._final:
             self._in_final_since = None
