@@ -283,3 +283,19 @@ def test_a_rewrite_past_the_language_s_limits_is_one_line() -> None:
     with pytest.raises(UsageError, match="breaks a limit") as err:
         speaker_for(compile_source(source, "talk.sks"))
     assert len(str(err.value).splitlines()) == 1
+
+
+def test_the_speech_benchmark_runs_and_checks_its_answers(tmp_path: Path, capsys) -> None:
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "speech.py"
+    spec = importlib.util.spec_from_file_location("speech_benchmark", path)
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = tmp_path / "speech.json"
+    assert bench.main(["--quick", "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())
+    assert {r["task"] for r in rows} == {"storytelling", "qa"}
+    assert all(r["recorded_s"] > 0 and r["model_s"] > 0 for r in rows)
+    assert "speaker model (s)" in capsys.readouterr().out
