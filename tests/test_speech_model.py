@@ -227,15 +227,15 @@ def test_repair_with_the_speech_model_needs_evidence_read_with_it() -> None:
     assert outcome.posterior.sketch_hash == program.content_hash  # the sketch's, not the rewrite's
 
 
+RECORDING = Path(__file__).resolve().parents[1] / "recordings" / "storytelling-sim-seed1.jsonl"
+
+
 def test_the_repair_command_takes_the_speech_model(tmp_path: Path, capsys) -> None:
     from sortsketch.cli import main
 
-    rec = tmp_path / "story.jsonl"
-    assert main(["simulate", "storytelling", "--seed", "3", "--out", str(rec)]) == 0
-    capsys.readouterr()
-    assert main(["repair", "storytelling", str(rec), "--speech", "model", "--json"]) == 0
+    assert main(["repair", "storytelling", str(RECORDING), "--speech", "model", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["verdict"] in ("repaired", "kept", "nothing to repair")
+    assert out["verdict"] == "repaired"
     neck = tmp_path / "neck.jsonl"
     assert main(["simulate", "neck", "--seed", "3", "--out", str(neck)]) == 0
     capsys.readouterr()
@@ -299,3 +299,18 @@ def test_the_speech_benchmark_runs_and_checks_its_answers(tmp_path: Path, capsys
     assert {r["task"] for r in rows} == {"storytelling", "qa"}
     assert all(r["recorded_s"] > 0 and r["model_s"] > 0 for r in rows)
     assert "speaker model (s)" in capsys.readouterr().out
+
+
+def test_credit_with_the_speech_model_saves_delays_read_as_repair_scored(tmp_path: Path) -> None:
+    from sortsketch.cli import main
+    from sortsketch.repair.credit import delay_path, load_delay_prior
+
+    post = tmp_path / "post.npz"
+    argv = ["repair", "storytelling", str(RECORDING), "--speech", "model",
+            "--feedback-model", "credit"]
+    assert main([*argv, "--save-posterior", str(post)]) == 0
+    saved = load_delay_prior(delay_path(post), tick_ms=100.0)  # read back as the next repair
+    assert saved.taps > 0
+    again = tmp_path / "again.npz"
+    assert main([*argv, "--prior", str(post), "--save-posterior", str(again)]) == 0
+    assert load_delay_prior(delay_path(again), tick_ms=100.0).taps > saved.taps

@@ -172,8 +172,11 @@ def _save_delays(program: Program, args: argparse.Namespace, evidence: list[Any]
         return None
     from sortsketch.repair.credit import delay_path, save_delay_prior
     from sortsketch.repair.evidence import refine_delays
+    from sortsketch.repair.speech import speaker_for
 
-    refined = refine_delays(program, evidence, outcome.holes, args.delay_prior)
+    # the delays are read off the repaired holes' traces as repair scored them
+    scored = speaker_for(program).program if args.speech == "model" else program
+    refined = refine_delays(scored, evidence, outcome.holes, args.delay_prior)
     path = delay_path(args.save_posterior)
     save_delay_prior(path, refined)
     return refined, path
