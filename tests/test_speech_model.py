@@ -311,6 +311,9 @@ def test_credit_with_the_speech_model_saves_delays_read_as_repair_scored(tmp_pat
     assert main([*argv, "--save-posterior", str(post)]) == 0
     saved = load_delay_prior(delay_path(post), tick_ms=100.0)  # read back as the next repair
     assert saved.taps > 0
+    from sortsketch.repair.pipeline import load_prior
+
+    assert load_prior(load("storytelling"), post).history[-1]["speech"] == "model"
     again = tmp_path / "again.npz"
     assert main([*argv, "--prior", str(post), "--save-posterior", str(again)]) == 0
     assert load_delay_prior(delay_path(again), tick_ms=100.0).taps > saved.taps

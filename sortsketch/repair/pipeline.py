@@ -251,8 +251,10 @@ def repair_files(
     choose_algorithm(program, algorithm, max_grid)  # refuse before reading or locking
     if current is None:
         current = next((e.holes for e in reversed(evidence) if e.holes is not None), None)
-    history = {"inputs": [e.label for e in evidence], "method": method,
-               "taps": sum(e.taps for e in evidence)}
+    history: dict[str, Any] = {"inputs": [e.label for e in evidence], "method": method,
+                               "taps": sum(e.taps for e in evidence)}
+    if speech != "recorded":  # what the update's evidence was scored with, for provenance
+        history["speech"] = speech
     examples = [e.example for e in evidence]
 
     def run(prior: AnyPosterior | None) -> Outcome:
