@@ -303,54 +303,65 @@ def table(results: dict[str, Any]) -> str:
 
 def figures(results: dict[str, Any]) -> dict[str, Figure]:
     """``robustness.png``: final test overlap per condition and arm, one panel per task."""
-    plt = pyplot()
-    tasks = list(results["tasks"])
     names: list[str] = results["conditions"]
-    arm_names: list[str] = results["arms"]
-    fig, axes = plt.subplots(1, len(tasks), figsize=(4.5 * len(tasks), 3.4), squeeze=False)
-    width = 0.8 / len(arm_names)
-    x = np.arange(len(names))
-    for ax, task in zip(axes[0], tasks, strict=True):
-        per = results["tasks"][task]
-        for k, a in enumerate(arm_names):
-            means = [per[a][n]["overlap_mean"][-1] for n in names]
-            sds = [per[a][n]["overlap_sd"][-1] for n in names]
-            ax.bar(x + (k - (len(arm_names) - 1) / 2) * width, means, width, yerr=sds,
-                   capsize=2, label=a, color=f"C{k}")
-        ax.axhline(per[arm_names[0]]["clean"]["overlap_mean"][-1] - BAR_POINTS, color="0.5",
-                   linestyle=":", label="clean - 3 points")
-        ax.set_xticks(x)
-        ax.set_xticklabels(names, rotation=45, fontsize=8, ha="right")
+
+    def panel(ax: Any, per: dict[str, Any], arm: str, at: np.ndarray, k: int) -> None:
+        means = [per[arm][n]["overlap_mean"][-1] for n in names]
+        sds = [per[arm][n]["overlap_sd"][-1] for n in names]
+        ax.bar(at, means, 0.8 / len(results["arms"]), yerr=sds, capsize=2, label=arm,
+               color=f"C{k}")
+
+    def finish(ax: Any, per: dict[str, Any]) -> None:
+        ax.axhline(per[results["arms"][0]]["clean"]["overlap_mean"][-1] - BAR_POINTS,
+                   color="0.5", linestyle=":", label="clean - 3 points")
         ax.set_ylim(0, 1.05)
         ax.set_ylabel("final test overlap")
-        ax.set_title(task)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
+
+    fig = _per_task(results, names, panel, finish)
     return {"robustness": fig, "robustness_gap": gap_figure(results)}
 
 
 def gap_figure(results: dict[str, Any]) -> Figure:
     """``robustness_gap.png``: each condition's gap to clean feedback (paired, person by
     person) with two standard errors, per arm, one panel per task; the bar at −3 points."""
+    names = [n for n in results["conditions"] if n != "clean"]
+
+    def panel(ax: Any, per: dict[str, Any], arm: str, at: np.ndarray, k: int) -> None:
+        gaps = [per[arm][n]["gap_mean"] for n in names]
+        errs = [2 * per[arm][n]["gap_se"] for n in names]
+        ax.errorbar(at, gaps, yerr=errs, fmt="o", capsize=3, color=f"C{k}",
+                    label=f"{arm} (± 2 SE)")
+
+    def finish(ax: Any, per: dict[str, Any]) -> None:
+        ax.axhline(-BAR_POINTS, color="0.5", linestyle=":", label="the bar (-3 points)")
+        ax.axhline(0, color="0.8", linewidth=0.8)
+        ax.set_ylabel("final test overlap - clean's")
+
+    return _per_task(results, names, panel, finish)
+
+
+def _per_task(
+    results: dict[str, Any],
+    names: list[str],
+    panel: Callable[[Any, dict[str, Any], str, np.ndarray, int], None],
+    finish: Callable[[Any, dict[str, Any]], None],
+) -> Figure:
+    """One panel per task, the conditions ``names`` along x, each arm drawn by ``panel``
+    (axes, the task's results, the arm, its x positions, its index) side by side, then
+    ``finish`` (axes, the task's results) before the shared ticks, title and legend."""
     plt = pyplot()
     tasks = list(results["tasks"])
-    names = [n for n in results["conditions"] if n != "clean"]
     arm_names: list[str] = results["arms"]
     fig, axes = plt.subplots(1, len(tasks), figsize=(4.5 * len(tasks), 3.4), squeeze=False)
     width = 0.8 / len(arm_names)
     x = np.arange(len(names))
     for ax, task in zip(axes[0], tasks, strict=True):
         per = results["tasks"][task]
-        for k, a in enumerate(arm_names):
-            gaps = [per[a][n]["gap_mean"] for n in names]
-            errs = [2 * per[a][n]["gap_se"] for n in names]
-            ax.errorbar(x + (k - (len(arm_names) - 1) / 2) * width, gaps, yerr=errs, fmt="o",
-                        capsize=3, color=f"C{k}", label=f"{a} (± 2 SE)")
-        ax.axhline(-BAR_POINTS, color="0.5", linestyle=":", label="the bar (-3 points)")
-        ax.axhline(0, color="0.8", linewidth=0.8)
+        for k, arm in enumerate(arm_names):
+            panel(ax, per, arm, x + (k - (len(arm_names) - 1) / 2) * width, k)
+        finish(ax, per)
         ax.set_xticks(x)
         ax.set_xticklabels(names, rotation=45, fontsize=8, ha="right")
-        ax.set_ylabel("final test overlap - clean's")
         ax.set_title(task)
         ax.legend(fontsize=7)
     fig.tight_layout()
