@@ -15,6 +15,7 @@ from typing import Any
 
 from sortsketch.errors import UsageError
 from sortsketch.language import Program
+from sortsketch.repair.decision import DECISIONS, MAX_SHARPNESS, SHARPNESS_DEFAULT
 
 __all__ = [
     "COUNT",
@@ -128,10 +129,14 @@ FORGET = bounded(float, 0, 1)
 FEEDBACK_ERROR = bounded(float, 0, 0.99)
 """The feedback-error rate ε: from 0 (the paper's) to 0.99 (a tap says almost nothing)."""
 
+SHARPNESS = bounded(float, 0, MAX_SHARPNESS)
+"""The expected-overlap decision's β: 0 (the prior alone) to 1000 (almost the mode)."""
+
 
 def add_robust_flags(p: argparse.ArgumentParser) -> None:
-    """``--forget LAMBDA`` and ``--feedback-error EPS`` (see :func:`sortsketch.repair.pipeline.repair`);
-    ``None`` when not given: the saved posterior's own settings, else the paper's."""
+    """``--forget LAMBDA``, ``--feedback-error EPS``, ``--decision`` and ``--sharpness B``
+    (see :func:`sortsketch.repair.pipeline.repair`); ``None`` when not given: the saved
+    posterior's own settings, else the paper's."""
     p.add_argument(
         "--forget", type=FORGET, default=None, metavar="LAMBDA",
         help="forgetting factor in [0, 1]: before each update the posterior is flattened "
@@ -143,6 +148,18 @@ def add_robust_flags(p: argparse.ArgumentParser) -> None:
         help="rate in [0, 0.99] at which a tap is taken to be wrong: the likelihood is "
         "(1-EPS) x overlap with the corrected trace + EPS x overlap with the recorded one "
         "(default: what the prior's file records, else 0, the paper's)",
+    )
+    p.add_argument(
+        "--decision", choices=DECISIONS, default=None,
+        help="which holes to run after a Bayes update: map, the posterior's mode (the "
+        "paper's), or expected, those with the highest expected overlap under the posterior "
+        "(default: what the prior's file records, else map)",
+    )
+    p.add_argument(
+        "--sharpness", type=SHARPNESS, default=None, metavar="B",
+        help=f"with --decision expected: count each trace as B observations when taking the "
+        f"expectation (0 to {MAX_SHARPNESS:g}; default: what the prior's file records, else "
+        f"{SHARPNESS_DEFAULT:g})",
     )
 
 

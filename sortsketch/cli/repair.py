@@ -101,6 +101,8 @@ def cmd_repair(args: argparse.Namespace) -> int:
         forget=args.forget,
         feedback_error=args.feedback_error,
         speech=args.speech,
+        decision=args.decision,
+        sharpness=args.sharpness,
     )
     delays_saved = _save_delays(program, args, evidence, outcome)
     if args.json:

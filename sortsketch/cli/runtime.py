@@ -343,7 +343,7 @@ def cmd_session(args: argparse.Namespace) -> int:
     loop = repair_loop(
         program, args.iterations, args.seed, resolved.record_dir, posterior, interaction,
         args.window_ms, holes_path=resolved.holes_path, forget=args.forget,
-        feedback_error=args.feedback_error,
+        feedback_error=args.feedback_error, decision=args.decision, sharpness=args.sharpness,
     )
     print("iter  taps  ticks  overlap-before  overlap-after  with-user-wish  repair", flush=True)
     bar = tqdm(loop, total=args.iterations, unit="interaction", file=sys.stderr, leave=False,

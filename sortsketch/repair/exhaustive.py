@@ -18,11 +18,18 @@ from typing import Any
 import numpy as np
 
 from sortsketch.engine.grid import HoleGrid
-from sortsketch.engine.vectorized import VectorizedEngine
+from sortsketch.engine.vectorized import GridRun, VectorizedEngine
 from sortsketch.jsonvalues import json_value
 from sortsketch.language import Program
 from sortsketch.language.ast import Value
-from sortsketch.repair import Example, RepairError, bayes_update, joint_prior, overlaps
+from sortsketch.repair import Example, RepairError, bayes_update, joint_prior
+from sortsketch.repair.decision import (
+    DECISION_DEFAULT,
+    SHARPNESS_DEFAULT,
+    Decision,
+    expected_overlaps,
+    sharpened,
+)
 from sortsketch.repair.outcome import (
     TIE_RTOL,
     AnyPosterior,
@@ -75,6 +82,8 @@ def repair_exhaustive(
     forget: float,
     feedback_error: float,
     clock: Clock,
+    decision: Decision = DECISION_DEFAULT,
+    sharpness: float = SHARPNESS_DEFAULT,
 ) -> Outcome:
     """:func:`~sortsketch.repair.pipeline.repair` on an enumerated grid (arguments
     checked there); ``seconds`` is the scoring's time as ``clock`` reads it."""
@@ -84,7 +93,8 @@ def repair_exhaustive(
     current_index = grid.index_of(old)
     started = clock()
     prior_post = _dense_prior(program, prior, method, grid.size)
-    per, like = _overlaps_and_likelihoods(program, engine, examples, feedback_error)
+    runs = [engine.run(ex.inputs, ex.n_ticks) for ex in examples]
+    per, like = _overlaps_and_likelihoods(program, runs, examples, feedback_error)
     if current_index is not None:
         before = per[:, current_index].tolist()
     else:
@@ -100,9 +110,13 @@ def repair_exhaustive(
     else:
         assert prior_post is not None
         scores, posterior = _bayes_posterior(
-            program, grid, prior_post, like, forget, feedback_error, history
+            program, grid, prior_post, like, forget, feedback_error, history,
+            sharpness if decision == "expected" else None,
         )
-    index, verdict = _chosen(scores, current_index)
+    utility = scores
+    if decision == "expected" and posterior is not None:
+        utility = expected_overlaps(runs, sharpened(scores, joint_prior(program), sharpness))
+    index, verdict = _chosen(utility, current_index)
     holes = dict(old) if verdict == "kept" else grid.point(index)
     if posterior is not None:
         posterior.history[-1]["holes"] = {k: json_value(v) for k, v in holes.items()}
@@ -147,20 +161,17 @@ def _prior_probs(
 
 
 def _overlaps_and_likelihoods(
-    program: Program, engine: VectorizedEngine, examples: Sequence[Example], feedback_error: float
+    program: Program, runs: Sequence[GridRun], examples: Sequence[Example], feedback_error: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Each example's overlap at every grid point and its likelihood under the
     feedback-error rate ε (:mod:`sortsketch.repair.robust`), both shape
-    ``(n_examples, N)``, from one engine run per example (the same array when ε = 0)."""
+    ``(n_examples, N)``, from the example's engine run (the same array when ε = 0)."""
+    per = np.stack([ex.score(run) for ex, run in zip(examples, runs, strict=True)])
     if feedback_error == FEEDBACK_ERROR_DEFAULT:
-        per = overlaps(engine, examples)
         return per, per
-    rows, likes = [], []
-    for ex in examples:
-        run = engine.run(ex.inputs, ex.n_ticks)
-        rows.append(ex.score(run))
-        likes.append(with_feedback_error(program.states, ex, feedback_error).score(run))
-    return np.stack(rows), np.stack(likes)
+    likes = [with_feedback_error(program.states, ex, feedback_error).score(run)
+             for ex, run in zip(examples, runs, strict=True)]
+    return per, np.stack(likes)
 
 
 def _bayes_posterior(
@@ -171,14 +182,16 @@ def _bayes_posterior(
     forget: float,
     feedback_error: float,
     history: Mapping[str, Any] | None,
+    sharpness: float | None = None,
 ) -> tuple[np.ndarray, Posterior]:
     """Alg. 3 over the grid: ``prior`` (forgotten towards the sketch's prior when λ < 1)
     times each row of ``likelihoods`` (shape ``(n_examples, N)``); the scores, shape
-    ``(N,)``, and the posterior with a new history entry recording the settings."""
+    ``(N,)``, and the posterior with a new history entry recording the settings
+    (``sharpness``: the expected-overlap decision's β, ``None`` for the MAP)."""
     scores = _prior_probs(program, prior, grid.size)
     if forget != FORGET_DEFAULT:
         scores = forgotten(scores, joint_prior(program), forget)
-    settings = posterior_settings(forget, feedback_error)
+    settings = posterior_settings(forget, feedback_error, sharpness)
     for row in likelihoods:
         scores = bayes_update(scores, row)
     posterior = Posterior(

@@ -153,10 +153,15 @@ def trace_overlaps(
     ]
 
 
-def posterior_settings(forget: float, feedback_error: float) -> dict[str, float]:
+def posterior_settings(
+    forget: float, feedback_error: float, sharpness: float | None = None
+) -> dict[str, float]:
     """The settings a new posterior records: those that differ from the defaults
-    (so the paper's updates write what they always wrote)."""
+    (so the paper's updates write what they always wrote); ``sharpness``, when
+    given, is the expected-overlap decision's β (:mod:`sortsketch.repair.decision`)."""
     out = {} if forget == FORGET_DEFAULT else {"forget": forget}
     if feedback_error != FEEDBACK_ERROR_DEFAULT:
         out["feedback_error"] = feedback_error
+    if sharpness is not None:
+        out["expected_sharpness"] = sharpness
     return out

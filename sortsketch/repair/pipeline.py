@@ -60,6 +60,14 @@ from sortsketch.repair.algorithm import (
     initial_posterior,
 )
 from sortsketch.repair.coordinate import KEPT_PARTICLES, repair_coordinate
+from sortsketch.repair.decision import (
+    DECISION_DEFAULT,
+    DECISIONS,
+    SHARPNESS_DEFAULT,
+    Decision,
+    check_decision,
+    check_sharpness,
+)
 from sortsketch.repair.evidence import (
     FEEDBACK_MODELS,
     Evidence,
@@ -91,6 +99,7 @@ from sortsketch.repair.posterior import (
     check_forget,
 )
 from sortsketch.repair.posterior_files import (
+    decision_for,
     holes_from_posterior,
     load_any_posterior,
     load_prior,
@@ -101,6 +110,7 @@ from sortsketch.repair.speech import Speech, check_speech, speaker_for
 
 __all__ = [
     "ALGORITHMS",
+    "DECISIONS",
     "DEFAULT_MAX_GRID",
     "ENGINE_CACHE_SIZE",
     "EXHAUSTIVE_GUARANTEE",
@@ -111,6 +121,7 @@ __all__ = [
     "Algorithm",
     "AnyPosterior",
     "Clock",
+    "Decision",
     "Evidence",
     "FeedbackModel",
     "Method",
@@ -121,6 +132,7 @@ __all__ = [
     "choose_algorithm",
     "correct",
     "correct_credit",
+    "decision_for",
     "engine_for",
     "evidence_of",
     "feedback_of",
@@ -155,6 +167,8 @@ def repair(
     feedback_error: float = FEEDBACK_ERROR_DEFAULT,
     clock: Clock | None = None,
     speech: Speech = "recorded",
+    decision: Decision = DECISION_DEFAULT,
+    sharpness: float = SHARPNESS_DEFAULT,
 ) -> Outcome:
     """Repair the holes on ``examples``: search or a Bayes update from ``prior``.
 
@@ -188,6 +202,14 @@ def repair(
             own speech (:mod:`sortsketch.repair.speech`) on examples read with
             the same setting (:func:`evidence_of`); the default engine is then
             the rewritten sketch's, and the grid must be enumerable.
+        decision, sharpness: which point to run (bayes, enumerated grids;
+            :mod:`sortsketch.repair.decision`): ``"map"`` (the default, the
+            paper's) the posterior's mode; ``"expected"`` the point with the
+            highest overlap in expectation over the posterior sharpened by β =
+            ``sharpness``, summed over ``examples``' inputs. The posterior is
+            the same either way; an expected-overlap update records β in its
+            settings, and the holes it chose are those a saved posterior names
+            (:func:`holes_from_posterior`).
 
     Raises:
         RepairError: no examples, every grid point has zero posterior mass, or
@@ -200,6 +222,13 @@ def repair(
     chosen = choose_algorithm(program, algorithm, max_grid)
     forget = check_forget(forget)
     feedback_error = check_feedback_error(feedback_error)
+    if check_decision(decision) == "expected":
+        sharpness = check_sharpness(sharpness)
+        if method != "bayes":
+            raise UsageError("the expected-overlap decision needs --method bayes (a posterior)")
+        if chosen == "coordinate":
+            raise UsageError("the expected-overlap decision needs a grid small enough to "
+                             "enumerate (--max-grid)")
     clock = clock or time.perf_counter
     if check_speech(speech) == "model":
         if chosen == "coordinate":
@@ -217,6 +246,7 @@ def repair(
     return repair_exhaustive(
         program, examples, method=method, current=current, prior=prior, engine=engine,
         history=history, forget=forget, feedback_error=feedback_error, clock=clock,
+        decision=decision, sharpness=sharpness,
     )
 
 
@@ -235,6 +265,8 @@ def repair_files(
     feedback_error: float | None = None,
     clock: Clock | None = None,
     speech: Speech = "recorded",
+    decision: str | None = None,
+    sharpness: float | None = None,
 ) -> Outcome:
     """:func:`repair` with the prior read from and the posterior saved to files.
 
@@ -243,7 +275,8 @@ def repair_files(
     lock on it, so concurrent repairs of one posterior both count. Nothing is
     written when there is nothing to repair. ``forget`` and ``feedback_error``
     (see :func:`repair`) default to those the prior's file records
-    (:func:`settings_for`), so a posterior goes on as it was made. ``clock``: see
+    (:func:`settings_for`), and so do ``decision`` and ``sharpness``
+    (:func:`decision_for`), so a posterior goes on as it was made. ``clock``: see
     :func:`repair`, as is ``speech``.
     """
     if save_path is not None and method != "bayes":
@@ -259,9 +292,11 @@ def repair_files(
 
     def run(prior: AnyPosterior | None) -> Outcome:
         lam, eps = settings_for(prior, forget, feedback_error)
+        rule, beta = decision_for(prior if method == "bayes" else None, decision, sharpness)
         return repair(program, examples, method=method, current=current, prior=prior,
                       engine=engine, history=history, algorithm=algorithm, max_grid=max_grid,
-                      forget=lam, feedback_error=eps, clock=clock, speech=speech)
+                      forget=lam, feedback_error=eps, clock=clock, speech=speech,
+                      decision=rule, sharpness=beta)
 
     if save_path is None:
         return run(load_prior(program, prior_path) if prior_path is not None else None)

@@ -55,7 +55,7 @@ FORGET_DEFAULT = 1.0
 FEEDBACK_ERROR_DEFAULT = 0.0
 """ε = 0: every tap is taken as the user meant it (paper Eq. 3)."""
 
-SETTINGS = ("forget", "feedback_error")
+SETTINGS = ("forget", "feedback_error", "expected_sharpness")
 """The settings a posterior file records (``meta["settings"]``)."""
 
 
@@ -119,7 +119,9 @@ class Posterior:
     probs: np.ndarray  # (N,)
     history: list[dict[str, Any]] = field(default_factory=list)
     settings: dict[str, float] = field(default_factory=dict)
-    """``forget`` and ``feedback_error`` as the last update used them (absent: the default)."""
+    """``forget``, ``feedback_error`` and ``expected_sharpness`` as the last update used
+    them (absent: the default; ``expected_sharpness`` present: the update's holes were
+    chosen by expected overlap, :mod:`sortsketch.repair.decision`)."""
 
     @classmethod
     def prior_of(cls, program: Program, probs: np.ndarray) -> Posterior:
@@ -309,7 +311,10 @@ def settings_of(name: str, meta: dict[str, Any]) -> dict[str, float]:
     raw = meta.get("settings", {})
     if not isinstance(raw, dict):
         raise SortsketchError(f"{name}: posterior metadata is incomplete ('settings' is not an object)")
-    checks = {"forget": check_forget, "feedback_error": check_feedback_error}
+    from sortsketch.repair.decision import check_sharpness
+
+    checks = {"forget": check_forget, "feedback_error": check_feedback_error,
+              "expected_sharpness": check_sharpness}
     out: dict[str, float] = {}
     for key, value in raw.items():
         if key not in checks:

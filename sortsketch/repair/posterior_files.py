@@ -4,17 +4,24 @@ A posterior file is dense (:mod:`sortsketch.repair.posterior`) or factored
 (:mod:`sortsketch.repair.particles`); :func:`load_any_posterior` tells them apart.
 A saved posterior is the next repair's prior (:func:`load_prior`), names the holes
 to run (:func:`holes_from_posterior`) and the settings it was made with
-(:func:`settings_for`), so a posterior goes on as it was made.
+(:func:`settings_for`, :func:`decision_for`), so a posterior goes on as it was made.
 """
 
 from __future__ import annotations
 
 import os
 
-from sortsketch.errors import SortsketchError
+from sortsketch.errors import SortsketchError, UsageError
 from sortsketch.language import Program
 from sortsketch.language.ast import Value
 from sortsketch.limits import MAX_FILE_BYTES, read_input_bytes
+from sortsketch.repair.decision import (
+    DECISION_DEFAULT,
+    SHARPNESS_DEFAULT,
+    Decision,
+    check_decision,
+    check_sharpness,
+)
 from sortsketch.repair.outcome import TIE_RTOL, AnyPosterior
 from sortsketch.repair.particles import (
     FactorPosterior,
@@ -32,6 +39,7 @@ from sortsketch.repair.posterior import (
 )
 
 __all__ = [
+    "decision_for",
     "holes_from_posterior",
     "load_any_posterior",
     "load_prior",
@@ -42,10 +50,12 @@ __all__ = [
 
 def holes_from_posterior(program: Program, posterior: AnyPosterior) -> dict[str, Value]:
     """The holes a saved posterior says to run: those its last repair chose (kept on a
-    tie, see :func:`repair`) while they are still a most probable point, else the MAP.
+    tie, see :func:`repair`) while they are still a most probable point, else the MAP;
+    when that repair chose by expected overlap (:func:`decision_for`), those it chose.
     A factored posterior's chosen holes are those its last repair recorded (they may
     lie off the grid when they were kept), else its first particle."""
     chosen = (posterior.history[-1] if posterior.history else {}).get("holes")
+    by_expectation = "expected_sharpness" in posterior.settings
     if isinstance(posterior, FactorPosterior):
         if isinstance(chosen, dict):
             try:
@@ -61,7 +71,9 @@ def holes_from_posterior(program: Program, posterior: AnyPosterior) -> dict[str,
             holes = None
         index = grid.index_of(holes) if holes is not None else None
         top = float(posterior.probs.max())
-        if index is not None and float(posterior.probs[index]) >= top * (1 - TIE_RTOL):
+        if index is not None and (
+            by_expectation or float(posterior.probs[index]) >= top * (1 - TIE_RTOL)
+        ):
             return dict(holes or {})
     return posterior.map_holes()
 
@@ -107,3 +119,27 @@ def settings_for(
     eps = feedback_error if feedback_error is not None else (
         prior.feedback_error if prior is not None else FEEDBACK_ERROR_DEFAULT)
     return check_forget(lam), check_feedback_error(eps)
+
+
+def decision_for(
+    prior: AnyPosterior | None, decision: str | None = None, sharpness: float | None = None
+) -> tuple[Decision, float]:
+    """``(decision, β)`` for the next repair (:mod:`sortsketch.repair.decision`), as
+    :func:`settings_for` does for λ and ε: the decision as given, else the expected
+    overlap if ``prior`` records a β (``expected_sharpness``), else the MAP; β as given,
+    else as ``prior`` records it, else 1.
+
+    Raises:
+        UsageError: an unknown decision, β out of range, or a β given for the MAP.
+    """
+    recorded = prior.settings.get("expected_sharpness") if prior is not None else None
+    chosen = check_decision(decision) if decision is not None else (
+        "expected" if recorded is not None else DECISION_DEFAULT)
+    if chosen == "map":
+        if sharpness is not None:
+            raise UsageError("a sharpness is for the expected-overlap decision (--decision "
+                             "expected), not the MAP")
+        return chosen, SHARPNESS_DEFAULT
+    beta = sharpness if sharpness is not None else (
+        recorded if recorded is not None else SHARPNESS_DEFAULT)
+    return chosen, check_sharpness(beta)

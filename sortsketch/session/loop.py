@@ -29,7 +29,12 @@ from sortsketch.repair.exhaustive import engine_for
 from sortsketch.repair.outcome import AnyPosterior, Outcome
 from sortsketch.repair.pipeline import repair
 from sortsketch.repair.posterior import save_posterior
-from sortsketch.repair.posterior_files import holes_from_posterior, load_prior, settings_for
+from sortsketch.repair.posterior_files import (
+    decision_for,
+    holes_from_posterior,
+    load_prior,
+    settings_for,
+)
 from sortsketch.session.interactions import Interact, Interaction, interact
 
 __all__ = ["Iteration", "repair_loop"]
@@ -67,6 +72,8 @@ def repair_loop(
     holes_path: str | os.PathLike[str] | None = None,
     forget: float | None = None,
     feedback_error: float | None = None,
+    decision: str | None = None,
+    sharpness: float | None = None,
 ) -> Iterator[Iteration]:
     """The paper's Fig. 1 loop, one :class:`Iteration` per interaction, lazily.
 
@@ -80,13 +87,16 @@ def repair_loop(
     if given, as a behaviour folder keeps them. Without a simulated person (the
     robot) there is no user's wish: ``truth_overlap`` is NaN. ``forget`` and
     ``feedback_error`` are the repairs' forgetting factor λ and feedback-error
-    rate ε (:func:`sortsketch.repair.pipeline.repair`); not given, those the
-    saved posterior records, else the paper's (λ = 1, ε = 0).
+    rate ε (:func:`sortsketch.repair.pipeline.repair`), ``decision`` and
+    ``sharpness`` how the holes to run are chosen (:mod:`sortsketch.repair.decision`);
+    not given, those the saved posterior records, else the paper's (λ = 1, ε = 0,
+    the MAP).
     """
     directory = check_recording_dir(record_dir)
     engine = engine_for(program)
     posterior, holes = _starting_point(program, posterior_path)
     forget, feedback_error = settings_for(posterior, forget, feedback_error)
+    rule, beta = decision_for(posterior, decision, sharpness)
     for k in range(iterations):
         path = free_path(directory, f"{program.name}-session-seed{seed}-iter{k + 1}")
         run_seed = seed * 1000 + k
@@ -96,7 +106,7 @@ def repair_loop(
             outcome = repair(
                 program, [evidence.example], method="bayes", current=holes, prior=posterior,
                 engine=engine, history={"recording": path.name, "taps": done.taps},
-                forget=forget, feedback_error=feedback_error,
+                forget=forget, feedback_error=feedback_error, decision=rule, sharpness=beta,
             )
         except RepairError as e:  # no hole setting explains the feedback: keep going as is
             warnings.warn(f"{path.name}: {e}", stacklevel=1)
