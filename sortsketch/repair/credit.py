@@ -62,7 +62,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sortsketch.engine.vectorized import CHUNK_POINTS, GridRun
+from sortsketch.engine.vectorized import GridRun
 from sortsketch.errors import SortsketchError, UsageError
 from sortsketch.limits import read_input_bytes
 from sortsketch.repair.corrections import FeedbackKind, LengthMismatchError, fired_rows
@@ -242,6 +242,10 @@ def credit_correction(
     return soft
 
 
+SOFT_CHUNK = 2048
+"""Distinct traces scored against a soft trace at once (a few MB of temporaries)."""
+
+
 def expected_overlap(run: GridRun, soft: np.ndarray) -> np.ndarray:
     """Every grid point's expected overlap with a soft desired trace, shape ``(N,)``.
 
@@ -260,12 +264,12 @@ def expected_overlap(run: GridRun, soft: np.ndarray) -> np.ndarray:
         )
     if not n_ticks:
         return np.ones(len(run.inverse))
-    per_key = np.empty(n_keys)
-    ticks = np.arange(n_ticks)
-    for lo in range(0, n_keys, CHUNK_POINTS):  # bounded temporaries
-        block = run.states[lo : lo + CHUNK_POINTS].astype(np.int64)
-        per_key[lo : lo + CHUNK_POINTS] = soft[ticks, block].sum(axis=1) / n_ticks
-    return per_key[run.inverse]
+    per_key = np.zeros(n_keys)
+    for lo in range(0, n_keys, SOFT_CHUNK):  # bounded temporaries
+        block = run.states[lo : lo + SOFT_CHUNK]
+        for s in range(soft.shape[1]):  # a matrix-vector product per state: no gather
+            per_key[lo : lo + SOFT_CHUNK] += (block == s) @ soft[:, s]
+    return per_key[run.inverse] / n_ticks
 
 
 def expected_overlap_of_states(
