@@ -18,11 +18,14 @@ def test_the_conditions_are_clean_then_each_level_and_kind() -> None:
     assert names == ["clean", "miss 10%", "both 10%", "miss 20%", "both 20%"]
     assert robustness.feedback_rates("both", 0.2) == (0.1, 0.1)
     assert robustness.feedback_rates("wrong", 0.3) == (0.0, 0.3)
-    assert robustness.arms(config) == [(0.0, "window"), (0.2, "window")]
-    assert robustness.arms(robustness.Config(feedback_error=0)) == [(0.0, "window")]
+    assert robustness.arms(config) == [(0.0, "window", "map"), (0.2, "window", "map")]
+    assert robustness.arms(robustness.Config(feedback_error=0)) == [(0.0, "window", "map")]
     both = robustness.Config(feedback_models=("window", "credit"))
     assert [robustness.arm_name(*a) for a in robustness.arms(both)] == [
         "eps=0", "eps=0.2", "eps=0 credit", "eps=0.2 credit"]
+    decided = robustness.Config(feedback_error=0, decisions=("map", "expected"))
+    assert [robustness.arm_name(*a) for a in robustness.arms(decided)] == [
+        "eps=0", "eps=0 expected"]
 
 
 @pytest.mark.parametrize(
@@ -34,6 +37,8 @@ def test_the_conditions_are_clean_then_each_level_and_kind() -> None:
         ({"feedback_error": 1.0}, "feedback-error rate must be a number from 0"),
         ({"tasks": ("dance",)}, "unknown task 'dance' for experiment robustness"),
         ({"feedback_models": ("oracle",)}, "unknown feedback model 'oracle'"),
+        ({"decisions": ("mean",)}, "unknown decision 'mean'"),
+        ({"sharpness": -1.0}, "sharpness must be a number from 0 to 1000"),
     ],
 )
 def test_a_bad_config_is_a_one_line_usage_error(kwargs: dict, message: str) -> None:
@@ -93,3 +98,15 @@ def test_credit_assignment_is_an_arm_on_the_same_people() -> None:
     assert per["eps=0"]["miss 20%"]["taps_mean"][0] == per["eps=0 credit"]["miss 20%"]["taps_mean"][0]
     assert per["eps=0"]["clean"]["gap_mean"] == per["eps=0"]["clean"]["gap_se"] == 0.0
     assert "| eps=0 | eps=0 credit |" in robustness.table(results)
+
+
+def test_the_expected_overlap_decision_is_an_arm_on_the_same_people() -> None:
+    config = replace(robustness.quick(robustness.Config(tasks=("neck",), kinds=("miss",))),
+                     feedback_error=0.0, decisions=("map", "expected"), sharpness=10.0)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        results = robustness.run(config, pool)
+    assert results["arms"] == ["eps=0", "eps=0 expected"]
+    per = results["tasks"]["neck"]
+    assert per["eps=0"]["miss 20%"]["taps_mean"][0] == per["eps=0 expected"]["miss 20%"]["taps_mean"][0]
+    assert "sharpness 10" in robustness.table(results)
+    assert results["config"]["decisions"] == ["map", "expected"]

@@ -14,7 +14,9 @@ likelihood (ε = 0) and with the feedback-error likelihood at ``feedback_error``
 (:mod:`sortsketch.repair.robust`), each with every feedback model of
 ``feedback_models`` (Alg. 1's window, or credit assignment's delay
 distribution, :mod:`sortsketch.repair.credit`, refined across the person's
-sessions as ``session`` does); the interactions differ as the robots do.
+sessions as ``session`` does) and every decision of ``decisions`` (the
+posterior's mode, or the holes of highest expected overlap,
+:mod:`sortsketch.repair.decision`); the interactions differ as the robots do.
 
 Measured per iteration: the repaired holes' mean overlap on the test traces,
 and the taps the person made. The bar (issue #15): at 20 % the final overlap
@@ -37,6 +39,12 @@ from sortsketch.errors import UsageError
 from sortsketch.experiments import common
 from sortsketch.experiments.common import config_json, pyplot, run_jobs
 from sortsketch.repair.credit import DelayPrior
+from sortsketch.repair.decision import (
+    DECISIONS,
+    SHARPNESS_DEFAULT,
+    check_decision,
+    check_sharpness,
+)
 from sortsketch.repair.evidence import evidence_of, refine_delays
 from sortsketch.repair.exhaustive import engine_for
 from sortsketch.repair.pipeline import repair
@@ -79,6 +87,13 @@ class Config:
         "help": "how taps are read, each an arm with each ε: window (Alg. 1, W = 2 s) or "
                 "credit (a delay distribution refined across sessions)",
         "choices": FEEDBACK_MODELS})
+    decisions: tuple[str, ...] = field(default=("map",), metadata={
+        "help": "which holes each repair runs, each an arm: map (the posterior's mode, the "
+                "paper's) or expected (the highest expected overlap)",
+        "choices": DECISIONS})
+    sharpness: float = field(default=SHARPNESS_DEFAULT, metadata={
+        "help": "the expected decision's sharpness β (each trace counts as β observations)",
+        "low": 0.0, "high": 1000.0})
     runs: int = field(default=8, metadata={"help": "simulated people per task and condition"})
     iterations: int = field(default=5, metadata={"help": "sessions per person"})
     test_traces: int = field(default=30, metadata={"help": "open-loop test traces per task"})
@@ -99,6 +114,13 @@ class Config:
                 f"experiment robustness: unknown feedback model '{(bad or [''])[0][:40]}' "
                 f"(models: {', '.join(FEEDBACK_MODELS)})"
             )
+        bad = [d for d in self.decisions if d not in DECISIONS]
+        if bad or not self.decisions:
+            raise UsageError(
+                f"experiment robustness: unknown decision '{(bad or [''])[0][:40]}' "
+                f"(decisions: {', '.join(DECISIONS)})"
+            )
+        check_sharpness(self.sharpness)
         for level in self.levels:
             if isinstance(level, bool) or not isinstance(level, int | float) or not (
                 0 < level <= 1
@@ -138,12 +160,12 @@ def feedback_rates(kind: str, level: float) -> tuple[float, float]:
 
 def one_run(
     task: str, kind: str, level: float, feedback_error: float, iterations: int, seed: int,
-    feedback_model: str = "window",
+    feedback_model: str = "window", decision: str = "map", sharpness: float = SHARPNESS_DEFAULT,
 ) -> dict[str, Any]:
-    """One person's sessions in one condition, repaired with error rate ``feedback_error``
-    and taps read by ``feedback_model`` (credit: the delay prior refined after each
-    repair, as ``session`` does): per iteration the repaired holes' grid index and the
-    taps made."""
+    """One person's sessions in one condition, repaired with error rate ``feedback_error``,
+    taps read by ``feedback_model`` (credit: the delay prior refined after each
+    repair, as ``session`` does) and the holes chosen by ``decision`` (at β =
+    ``sharpness``): per iteration the repaired holes' grid index and the taps made."""
     from sortsketch.simulation.humans import sketch_for
     from sortsketch.simulation.scenario import bundled_scenario
     from sortsketch.simulation.user import SimulatedUser, run_closed_loop
@@ -165,7 +187,8 @@ def one_run(
                                states=run.states, holes=holes,
                                feedback_model="credit" if credit else "window", delays=delays)
         outcome = repair(program, [evidence.example], current=holes, prior=posterior,
-                         engine=engine, feedback_error=feedback_error)
+                         engine=engine, feedback_error=feedback_error,
+                         decision=check_decision(decision), sharpness=sharpness)
         posterior, holes = outcome.posterior, outcome.holes
         if credit and outcome.verdict != "nothing to repair":
             delays = refine_delays(program, [evidence], holes, delays)
@@ -174,16 +197,18 @@ def one_run(
     return out
 
 
-def arms(config: Config) -> list[tuple[float, str]]:
-    """The arms ``(ε, feedback model)``: the paper's ε = 0, and ``feedback_error`` if not 0,
-    each with every feedback model."""
+def arms(config: Config) -> list[tuple[float, str, str]]:
+    """The arms ``(ε, feedback model, decision)``: the paper's ε = 0, and ``feedback_error``
+    if not 0, each with every feedback model and every decision."""
     eps = [0.0] if config.feedback_error == 0 else [0.0, float(config.feedback_error)]
-    return [(e, m) for m in config.feedback_models for e in eps]
+    return [(e, m, d) for d in config.decisions for m in config.feedback_models for e in eps]
 
 
-def arm_name(feedback_error: float, feedback_model: str) -> str:
-    """``eps=0`` and the like for the window, ``eps=0.2 credit`` for credit assignment."""
-    return f"eps={feedback_error:g}" + ("" if feedback_model == "window" else f" {feedback_model}")
+def arm_name(feedback_error: float, feedback_model: str, decision: str = "map") -> str:
+    """``eps=0`` and the like for the window and the MAP, ``eps=0.2 credit`` for credit
+    assignment, ``eps=0 expected`` for the expected-overlap decision."""
+    return (f"eps={feedback_error:g}" + ("" if feedback_model == "window" else f" {feedback_model}")
+            + ("" if decision == "map" else f" {decision}"))
 
 
 def paired_gap(test: np.ndarray, clean: Sequence[dict[str, Any]],
@@ -222,11 +247,11 @@ def run(config: Config, executor: Executor | None = None, progress: bool = False
     keys = [(t, e, c, r) for t in config.tasks for e in eps_arms for c in conds
             for r in range(config.runs)]
     calls = [partial(one_run, t, c[0], c[1], e[0], config.iterations, config.seed * 7919 + r,
-                     e[1]) for t, e, c, r in keys]
+                     e[1], e[2], config.sharpness) for t, e, c, r in keys]
     jobs: list[Callable[[], Any]] = [*test_jobs, *calls]
     done: list[Any] = run_jobs(jobs, executor, progress, desc="experiment robustness")
     tests = dict(zip(config.tasks, done[: len(test_jobs)], strict=True))
-    runs: dict[tuple[str, tuple[float, str], str], list[dict[str, Any]]] = {}
+    runs: dict[tuple[str, tuple[float, str, str], str], list[dict[str, Any]]] = {}
     for (t, e, c, _), result in zip(keys, done[len(test_jobs):], strict=True):
         runs.setdefault((t, e, condition_name(*c)), []).append(result)
     names = [condition_name(*c) for c in conds]
@@ -296,7 +321,10 @@ def table(results: dict[str, Any]) -> str:
               "closed-loop session; in brackets the difference to clean feedback in the same "
               "arm, person by person (the same people), ± its standard error. Taps: the person's taps in each session (mean). eps=0: the paper's "
               "likelihood; eps>0: the feedback-error likelihood (sortsketch.repair.robust); credit: taps "
-              "read by credit assignment (sortsketch.repair.credit) instead of Alg. 1's window. "
+              "read by credit assignment (sortsketch.repair.credit) instead of Alg. 1's window; "
+              "expected: the holes of highest expected overlap under the posterior "
+              f"(sharpness {results['config'].get('sharpness', 1):g}) instead of its mode "
+              "(sortsketch.repair.decision). "
               "'within noise': the bar lies within two standard errors of the gap."]
     return "\n".join(lines) + "\n"
 

@@ -61,6 +61,9 @@ is a compromise no trace asked for (storytelling 0.77, Q&A 0.87 on the test trac
 
 MAX_SHARPNESS = 1000.0
 
+PREDICTIVE_CHUNK = 2048
+"""Distinct traces counted into the predictive at once (a few MB of temporaries)."""
+
 
 def check_decision(decision: str) -> Decision:
     """``decision`` if it is one of :data:`DECISIONS`, else :class:`UsageError`."""
@@ -100,11 +103,15 @@ def predictive(run: GridRun, probs: np.ndarray) -> np.ndarray:
     """The posterior predictive state per tick on ``run``'s input, shape ``(T, S)``:
     ``q[t, s]``, the mass of the grid points whose trace is in state ``s`` at tick ``t``."""
     mass = np.bincount(run.inverse, weights=probs, minlength=run.n_distinct)
+    n_keys, n_ticks = run.states.shape
     n_states = len(run.program.states)
-    q = np.empty((run.states.shape[1], n_states))
-    for s in range(n_states):
-        q[:, s] = mass @ (run.states == s)
-    return q / max(float(mass.sum()), np.finfo(float).tiny)
+    cells = np.arange(n_ticks) * n_states  # tick t, state s -> cell t * S + s
+    q = np.zeros(n_ticks * n_states)
+    for lo in range(0, n_keys, PREDICTIVE_CHUNK):  # bounded temporaries
+        block = run.states[lo : lo + PREDICTIVE_CHUNK]
+        weights = np.broadcast_to(mass[lo : lo + PREDICTIVE_CHUNK, None], block.shape)
+        q += np.bincount((cells + block).ravel(), weights.ravel(), n_ticks * n_states)
+    return q.reshape(n_ticks, n_states) / max(float(mass.sum()), np.finfo(float).tiny)
 
 
 def expected_overlaps(runs: Sequence[GridRun], probs: np.ndarray) -> np.ndarray:
