@@ -12,7 +12,13 @@ from sortsketch.cli import main
 from sortsketch.errors import UsageError
 from sortsketch.language import compile_source
 from sortsketch.repair import Example, joint_prior
-from sortsketch.repair.decision import expected_overlaps, predictive, sharpened
+from sortsketch.repair.decision import (
+    SHORTLIST,
+    choice_scores,
+    expected_overlaps,
+    predictive,
+    sharpened,
+)
 from sortsketch.repair.exhaustive import engine_for
 from sortsketch.repair.pipeline import decision_for, holes_from_posterior, repair
 from sortsketch.repair.posterior import Posterior, load_posterior
@@ -67,6 +73,14 @@ def test_expected_overlap_is_the_posterior_average_of_pairwise_overlaps() -> Non
         assert got[i] == pytest.approx(by_definition, rel=1e-9)
     q = predictive(run, probs)
     np.testing.assert_allclose(q.sum(axis=1), 1.0)
+    # the choice is made among the most probable points only (neck: 714 > 256)
+    prior = joint_prior(program)
+    scores = choice_scores([run], probs, prior, 10.0)
+    sharp = sharpened(probs, prior, 10.0)
+    listed = np.isfinite(scores)
+    assert listed.sum() == SHORTLIST
+    assert sharp[listed].min() >= sharp[~listed].max()
+    np.testing.assert_array_equal(scores[listed], expected_overlaps([run], sharp)[listed])
 
 
 def test_sharpening_raises_each_traces_likelihood_to_the_power_beta() -> None:

@@ -22,7 +22,11 @@ The paper's likelihood (the overlap, between 0 and 1) makes a trace count for
 little: on one trace a program favours another by at most the ratio of their
 overlaps. ``sharpness`` β counts each trace as β observations
 (:func:`sharpened`: ``prior · (posterior / prior)^β``) for the decision only;
-the posterior saved is the paper's.
+the posterior saved is the paper's. And the choice is made among the
+:data:`SHORTLIST` most probable points only (:func:`choice_scores`): over a
+whole flat posterior the best expected overlap can be a point the evidence
+hardly supports, a compromise between the timings the posterior spreads over
+(Q&A's 1 s silence timeout where every tap asked for 0.5 s).
 """
 
 from __future__ import annotations
@@ -44,6 +48,7 @@ __all__ = [
     "Decision",
     "check_decision",
     "check_sharpness",
+    "choice_scores",
     "expected_overlaps",
     "predictive",
     "sharpened",
@@ -56,10 +61,14 @@ DECISION_DEFAULT: Decision = "map"
 
 SHARPNESS_DEFAULT = 10.0
 """β = 10, chosen on simulated people (README, "Wrong feedback"): at β = 1 (the paper's
-posterior as it is) the expectation is taken over so flat a posterior that the choice
-is a compromise no trace asked for (storytelling 0.77, Q&A 0.87 on the test traces)."""
+posterior as it is) the expectation is taken over so flat a posterior that its
+shortlist is nearly the prior's."""
 
 MAX_SHARPNESS = 1000.0
+
+SHORTLIST = 256
+"""The most probable points (of the sharpened posterior) the expected-overlap choice is
+made among; chosen with β on simulated people (README, "Wrong feedback")."""
 
 PREDICTIVE_CHUNK = 2048
 """Distinct traces counted into the predictive at once (a few MB of temporaries)."""
@@ -123,3 +132,17 @@ def expected_overlaps(runs: Sequence[GridRun], probs: np.ndarray) -> np.ndarray:
     for run in runs:
         total += expected_overlap(run, predictive(run, probs))
     return total
+
+
+def choice_scores(
+    runs: Sequence[GridRun], posterior: np.ndarray, prior: np.ndarray, sharpness: float
+) -> np.ndarray:
+    """What the expected-overlap decision maximises, shape ``(N,)``: each of the
+    :data:`SHORTLIST` most probable points of the sharpened posterior (ties in grid
+    order) scored by its expected overlap under it (:func:`expected_overlaps`), every
+    other point ``-inf``."""
+    sharp = sharpened(posterior, prior, sharpness)
+    shortlist = np.argsort(-sharp, kind="stable")[:SHORTLIST]
+    out = np.full(len(sharp), -np.inf)
+    out[shortlist] = expected_overlaps(runs, sharp)[shortlist]
+    return out

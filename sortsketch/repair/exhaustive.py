@@ -27,8 +27,7 @@ from sortsketch.repair.decision import (
     DECISION_DEFAULT,
     SHARPNESS_DEFAULT,
     Decision,
-    expected_overlaps,
-    sharpened,
+    choice_scores,
 )
 from sortsketch.repair.outcome import (
     TIE_RTOL,
@@ -115,7 +114,7 @@ def repair_exhaustive(
         )
     utility = scores
     if decision == "expected" and posterior is not None:
-        utility = expected_overlaps(runs, sharpened(scores, joint_prior(program), sharpness))
+        utility = choice_scores(runs, scores, joint_prior(program), sharpness)
     index, verdict = _chosen(utility, current_index)
     holes = dict(old) if verdict == "kept" else grid.point(index)
     if posterior is not None:

@@ -204,9 +204,10 @@ def repair(
             the rewritten sketch's, and the grid must be enumerable.
         decision, sharpness: which point to run (bayes, enumerated grids;
             :mod:`sortsketch.repair.decision`): ``"map"`` (the default, the
-            paper's) the posterior's mode; ``"expected"`` the point with the
-            highest overlap in expectation over the posterior sharpened by β =
-            ``sharpness``, summed over ``examples``' inputs. The posterior is
+            paper's) the posterior's mode; ``"expected"``, of the posterior's
+            most probable points, the one with the highest overlap in
+            expectation over the posterior sharpened by β = ``sharpness``,
+            summed over ``examples``' inputs. The posterior is
             the same either way; an expected-overlap update records β in its
             settings, and the holes it chose are those a saved posterior names
             (:func:`holes_from_posterior`).
