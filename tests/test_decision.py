@@ -132,17 +132,22 @@ def test_decision_for_takes_the_flag_then_the_file_then_the_mode() -> None:
         decision_for(None, sharpness=2)
 
 
+def repair_args(folder: Path) -> list[str]:
+    """``repair`` of THREE on X towards level 2's trace, its files written in ``folder``."""
+    sketch = folder / "three.sks"
+    sketch.write_text(THREE, encoding="utf-8")
+    data = folder / "in.csv"
+    data.write_text("x\n" + "".join(f"{v}\n" for v in X), encoding="utf-8")
+    target = folder / "target.json"
+    target.write_text(json.dumps(LEVEL_2), encoding="utf-8")
+    return ["repair", str(sketch), str(data), "--target", str(target)]
+
+
 def test_a_saved_expected_choice_is_what_the_next_repair_and_session_run(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    sketch = tmp_path / "three.sks"
-    sketch.write_text(THREE, encoding="utf-8")
-    data = tmp_path / "in.csv"
-    data.write_text("x\n" + "".join(f"{v}\n" for v in X), encoding="utf-8")
-    target = tmp_path / "target.json"
-    target.write_text(json.dumps(LEVEL_2), encoding="utf-8")
     post = tmp_path / "p.npz"
-    base = ["repair", str(sketch), str(data), "--target", str(target)]
+    base = repair_args(tmp_path)
     assert main([*base, "--decision", "expected", "--sharpness", "1",
                  "--save-posterior", str(post)]) == 0
     saved = load_posterior(post)  # read back as the next session reads it
@@ -172,13 +177,7 @@ def test_a_saved_expected_choice_is_what_the_next_repair_and_session_run(
 def test_bad_decision_flags_are_one_line_and_exit_2(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], flags: list[str], message: str
 ) -> None:
-    sketch = tmp_path / "three.sks"
-    sketch.write_text(THREE, encoding="utf-8")
-    data = tmp_path / "in.csv"
-    data.write_text("x\n" + "".join(f"{v}\n" for v in X), encoding="utf-8")
-    target = tmp_path / "target.json"
-    target.write_text(json.dumps(LEVEL_2), encoding="utf-8")
-    assert main(["repair", str(sketch), str(data), "--target", str(target), *flags]) == 2
+    assert main([*repair_args(tmp_path), *flags]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert message in err[-1] and "Traceback" not in "\n".join(err)
 
