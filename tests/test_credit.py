@@ -287,6 +287,19 @@ def test_the_experiment_config_refuses_unknown_people_and_tasks() -> None:
     small = experiment.quick(experiment.Config())
     assert (small.runs, small.iterations, small.test_traces) == (2, 2, 4)
     assert small.people == ("plain",)
+    with pytest.raises(UsageError, match="the decision must be map or expected, not 'mean'"):
+        experiment.Config(decision="mean")
+
+
+def test_the_experiment_can_repair_its_people_by_expected_overlap() -> None:
+    from sortsketch.experiments import credit as experiment
+    from sortsketch.repair.decision import SHORTLIST
+
+    mode = experiment.one_run("neck", "credit", 2, 6)
+    expected = experiment.one_run("neck", "credit", 2, 6, decision="expected")
+    assert mode["taps"][0] == expected["taps"][0]  # the same person's first session
+    assert len(expected["index"]) == 2 and all(0 <= i < 714 for i in expected["index"])
+    assert SHORTLIST < 714  # neck's grid is larger than the shortlist: the rule is exercised
 
 
 def test_the_experiment_table_compares_credit_with_the_best_window() -> None:

@@ -32,6 +32,7 @@ from sortsketch.experiments import common
 from sortsketch.experiments.common import config_json, pyplot, run_jobs
 from sortsketch.repair import Example
 from sortsketch.repair.credit import DelayPrior, credit_correction
+from sortsketch.repair.decision import DECISIONS, Decision, check_decision
 from sortsketch.repair.evidence import Evidence, evidence_of, refine_delays
 from sortsketch.repair.exhaustive import engine_for
 from sortsketch.repair.outcome import Outcome
@@ -76,6 +77,10 @@ class Config:
     speech: str = field(default="recorded", metadata={
         "help": "how re-run candidates hear sayFinished (sketches that hear it): as "
                 "recorded, or from their own speech", "choices": SPEECH_MODELS})
+    decision: str = field(default="map", metadata={
+        "help": "which holes every repair runs: map (the posterior's mode, the paper's) or "
+                "expected (the highest expected overlap, sortsketch.repair.decision)",
+        "choices": DECISIONS})
 
     def __post_init__(self) -> None:
         """Refuse unknown tasks and people (a one-line :class:`UsageError`)."""
@@ -86,6 +91,7 @@ class Config:
                              f"(people: {', '.join(PEOPLE)})")
         object.__setattr__(self, "people", tuple(self.people))
         check_speech(self.speech)
+        check_decision(self.decision)
 
 
 def quick(config: Config) -> Config:
@@ -128,11 +134,13 @@ def test_overlap(task: str, seeds: list[int], speech: Speech = "recorded") -> li
 
 
 def one_run(task: str, model: str, iterations: int, seed: int,
-            people: str = "plain", speech: Speech = "recorded") -> dict[str, Any]:
+            people: str = "plain", speech: Speech = "recorded",
+            decision: Decision = "map") -> dict[str, Any]:
     """One person's sessions under one feedback model: per iteration the repaired holes'
     grid index, the taps, and (credit) the median of the delays the session was read with,
     in ms. ``speech="model"`` re-runs candidates with their own speech where the sketch
-    hears it (:mod:`sortsketch.repair.speech`)."""
+    hears it (:mod:`sortsketch.repair.speech`); ``decision`` chooses the holes each
+    repair runs (:mod:`sortsketch.repair.decision`, at its default sharpness)."""
     from sortsketch.simulation.behaviours import with_behaviours
     from sortsketch.simulation.humans import sketch_for
     from sortsketch.simulation.scenario import bundled_scenario
@@ -165,10 +173,11 @@ def one_run(task: str, model: str, iterations: int, seed: int,
             out["median_delay_ms"].append(delays.median_ms())
         if reread:
             sessions.append(evidence)
-            outcome, delays = reread_repair(program, sessions, holes, engine, scoring)
+            outcome, delays = reread_repair(program, sessions, holes, engine, scoring,
+                                            decision=decision)
         else:
             outcome = repair(program, [evidence.example], current=holes, prior=posterior,
-                             engine=engine)
+                             engine=engine, decision=decision)
             posterior = outcome.posterior
             if model == "credit" and outcome.verdict != "nothing to repair":
                 delays = refine_delays(scoring, [evidence], outcome.holes, delays)
@@ -192,8 +201,8 @@ def read_with(program: Program, sessions: Sequence[Evidence], delays: DelayPrior
 
 
 def reread_repair(program: Program, sessions: Sequence[Evidence], holes: Mapping[str, Value],
-                  engine: VectorizedEngine, scoring: Program | None = None
-                  ) -> tuple[Outcome, DelayPrior]:
+                  engine: VectorizedEngine, scoring: Program | None = None,
+                  decision: Decision = "map") -> tuple[Outcome, DelayPrior]:
     """Holes and delays inferred together, in two stages: every session so far read with
     the broad prior and Bayes-repaired from the holes' prior; the delays those holes
     explain the taps with (the broad prior updated by them); every session re-read with
@@ -209,9 +218,11 @@ def reread_repair(program: Program, sessions: Sequence[Evidence], holes: Mapping
     :mod:`sortsketch.repair.speech`), which reads the delays off the repaired holes.
     """
     broad = DelayPrior.broad(program.tick_ms)
-    first = repair(program, read_with(program, sessions, broad), current=holes, engine=engine)
+    first = repair(program, read_with(program, sessions, broad), current=holes, engine=engine,
+                   decision=decision)
     delays = refine_delays(scoring or program, sessions, first.holes, broad)
-    again = repair(program, read_with(program, sessions, delays), current=holes, engine=engine)
+    again = repair(program, read_with(program, sessions, delays), current=holes, engine=engine,
+                   decision=decision)
     return again, delays
 
 
@@ -227,7 +238,7 @@ def run(config: Config, executor: Executor | None = None, progress: bool = False
     keys = [(c, t, m, r) for c in config.people for t in config.tasks for m in names
             for r in range(config.runs)]
     run_calls = [partial(one_run, t, m, config.iterations, config.seed * 7919 + r, c,
-                         config.speech)  # type: ignore[arg-type]
+                         config.speech, config.decision)  # type: ignore[arg-type]
                  for c, t, m, r in keys]
     jobs: list[Callable[[], Any]] = [*test_jobs, *run_calls]
     done: list[Any] = run_jobs(jobs, executor, progress, desc="experiment credit")
