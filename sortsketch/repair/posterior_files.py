@@ -127,7 +127,8 @@ def decision_for(
     """``(decision, β)`` for the next repair (:mod:`sortsketch.repair.decision`), as
     :func:`settings_for` does for λ and ε: the decision as given, else the expected
     overlap if ``prior`` records a β (``expected_sharpness``), else the MAP; β as given,
-    else as ``prior`` records it, else 1.
+    else as ``prior`` records it, else
+    :data:`~sortsketch.repair.decision.SHARPNESS_DEFAULT`.
 
     Raises:
         UsageError: an unknown decision, β out of range, or a β given for the MAP.
