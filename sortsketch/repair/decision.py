@@ -65,7 +65,7 @@ posterior as it is) the expectation is taken over so flat a posterior that its
 shortlist is nearly the prior's."""
 
 MAX_SHARPNESS = 1000.0
-"""Past this the sharpened posterior is the mode for any grid these sketches have."""
+"""The largest β accepted (``--sharpness``'s range); β → ∞ would be the mode again."""
 
 SHORTLIST = 256
 """The most probable points (of the sharpened posterior) the expected-overlap choice is
