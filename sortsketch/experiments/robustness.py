@@ -41,6 +41,7 @@ from sortsketch.experiments.common import config_json, pyplot, run_jobs
 from sortsketch.repair.credit import DelayPrior
 from sortsketch.repair.decision import (
     DECISIONS,
+    MAX_SHARPNESS,
     SHARPNESS_DEFAULT,
     check_decision,
     check_sharpness,
@@ -93,7 +94,7 @@ class Config:
         "choices": DECISIONS})
     sharpness: float = field(default=SHARPNESS_DEFAULT, metadata={
         "help": "the expected decision's sharpness β (each trace counts as β observations)",
-        "low": 0.0, "high": 1000.0})
+        "low": 0.0, "high": MAX_SHARPNESS})
     runs: int = field(default=8, metadata={"help": "simulated people per task and condition"})
     iterations: int = field(default=5, metadata={"help": "sessions per person"})
     test_traces: int = field(default=30, metadata={"help": "open-loop test traces per task"})
@@ -323,7 +324,7 @@ def table(results: dict[str, Any]) -> str:
               "likelihood; eps>0: the feedback-error likelihood (sortsketch.repair.robust); credit: taps "
               "read by credit assignment (sortsketch.repair.credit) instead of Alg. 1's window; "
               "expected: the holes of highest expected overlap under the posterior "
-              f"(sharpness {results['config'].get('sharpness', 1):g}) instead of its mode "
+              f"(sharpness {results['config'].get('sharpness', SHARPNESS_DEFAULT):g}) instead of its mode "
               "(sortsketch.repair.decision). "
               "'within noise': the bar lies within two standard errors of the gap."]
     return "\n".join(lines) + "\n"
