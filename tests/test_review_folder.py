@@ -19,6 +19,7 @@ from sortsketch.cli import main
 from sortsketch.errors import SortsketchError
 from sortsketch.language import load
 from sortsketch.repair.holes import read_holes_file
+from sortsketch.repair.pipeline import repair as repair_holes
 from sortsketch.repair.posterior import load_posterior
 from sortsketch.review.api import (
     REPLACED_POSTERIOR,
@@ -26,6 +27,7 @@ from sortsketch.review.api import (
     ReviewSession,
     behaviour_folder,
 )
+from sortsketch.review.recordings import evidence
 from sortsketch.traces import RecordingWriter
 
 SORTSKETCH = str(Path(sys.executable).with_name("sortsketch"))
@@ -109,6 +111,51 @@ def test_save_writes_the_folders_holes_and_posterior_that_run_and_session_start_
     resolved = resolve(str(behaviour), user="robot")
     assert resolved.holes == program.bind(repaired)
     assert resolved.posterior == str(behaviour / "posterior.npz")
+
+
+def test_a_folder_repair_goes_on_with_the_settings_its_posterior_records(
+    behaviour: Path,
+) -> None:
+    """A folder whose posterior was made with λ, ε and the expected-overlap decision is
+    repaired on the page with them (not the paper's defaults, which choose other holes
+    here), and Save keeps them for the next session."""
+    program = load(str(behaviour / "tilts.sks"))
+    posterior = behaviour / "posterior.npz"
+    assert main(["repair", str(behaviour / "tilts.sks"),
+                 str(behaviour / "recordings" / "one.jsonl"), "--forget", "0.5",
+                 "--feedback-error", "0.2", "--decision", "expected", "--sharpness", "3",
+                 "--save-posterior", str(posterior)]) == 0
+    session = open_folder(behaviour)
+    summary = session.repair(["one.jsonl", "two.jsonl"], "bayes")
+    assert summary["settings"] == {"forget": 0.5, "feedback_error": 0.2,
+                                   "decision": "expected", "sharpness": 3.0}
+    repaired = program.bind({h["name"]: h["new"] for h in summary["holes"]})
+    found = [evidence(session.recordings.entry(n), program, session.window_ms)
+             for n in ("one.jsonl", "two.jsonl")]
+    examples = [f.example for f in found]
+    same = repair_holes(program, examples, current=found[-1].holes, forget=0.5,
+                        feedback_error=0.2, decision="expected", sharpness=3)
+    assert same.holes == repaired
+    assert repair_holes(program, examples, current=found[-1].holes).holes != repaired
+    session.save_repair()
+    saved = load_posterior(posterior)
+    assert saved.settings == {"forget": 0.5, "feedback_error": 0.2, "expected_sharpness": 3.0}
+    assert resolve(str(behaviour), user="robot").holes == repaired
+    # search has no decision; a plain folder (no posterior) repairs with the defaults
+    assert session.repair(["one.jsonl"], "search")["settings"] == {
+        "forget": 0.5, "feedback_error": 0.2}
+    posterior.unlink()
+    assert open_folder(behaviour).repair(["one.jsonl"], "bayes")["settings"] == {
+        "forget": 1.0, "feedback_error": 0.0, "decision": "map", "sharpness": 10.0}
+
+
+def test_a_folder_whose_posterior_is_not_one_is_refused_on_repair_in_one_line(
+    behaviour: Path,
+) -> None:
+    (behaviour / "posterior.npz").write_bytes(b"not a zip")
+    with pytest.raises(SortsketchError, match=r"posterior\.npz: .*\Z") as err:
+        open_folder(behaviour).repair(["one.jsonl"], "bayes")
+    assert "\n" not in str(err.value)
 
 
 def test_a_search_repair_saved_in_a_folder_moves_the_older_posterior_aside(

@@ -478,8 +478,8 @@ $("repair").addEventListener("click", async () => {
     draw();
     if (repairedFor(review.data.name)) loadDiagram(review.data.name, "repaired").catch(fail);
     $("save").disabled = false;
-    setStatus(`repaired by ${review.repair.method} over ${review.repair.grid_size} grid points ` +
-      `in ${review.repair.seconds.toFixed(2)} s`);
+    setStatus(`repaired by ${review.repair.method} (${settingsText(review.repair.settings)}) ` +
+      `over ${review.repair.grid_size} grid points in ${review.repair.seconds.toFixed(2)} s`);
   } catch (e) { fail(e); } finally { $("repair").disabled = false; }
 });
 
@@ -490,6 +490,13 @@ $("save").addEventListener("click", async () => {
       (saved.replaced_posterior ? ` (the older posterior moved to ${saved.replaced_posterior})` : ""));
   } catch (e) { fail(e); }
 });
+
+// The settings the repair went on with (a behaviour folder's posterior records them).
+function settingsText(s) {
+  const parts = [`λ = ${s.forget}`, `ε = ${s.feedback_error}`];
+  if (s.decision) parts.push(s.decision === "expected" ? `expected overlap, β = ${s.sharpness}` : "MAP");
+  return parts.join(", ");
+}
 
 function renderRepair() {
   const r = review.repair;

@@ -266,9 +266,12 @@ class ReviewSession:
         """Repair the holes over the named recordings, targets being their corrected bands.
 
         See :func:`sortsketch.review.repair.repair_recordings`; the result is
-        kept for :meth:`save_repair`.
+        kept for :meth:`save_repair`. In a behaviour folder the repair goes on with
+        the settings its ``posterior.npz`` records (λ, ε, the decision).
         """
-        result = page_repair.repair_recordings(self.recordings, names, method, self.window_ms)
+        settings_from = self.behaviour.posterior if self.behaviour is not None else None
+        result = page_repair.repair_recordings(
+            self.recordings, names, method, self.window_ms, settings_from)
         self.last_repair = result
         return result.summary
 

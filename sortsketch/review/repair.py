@@ -52,20 +52,31 @@ def selected_entries(recordings: Recordings, names: Any) -> list[Entry]:
 
 
 def repair_recordings(
-    recordings: Recordings, names: Any, method: Any, window_ms: float
+    recordings: Recordings,
+    names: Any,
+    method: Any,
+    window_ms: float,
+    settings_from: Path | None = None,
 ) -> RepairResult:
     """Repair the holes over the named recordings, targets being their corrected bands.
 
     The current holes are those of the last recording named (the newest
     when the page lists a session's iterations in order); they stay when
-    nothing asks for a change or they tie with the best. The summary gives the
-    holes before and after, the verdict, overlap before/after per recording,
-    each hole's marginal (posterior for Bayes, normalized summed overlap for
-    search) and the state band the repaired program produces on each.
+    nothing asks for a change or they tie with the best. The repair starts
+    from the sketch's prior, since the named recordings are all its evidence,
+    but goes on with the settings (λ, ε, the decision and β) that the posterior
+    file ``settings_from`` records, when it exists (a behaviour folder's
+    ``posterior.npz``: what ``session`` would go on with), so that Save does
+    not quietly turn them back to the paper's. The summary gives the holes
+    before and after, the verdict, the settings, overlap before/after per
+    recording, each hole's marginal (posterior for Bayes, normalized summed
+    overlap for search) and the state band the repaired program produces on
+    each.
 
     Raises:
         ReviewRequestError: an unknown method, a bad list of names, or
             recordings of different sketches.
+        SortsketchError: ``settings_from`` exists and is not a posterior file.
     """
     from sortsketch.repair.outcome import METHODS
     from sortsketch.repair.pipeline import repair as repair_holes
@@ -79,17 +90,20 @@ def repair_recordings(
         raise ReviewRequestError("the selected recordings are for different sketches")
     program = next(iter(programs.values()))
     found = [evidence(e, program, window_ms) for e in entries]
+    settings = _settings(settings_from, method)
     outcome = repair_holes(
         program,
         [ev.example for ev in found],
         method=method,
         current=found[-1].holes,
         history={"inputs": [e.name for e in entries], "method": method},
+        **settings,
     )
     summary = {
         "program": program.name,
         "method": method,
         "verdict": outcome.verdict,
+        "settings": settings,
         "holes": [
             {
                 "name": h.name,
@@ -106,6 +120,23 @@ def repair_recordings(
     }
     posterior = outcome.posterior if outcome.verdict != "nothing to repair" else None
     return RepairResult(program, dict(outcome.holes), posterior, summary)
+
+
+def _settings(path: Path | None, method: str) -> dict[str, Any]:
+    """The repair settings a posterior file records (the defaults without one), as
+    :func:`sortsketch.repair.pipeline.repair`'s keywords; the decision is Bayes' only."""
+    from sortsketch.repair.posterior_files import (
+        decision_for,
+        load_any_posterior,
+        settings_for,
+    )
+
+    recorded = load_any_posterior(path) if path is not None and path.exists() else None
+    forget, feedback_error = settings_for(recorded)
+    out: dict[str, Any] = {"forget": forget, "feedback_error": feedback_error}
+    if method == "bayes":
+        out["decision"], out["sharpness"] = decision_for(recorded)
+    return out
 
 
 def _per_recording(
