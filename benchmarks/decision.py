@@ -1,6 +1,7 @@
 """What the expected-overlap decision costs a repair (``repair --decision expected``).
 
-For each bundled task, on closed-loop simulated sessions from the sketch's
+For each bundled task (and storytelling on a finer grid, :data:`FINE`), on
+closed-loop simulated sessions from the sketch's
 initial holes: one Bayes repair of the session's implicit correction choosing
 the posterior's mode, and one choosing the holes of highest expected overlap
 (:mod:`sortsketch.repair.decision`), both with a warm engine (compiled before
@@ -21,12 +22,27 @@ from typing import Any
 
 import numpy as np
 
-from sortsketch.language import load
+import sortsketch.sketches
+from sortsketch.language import Program, compile_source, load
 from sortsketch.repair.exhaustive import engine_for
 from sortsketch.repair.pipeline import evidence_of, repair
 from sortsketch.simulation import run_closed_loop, user_for_task
 
 TASKS = ("storytelling", "neck", "qa")
+
+FINE = "storytelling-fine"
+"""Storytelling with its windows in 100 ms and its speaking level in 2.5 dB steps
+(222,264 points, the size where an enumerated grid's choice costs most)."""
+
+
+def sketch(name: str) -> Program:
+    """A bundled task's sketch, or :data:`FINE`'s."""
+    if name != FINE:
+        return load(name)
+    text = (Path(sortsketch.sketches.__file__).parent / "storytelling.sks").read_text()
+    text = text.replace("uniform(0, 2000, step=200)", "uniform(0, 2000, step=100)")
+    text = text.replace("uniform(-90, -40, step=5)", "uniform(-90, -40, step=2.5)")
+    return compile_source(text, f"{FINE}.sks")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -36,8 +52,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="write results as JSON")
     args = parser.parse_args(argv)
     rows: list[dict[str, Any]] = []
-    for task in TASKS:
-        program = load(task)
+    for name in (*TASKS, FINE):
+        task = "storytelling" if name == FINE else name
+        program = sketch(name)
         engine = engine_for(program)
         seconds: dict[str, list[float]] = {"map": [], "expected": []}
         for seed in range(2 if args.quick else 8):
@@ -49,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
             for decision in seconds:
                 outcome = repair(program, [example], engine=engine, decision=decision)  # type: ignore[arg-type]
                 seconds[decision].append(outcome.seconds)
-        row = {"task": task, "grid": engine.grid.size,
+        row = {"task": name, "grid": engine.grid.size,
                **{k: statistics.median(v) for k, v in seconds.items()}}
         rows.append(row)
     print("| task | grid points | mode (s) | expected overlap (s) |")

@@ -83,10 +83,11 @@ def test_repair_bayes_saves_a_posterior_that_continues_as_a_prior(
 ) -> None:
     post = files["dir"] / "post.npz"
     args = ["repair", str(files["sketch"]), str(files["input"]), "--target", str(files["target"])]
-    code, out, _ = run(capsys, *args, "--save-posterior", str(post), "--json")
+    code, out, _ = run(capsys, *args, "--decision", "map", "--save-posterior", str(post), "--json")
     assert code == 0
     first = load_posterior(post)
     assert json.loads(out)["holes"] == {"above": True, "level": 2}  # the prior favours level 2
+    # no --decision: a posterior made with the MAP goes on with it
     code, out, _ = run(capsys, *args, "--prior", str(post), "--save-posterior", str(post), "--json")
     assert code == 0
     second = load_posterior(post)
@@ -174,7 +175,7 @@ def test_apply_writes_a_sketch_with_the_repaired_initial_values(
     assert code == 0 and "ok" in out
     post = files["dir"] / "p.npz"
     assert main(["repair", str(files["sketch"]), str(files["input"]), "--target",
-                 str(files["target"]), "--save-posterior", str(post)]) == 0
+                 str(files["target"]), "--decision", "map", "--save-posterior", str(post)]) == 0
     capsys.readouterr()
     code, out, err = run(capsys, "apply", str(files["sketch"]), "--holes", str(post))
     assert code == 0

@@ -13,6 +13,7 @@ from sortsketch.errors import UsageError
 from sortsketch.language import compile_source
 from sortsketch.repair import Example, joint_prior
 from sortsketch.repair.decision import (
+    SHARPNESS_DEFAULT,
     SHORTLIST,
     choice_scores,
     expected_overlaps,
@@ -20,7 +21,12 @@ from sortsketch.repair.decision import (
     sharpened,
 )
 from sortsketch.repair.exhaustive import engine_for
-from sortsketch.repair.pipeline import decision_for, holes_from_posterior, repair
+from sortsketch.repair.pipeline import (
+    decision_for,
+    holes_from_posterior,
+    repair,
+    resolved_decision,
+)
 from sortsketch.repair.posterior import Posterior, load_posterior
 
 THREE = """program three;
@@ -44,7 +50,7 @@ def wanted() -> Example:
 
 def test_the_mode_and_the_best_expected_overlap_differ_as_worked_by_hand() -> None:
     # prior .5 : .25 : .25, overlaps with the wish .75, 1, .75: posterior .4615, .3077, .2308
-    mode = repair(PROGRAM, [wanted()])
+    mode = repair(PROGRAM, [wanted()], decision="map")
     expected = repair(PROGRAM, [wanted()], decision="expected", sharpness=1)
     assert isinstance(mode.posterior, Posterior) and isinstance(expected.posterior, Posterior)
     np.testing.assert_allclose(mode.posterior.probs, np.array([0.375, 0.25, 0.1875]) / 0.8125)
@@ -121,7 +127,9 @@ def test_bad_decisions_are_one_line_usage_errors(kwargs: dict, message: str) -> 
 
 def test_decision_for_takes_the_flag_then_the_file_then_the_mode() -> None:
     prior = Posterior.prior_of(PROGRAM, joint_prior(PROGRAM))
-    assert decision_for(None)[0] == decision_for(prior)[0] == "map"
+    assert decision_for(None)[0] is None  # the grid's default (resolved_decision)
+    assert decision_for(prior)[0] == "map"  # a file made with the MAP goes on with it
+    assert decision_for(None, sharpness=2) == ("expected", 2.0)
     assert decision_for(None, "expected") == ("expected", 10.0)
     assert decision_for(prior, "expected", 4) == ("expected", 4.0)
     prior.settings = {"expected_sharpness": 10.0}
@@ -129,7 +137,7 @@ def test_decision_for_takes_the_flag_then_the_file_then_the_mode() -> None:
     assert decision_for(prior, sharpness=2) == ("expected", 2.0)
     assert decision_for(prior, "map")[0] == "map"
     with pytest.raises(UsageError, match="a sharpness is for the expected-overlap decision"):
-        decision_for(None, sharpness=2)
+        decision_for(None, "map", sharpness=2)
 
 
 def repair_args(folder: Path) -> list[str]:
@@ -168,7 +176,8 @@ def test_a_saved_expected_choice_is_what_the_next_repair_and_session_run(
 @pytest.mark.parametrize(
     ("flags", "message"),
     [
-        (["--sharpness", "2"], "a sharpness is for the expected-overlap decision"),
+        (["--decision", "map", "--sharpness", "2"],
+         "a sharpness is for the expected-overlap decision"),
         (["--decision", "expected", "--method", "search"], "needs --method bayes"),
         (["--decision", "expected", "--sharpness", "5000"], "5000 is outside [0, 1000]"),
         (["--decision", "median"], "invalid choice: 'median'"),
@@ -182,15 +191,22 @@ def test_bad_decision_flags_are_one_line_and_exit_2(
     assert message in err[-1] and "Traceback" not in "\n".join(err)
 
 
-def test_a_session_that_chooses_by_expected_overlap_resumes_with_its_choice(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+@pytest.mark.parametrize(
+    ("flags", "settings"),
+    [([], {"expected_sharpness": 10.0}),  # the default on an enumerated grid
+     (["--decision", "expected", "--sharpness", "3"], {"expected_sharpness": 3.0}),
+     (["--decision", "map"], {})],
+)
+def test_a_session_resumes_with_the_holes_it_chose_and_its_decision(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], flags: list[str],
+    settings: dict[str, float],
 ) -> None:
     post = tmp_path / "p.npz"
     common = ["session", "neck", "--fast", "--iterations", "1", "--posterior", str(post),
               "--record", str(tmp_path / "rec")]
-    assert main([*common, "--decision", "expected", "--sharpness", "10"]) == 0
+    assert main([*common, *flags]) == 0
     first = load_posterior(post)
-    assert first.settings == {"expected_sharpness": 10.0}
+    assert first.settings == settings
     chosen = first.history[-1]["holes"]
     from sortsketch.simulation.humans import sketch_for
 
@@ -199,8 +215,23 @@ def test_a_session_that_chooses_by_expected_overlap_resumes_with_its_choice(
     # resumed without flags: the second interaction runs the chosen holes, and goes on choosing so
     assert main([*common, "--seed", "1"]) == 0
     second = load_posterior(post)
-    assert second.settings == {"expected_sharpness": 10.0}
+    assert second.settings == settings
     recordings = sorted((tmp_path / "rec").glob("*.jsonl"))
     header = json.loads(recordings[-1].read_text(encoding="utf-8").splitlines()[0])
     assert {k: header["holes"][k] for k in chosen} == chosen
     capsys.readouterr()
+
+
+def test_the_default_is_the_expected_overlap_on_an_enumerated_grid_and_the_mode_elsewhere() -> None:
+    default = repair(PROGRAM, [wanted()])
+    assert default.holes == {"level": 2.0} != repair(PROGRAM, [wanted()], decision="map").holes
+    assert isinstance(default.posterior, Posterior)
+    assert default.posterior.settings == {"expected_sharpness": SHARPNESS_DEFAULT}
+    assert resolved_decision(PROGRAM, "bayes", None) == "expected"
+    assert resolved_decision(PROGRAM, "bayes", "map") == "map"
+    assert resolved_decision(PROGRAM, "search", None) == "map"
+    assert resolved_decision(PROGRAM, "bayes", None, algorithm="coordinate") == "map"
+    # a searched grid has no expectation to take: the default is not refused there
+    searched = repair(PROGRAM, [wanted()], algorithm="coordinate")
+    assert searched.algorithm == "coordinate" and searched.posterior is not None
+    assert "expected_sharpness" not in searched.posterior.settings

@@ -220,7 +220,8 @@ def test_experiment_adaptation_writes_the_paper_columns_and_table1_png(tmp_path,
     assert [r["room"] for r in results["rows"]] == ["quiet"] * 3 + ["noisy"] * 3
     assert results["config"] == {"iterations": 6, "noisy_from": 3, "seed": 0,
                                  "window_ms": 2000.0, "forget": 0.5, "runs": 1,
-                                 "people_model": "plain", "recovered_at": 0.75}
+                                 "people_model": "plain", "recovered_at": 0.75,
+                                 "decision": "map"}
     assert list(results["forgetting"]) == ["no forgetting", "forget λ=0.5"]
     printed_recovery = "| loud interactions until overlap before ≥ 0.75 | 3 |"
     assert printed_recovery in printed

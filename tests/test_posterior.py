@@ -264,14 +264,16 @@ def test_a_tempered_update_on_a_three_point_grid_is_the_hand_computed_one() -> N
     want = np.array([0.75 * np.sqrt(0.6 * 0.25), 1.0 * np.sqrt(0.3 * 0.5),
                      0.75 * np.sqrt(0.1 * 0.25)])
     want /= want.sum()  # = (.3648, .4863, .1489)
-    outcome = repair(program, [_three_example(2)], current={"level": 1}, prior=prior, forget=0.5)
+    outcome = repair(program, [_three_example(2)], current={"level": 1}, prior=prior, forget=0.5,
+                     decision="map")
     assert isinstance(outcome.posterior, Posterior)
     np.testing.assert_allclose(outcome.posterior.probs, want, rtol=1e-12)
     assert (outcome.verdict, outcome.holes) == ("repaired", {"level": 2})
     assert outcome.posterior.settings == {"forget": 0.5}
     assert outcome.posterior.history[-1]["forget"] == 0.5
     # without forgetting: (.6 x .75, .3 x 1, .1 x .75) / .825, and level 1 stays the MAP
-    plain = repair(program, [_three_example(2)], current={"level": 1}, prior=prior)
+    plain = repair(program, [_three_example(2)], current={"level": 1}, prior=prior,
+                   decision="map")
     assert isinstance(plain.posterior, Posterior)
     np.testing.assert_allclose(plain.posterior.probs, np.array([0.45, 0.3, 0.075]) / 0.825)
     assert (plain.verdict, plain.holes, plain.posterior.settings) == ("kept", {"level": 1}, {})
@@ -293,19 +295,20 @@ def test_forgetting_keeps_the_extremes_exact() -> None:
 
 def _updates_to_follow_a_change(forget: float) -> tuple[list[int], int]:
     """Three traces that want level 1 (the quiet room), then traces that want 3: the MAP
-    after each of the first three, and how many of the later ones it takes to reach 3."""
+    after each of the first three, and how many of the later ones it takes to reach 3
+    (the posterior's own movement, so the paper's MAP decision)."""
     program = compile_source(THREE, "three.sks")
     engine = VectorizedEngine(program)
     posterior, holes = None, {"level": 2}
     quiet = []
     for _ in range(3):
         out = repair(program, [_three_example(1)], current=holes, prior=posterior,
-                     engine=engine, forget=forget)
+                     engine=engine, forget=forget, decision="map")
         posterior, holes = out.posterior, out.holes
         quiet.append(int(holes["level"]))
     for k in range(1, 20):
         out = repair(program, [_three_example(3)], current=holes, prior=posterior,
-                     engine=engine, forget=forget)
+                     engine=engine, forget=forget, decision="map")
         posterior, holes = out.posterior, out.holes
         if holes["level"] == 3:
             return quiet, k

@@ -14,6 +14,7 @@ from sortsketch.engine.interpreter import run_trace
 from sortsketch.language import load
 from sortsketch.repair.corrections import load_corrections, overlap
 from sortsketch.repair.posterior import load_posterior
+from sortsketch.repair.posterior_files import holes_from_posterior
 from sortsketch.review.api import ReviewRequestError, ReviewSession, decimate, segments
 from sortsketch.review.server import make_app
 from sortsketch.traces import RecordingWriter, load_trace
@@ -268,7 +269,7 @@ async def test_repair_improves_overlap_and_matches_its_own_claims(
     assert json.loads(Path(saved["holes"]).read_text()) == holes
     posterior = load_posterior(saved["posterior"])
     posterior.check_for(program, saved["posterior"])
-    assert posterior.map_holes() == holes
+    assert holes_from_posterior(program, posterior) == holes  # what run and session read
     assert Path(saved["holes"]).parent == folder
 
 

@@ -125,7 +125,7 @@ def test_repair_shows_the_repaired_holes_and_bands_and_saves_them(
         assert float(after) > float(before)
     assert page.locator(".marginal canvas").count() == 3
     status = page.locator("#status").inner_text()
-    assert status.startswith("repaired by bayes (λ = 1, ε = 0, MAP) over "), status
+    assert status.startswith("repaired by bayes (λ = 1, ε = 0, expected overlap, β = 10) over "), status
     assert "repaired" in page.evaluate("review.rows.map((r) => r.key)")
     x, y = band_point(page, "states", 3050)
     page.mouse.move(x, y)

@@ -21,6 +21,7 @@ from sortsketch.language import load
 from sortsketch.repair.holes import read_holes_file
 from sortsketch.repair.pipeline import repair as repair_holes
 from sortsketch.repair.posterior import load_posterior
+from sortsketch.repair.posterior_files import holes_from_posterior
 from sortsketch.review.api import (
     REPLACED_POSTERIOR,
     ReviewRequestError,
@@ -106,7 +107,8 @@ def test_save_writes_the_folders_holes_and_posterior_that_run_and_session_start_
     text = json.loads((behaviour / "holes.json").read_text())
     assert text == {"holes": repaired}  # the folder's own layout, not {NAME: VALUE}
     assert read_holes_file(program, str(behaviour / "holes.json")) == program.bind(repaired)
-    assert load_posterior(behaviour / "posterior.npz").map_holes() == program.bind(repaired)
+    assert holes_from_posterior(program, load_posterior(behaviour / "posterior.npz")) == (
+        program.bind(repaired))
     # run and session given the folder start from the saved holes, no flags
     resolved = resolve(str(behaviour), user="robot")
     assert resolved.holes == program.bind(repaired)
@@ -116,9 +118,9 @@ def test_save_writes_the_folders_holes_and_posterior_that_run_and_session_start_
 def test_a_folder_repair_goes_on_with_the_settings_its_posterior_records(
     behaviour: Path,
 ) -> None:
-    """A folder whose posterior was made with λ, ε and the expected-overlap decision is
-    repaired on the page with them (not the paper's defaults, which choose other holes
-    here), and Save keeps them for the next session."""
+    """A folder whose posterior was made with λ, ε and β = 3 is repaired on the page with
+    them (not the defaults, which choose other holes here), and Save keeps them for the
+    next session."""
     program = load(str(behaviour / "tilts.sks"))
     posterior = behaviour / "posterior.npz"
     assert main(["repair", str(behaviour / "tilts.sks"),
@@ -146,7 +148,7 @@ def test_a_folder_repair_goes_on_with_the_settings_its_posterior_records(
         "forget": 0.5, "feedback_error": 0.2}
     posterior.unlink()
     assert open_folder(behaviour).repair(["one.jsonl"], "bayes")["settings"] == {
-        "forget": 1.0, "feedback_error": 0.0, "decision": "map", "sharpness": 10.0}
+        "forget": 1.0, "feedback_error": 0.0, "decision": "expected", "sharpness": 10.0}
 
 
 def test_a_folder_whose_posterior_is_not_one_is_refused_on_repair_in_one_line(
@@ -221,4 +223,4 @@ def test_the_review_command_on_a_folder_saves_into_it(behaviour: Path) -> None:
     program = load(str(behaviour / "tilts.sks"))
     repaired = program.bind({h["name"]: h["new"] for h in summary["holes"]})
     assert resolve(str(behaviour), user="robot").holes == repaired
-    assert load_posterior(behaviour / "posterior.npz").map_holes() == repaired
+    assert holes_from_posterior(program, load_posterior(behaviour / "posterior.npz")) == repaired

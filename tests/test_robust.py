@@ -52,7 +52,7 @@ def test_a_wrong_tap_moves_the_posterior_less_with_a_feedback_error_rate() -> No
     assert robust.posterior.probs[0] < plain.posterior.probs[0]
     # the overlaps shown are still the plain ones
     assert robust.overlap_before == plain.overlap_before == [0.75]
-    assert robust.posterior.settings == {"feedback_error": 0.3}
+    assert robust.posterior.settings == {"feedback_error": 0.3, "expected_sharpness": 10.0}
     assert robust.posterior.history[-1]["feedback_error"] == 0.3
 
 
@@ -122,7 +122,7 @@ def test_repair_saves_the_settings_and_the_next_repair_goes_on_with_them(
     assert main([*base, "--forget", "0.5", "--feedback-error", "0.1",
                  "--save-posterior", str(post)]) == 0
     first = load_posterior(post)
-    assert first.settings == {"forget": 0.5, "feedback_error": 0.1}
+    assert first.settings == {"forget": 0.5, "feedback_error": 0.1, "expected_sharpness": 10.0}
     # no flags: the file's settings go on
     assert main([*base, "--prior", str(post), "--save-posterior", str(post)]) == 0
     second = load_posterior(post)
@@ -131,7 +131,7 @@ def test_repair_saves_the_settings_and_the_next_repair_goes_on_with_them(
     assert main([*base, "--prior", str(post), "--forget", "1", "--save-posterior", str(post)]) == 0
     third = load_posterior(post)
     assert "forget" not in third.history[-1]
-    assert third.settings == {"feedback_error": 0.1}
+    assert third.settings == {"feedback_error": 0.1, "expected_sharpness": 10.0}
     capsys.readouterr()
 
 
@@ -167,7 +167,7 @@ def test_a_session_with_the_flags_saves_a_posterior_that_records_them(
                  "--record", str(tmp_path / "rec")]) == 0
     assert "repaired" in capsys.readouterr().out
     saved = load_posterior(post)  # read back the way the next session reads it
-    assert saved.settings == {"forget": 0.5, "feedback_error": 0.1}
+    assert saved.settings == {"forget": 0.5, "feedback_error": 0.1, "expected_sharpness": 10.0}
     assert settings_for(saved) == (0.5, 0.1)
     assert saved.history[-1]["forget"] == 0.5 and saved.history[-1]["taps"] > 0
 

@@ -153,7 +153,8 @@ def add_robust_flags(p: argparse.ArgumentParser) -> None:
         "--decision", choices=DECISIONS, default=None,
         help="which holes to run after a Bayes update: map, the posterior's mode (the "
         "paper's), or expected, those with the highest expected overlap under the posterior "
-        "(default: what the prior's file records, else map)",
+        "(default: what the prior's file records, else expected where the grid is "
+        "enumerated and map on a searched one)",
     )
     p.add_argument(
         "--sharpness", type=SHARPNESS, default=None, metavar="B",

@@ -112,6 +112,7 @@ def cmd_repair(args: argparse.Namespace) -> int:
                 "algorithm": outcome.algorithm,
                 "guarantee": outcome.guarantee,
                 "verdict": outcome.verdict,
+                "decision": outcome.decision,
                 "holes": {k: json_value(v) for k, v in outcome.holes.items()},
                 "old_holes": {k: json_value(v) for k, v in outcome.old.items()},
                 "changed": outcome.changed_names,
@@ -135,6 +136,11 @@ def cmd_repair(args: argparse.Namespace) -> int:
               f"points ({outcome.algorithm}) in {outcome.seconds:.3f} s")
     if outcome.verdict != "nothing to repair":
         print(f"  algorithm: {outcome.algorithm}: {outcome.guarantee}")
+    if outcome.decision == "expected":
+        beta = outcome.posterior.settings["expected_sharpness"] if outcome.posterior else None
+        print(f"  decision: the best expected overlap of the most probable points (β = {beta:g})")
+    elif outcome.decision == "map":
+        print("  decision: the posterior's mode (MAP)")
     width = max([len(h.name) for h in program.holes] + [4])
     for name, value in outcome.holes.items():
         mark = "   (changed)" if name in outcome.changed_names else ""

@@ -44,9 +44,10 @@ import numpy as np
 
 from sortsketch.engine.vectorized import VectorizedEngine
 from sortsketch.errors import UsageError
-from sortsketch.experiments.common import config_json, pyplot, run_jobs
+from sortsketch.experiments.common import config_json, decision_field, pyplot, run_jobs
 from sortsketch.language import load
 from sortsketch.repair.corrections import DEFAULT_WINDOW_MS
+from sortsketch.repair.decision import Decision, check_decision
 from sortsketch.repair.pipeline import repair
 
 if TYPE_CHECKING:
@@ -90,10 +91,13 @@ class Config:
         "help": "recovered: the first loud-room interaction whose overlap before repair "
                 "reaches this (the paper's Table I: 0.754 at its third)",
         "low": 0.0, "high": 1.0})
+    decision: str = decision_field()
 
     def __post_init__(self) -> None:
         """Refuse bad values with a one-line :class:`~sortsketch.errors.UsageError`."""
         from sortsketch.simulation.behaviours import PEOPLE_MODELS
+
+        check_decision(self.decision)
 
         if self.people_model not in PEOPLE_MODELS:
             raise UsageError(f"experiment adaptation: unknown people model "
@@ -115,11 +119,12 @@ def run(
     (``rows``: one per iteration)."""
     behaviours = people_behaviours(config.people_model)
     arms = arm_forgets(config.forget)
+    decision = check_decision(config.decision)
     chain = partial(adaptation, config.iterations, config.noisy_from, config.seed,
-                    config.window_ms, behaviours=behaviours)
+                    config.window_ms, behaviours=behaviours, decision=decision)
     keys = [(lam, r) for lam in arms for r in range(config.runs)]
     people = [partial(adaptation, config.iterations, config.noisy_from,
-                      config.seed * 7919 + 1 + r, config.window_ms, lam, behaviours)
+                      config.seed * 7919 + 1 + r, config.window_ms, lam, behaviours, decision)
               for lam, r in keys]
     rows, *chains = run_jobs([chain, *people], executor, progress, desc="adaptation")
     by_arm: dict[str, list[list[dict[str, Any]]]] = {}
@@ -257,7 +262,7 @@ def _recovery_cell(r: dict[str, Any]) -> str:
 
 def adaptation(
     iterations: int = 6, noisy_from: int = 3, seed: int = 0, window_ms: float = DEFAULT_WINDOW_MS,
-    forget: float = 1.0, behaviours: Sequence[str] = (),
+    forget: float = 1.0, behaviours: Sequence[str] = (), decision: Decision = "map",
 ) -> list[dict[str, Any]]:
     """The behaviour-adaptation experiment (paper Table I) on the Q&A sketch.
 
@@ -271,7 +276,8 @@ def adaptation(
     the taps already steered) and of the repaired holes' trace; and the
     recorded and repaired traces against the user's own truth. ``forget``: the
     repairs' forgetting factor λ (1: the paper's); ``behaviours``: switched on in
-    the person (:func:`~sortsketch.simulation.behaviours.with_behaviours`).
+    the person (:func:`~sortsketch.simulation.behaviours.with_behaviours`); ``decision``:
+    which holes each repair runs (:mod:`sortsketch.repair.decision`; the paper's mode).
 
     Also per iteration: ``wish_before``, the old holes on the tap-free inputs
     against the person's wish (the paper's "before" without the person's
@@ -311,6 +317,7 @@ def adaptation(
         change_log_bf = _change_log_bf(engine, ex, base, posterior, forget)
         outcome = repair(
             program, [ex], current=holes, prior=posterior, engine=engine, forget=forget,
+            decision=decision,
         )
         assert outcome.posterior is None or isinstance(outcome.posterior, Posterior)
         posterior = outcome.posterior

@@ -115,6 +115,20 @@ def config_json(config: Any) -> dict[str, Any]:
     return {k: list(v) if isinstance(v, tuple) else v for k, v in config.__dict__.items()}
 
 
+def decision_field() -> Any:
+    """A ``Config`` field ``decision``: which holes each repair runs. The paper's mode by
+    default, since the experiments measure the paper's Alg. 3; ``expected`` (the product's
+    own default, :mod:`sortsketch.repair.decision`) shows ours beside it."""
+    from dataclasses import field
+
+    from sortsketch.repair.decision import DECISIONS
+
+    return field(default="map", metadata={
+        "help": "which holes every repair runs: map (the posterior's mode, the paper's) or "
+                "expected (the highest expected overlap, sortsketch.repair.decision)",
+        "choices": DECISIONS})
+
+
 def check_tasks(experiment: str, tasks: Sequence[str], allowed: Sequence[str]) -> tuple[str, ...]:
     """``tasks`` as a tuple if each is one of ``allowed``; else a one-line UsageError."""
     bad = [t for t in tasks if t not in allowed]

@@ -32,7 +32,7 @@ from sortsketch.experiments import common
 from sortsketch.experiments.common import config_json, pyplot, run_jobs
 from sortsketch.repair import Example
 from sortsketch.repair.credit import DelayPrior, credit_correction
-from sortsketch.repair.decision import DECISIONS, Decision, check_decision
+from sortsketch.repair.decision import Decision, check_decision
 from sortsketch.repair.evidence import Evidence, evidence_of, refine_delays
 from sortsketch.repair.exhaustive import engine_for
 from sortsketch.repair.outcome import Outcome
@@ -77,10 +77,7 @@ class Config:
     speech: str = field(default="recorded", metadata={
         "help": "how re-run candidates hear sayFinished (sketches that hear it): as "
                 "recorded, or from their own speech", "choices": SPEECH_MODELS})
-    decision: str = field(default="map", metadata={
-        "help": "which holes every repair runs: map (the posterior's mode, the paper's) or "
-                "expected (the highest expected overlap, sortsketch.repair.decision)",
-        "choices": DECISIONS})
+    decision: str = common.decision_field()
 
     def __post_init__(self) -> None:
         """Refuse unknown tasks and people (a one-line :class:`UsageError`)."""

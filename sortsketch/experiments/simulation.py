@@ -121,9 +121,9 @@ def one_run(task: str, iterations: int, seed: int, sensors: str = "paper") -> di
         for algo, examples, prior in runs:
             method: Method = "search" if algo == "search" else "bayes"
             reused = engine.reused_seconds
-            outcome = repair(
+            outcome = repair(  # the paper's Alg. 2 and 3: the mode, not our expected overlap
                 program, examples, method=method, current=current[algo], prior=prior,
-                engine=engine,
+                engine=engine, decision="map",
             )
             current[algo] = outcome.holes
             if method == "bayes":

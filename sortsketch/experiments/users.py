@@ -22,6 +22,7 @@ from sortsketch.engine.vectorized import VectorizedEngine
 from sortsketch.errors import UsageError
 from sortsketch.experiments import common
 from sortsketch.experiments.common import config_json, pyplot, run_jobs
+from sortsketch.repair.decision import Decision, check_decision
 from sortsketch.repair.evidence import evidence_of
 from sortsketch.repair.pipeline import repair
 
@@ -57,11 +58,14 @@ class Config:
     people_model: str = field(default="plain", metadata={
         "help": "plain (the scenario's person) or paper (every behaviour the paper blames on)",
         "choices": ("plain", "paper")})
+    decision: str = common.decision_field()
 
     def __post_init__(self) -> None:
-        """Check the tasks, the behaviours and the people model (a UsageError names the
-        known ones)."""
+        """Check the tasks, the behaviours, the people model and the decision (a UsageError
+        names the known ones)."""
         from sortsketch.simulation.behaviours import PEOPLE_MODELS, behaviours_of
+
+        check_decision(self.decision)
 
         object.__setattr__(self, "tasks", common.check_tasks("users", self.tasks, TASKS))
         object.__setattr__(self, "behaviours", behaviours_of(self.behaviours))
@@ -110,13 +114,15 @@ def person_scenario(scenario: Any, rng: np.random.Generator) -> Any:
 
 
 def one_person(
-    task: str, iterations: int, seed: int, behaviours: Sequence[str] = ()
+    task: str, iterations: int, seed: int, behaviours: Sequence[str] = (),
+    decision: Decision = "map",
 ) -> list[dict[str, Any]]:
     """One simulated person's ``iterations`` interactions on ``task``, Bayes-repaired between
     them from each interaction's implicit correction (as :func:`~sortsketch.experiments.adaptation.adaptation` does). Per
     iteration: the taps and, against the corrected trace, the old holes' and the repaired
     holes' overlap on the tap-free inputs (the paper's before and after). ``behaviours``
-    are switched on in the person (:func:`~sortsketch.simulation.behaviours.with_behaviours`)."""
+    are switched on in the person (:func:`~sortsketch.simulation.behaviours.with_behaviours`);
+    ``decision`` chooses the holes each repair runs (:mod:`sortsketch.repair.decision`)."""
     from sortsketch.simulation.behaviours import with_behaviours
     from sortsketch.simulation.humans import sketch_for
     from sortsketch.simulation.scenario import bundled_scenario
@@ -138,7 +144,7 @@ def one_person(
             states=run.states, holes=holes,
         )
         outcome = repair(program, [evidence.example], current=holes, prior=posterior,
-                         engine=engine)
+                         engine=engine, decision=decision)
         posterior = outcome.posterior
         rows.append({
             "iteration": i + 1,
@@ -161,7 +167,8 @@ def run(
     model = PEOPLE_MODELS[config.people_model]
     behaviours = model + tuple(b for b in config.behaviours if b not in model)
     jobs = [
-        partial(one_person, t, config.iterations, config.seed * 7919 + 104_729 + p, behaviours)
+        partial(one_person, t, config.iterations, config.seed * 7919 + 104_729 + p, behaviours,
+                check_decision(config.decision))
         for t in config.tasks
         for p in range(config.people)
     ]

@@ -49,6 +49,7 @@ __all__ = [
     "check_decision",
     "check_sharpness",
     "choice_scores",
+    "default_decision",
     "expected_overlaps",
     "predictive",
     "sharpened",
@@ -56,8 +57,11 @@ __all__ = [
 
 Decision = Literal["map", "expected"]
 DECISIONS: tuple[Decision, ...] = ("map", "expected")
-DECISION_DEFAULT: Decision = "map"
-"""The paper's: run the posterior's mode."""
+DECISION_DEFAULT: Decision = "expected"
+"""Ours, where there is an expectation to take (a Bayes repair over an enumerated grid,
+:func:`default_decision`): the expected overlap meets the robustness bar on every task
+where the mode does not, and ends clean people as high or higher (README, "The holes to
+run"). The paper's mode elsewhere, and whenever a saved posterior was made with it."""
 
 SHARPNESS_DEFAULT = 10.0
 """β = 10, chosen on simulated people (README, "Wrong feedback"): at β = 1 (the paper's
@@ -73,6 +77,12 @@ made among; chosen with β on simulated people (README, "Wrong feedback")."""
 
 PREDICTIVE_CHUNK = 2048
 """Distinct traces counted into the predictive at once (a few MB of temporaries)."""
+
+
+def default_decision(method: str, enumerated: bool) -> Decision:
+    """The decision when none is given: :data:`DECISION_DEFAULT` for a Bayes repair over an
+    enumerated grid, else the MAP (search has no posterior, a searched grid no expectation)."""
+    return DECISION_DEFAULT if method == "bayes" and enumerated else "map"
 
 
 def check_decision(decision: str) -> Decision:

@@ -104,6 +104,15 @@ class Outcome:
     evaluations: int = 0
 
     @property
+    def decision(self) -> str | None:
+        """How a Bayes repair chose the holes to run: ``"expected"`` (its posterior records
+        a β, :mod:`sortsketch.repair.decision`) or ``"map"``; ``None`` for search and
+        when there was nothing to repair (nothing was chosen)."""
+        if self.method != "bayes" or self.posterior is None or self.verdict == "nothing to repair":
+            return None
+        return "expected" if "expected_sharpness" in self.posterior.settings else "map"
+
+    @property
     def changed(self) -> bool:
         """Whether any hole's value differs from the old one."""
         return bool(self.changed_names)

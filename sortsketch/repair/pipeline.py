@@ -61,12 +61,12 @@ from sortsketch.repair.algorithm import (
 )
 from sortsketch.repair.coordinate import KEPT_PARTICLES, repair_coordinate
 from sortsketch.repair.decision import (
-    DECISION_DEFAULT,
     DECISIONS,
     SHARPNESS_DEFAULT,
     Decision,
     check_decision,
     check_sharpness,
+    default_decision,
 )
 from sortsketch.repair.evidence import (
     FEEDBACK_MODELS,
@@ -144,6 +144,7 @@ __all__ = [
     "refine_delays",
     "repair",
     "repair_files",
+    "resolved_decision",
     "save_any_posterior",
     "session_delays",
     "settings_for",
@@ -167,7 +168,7 @@ def repair(
     feedback_error: float = FEEDBACK_ERROR_DEFAULT,
     clock: Clock | None = None,
     speech: Speech = "recorded",
-    decision: Decision = DECISION_DEFAULT,
+    decision: Decision | None = None,
     sharpness: float = SHARPNESS_DEFAULT,
 ) -> Outcome:
     """Repair the holes on ``examples``: search or a Bayes update from ``prior``.
@@ -202,12 +203,14 @@ def repair(
             own speech (:mod:`sortsketch.repair.speech`) on examples read with
             the same setting (:func:`evidence_of`); the default engine is then
             the rewritten sketch's, and the grid must be enumerable.
-        decision, sharpness: which point to run (bayes, enumerated grids;
-            :mod:`sortsketch.repair.decision`): ``"map"`` (the default, the
-            paper's) the posterior's mode; ``"expected"``, of the posterior's
+        decision, sharpness: which point to run (bayes;
+            :mod:`sortsketch.repair.decision`): ``"map"`` (the paper's) the
+            posterior's mode; ``"expected"``, of the posterior's
             most probable points, the one with the highest overlap in
             expectation over the posterior sharpened by β = ``sharpness``,
-            summed over ``examples``' inputs. The posterior is
+            summed over ``examples``' inputs; ``None`` (the default)
+            :func:`resolved_decision`: the expected overlap for a Bayes repair
+            over an enumerated grid, else the mode. The posterior is
             the same either way; an expected-overlap update records β in its
             settings, and the holes it chose are those a saved posterior names
             (:func:`holes_from_posterior`).
@@ -223,6 +226,8 @@ def repair(
     chosen = choose_algorithm(program, algorithm, max_grid)
     forget = check_forget(forget)
     feedback_error = check_feedback_error(feedback_error)
+    if decision is None:
+        decision = default_decision(method, chosen == "exhaustive")
     if check_decision(decision) == "expected":
         sharpness = check_sharpness(sharpness)
         if method != "bayes":
@@ -249,6 +254,21 @@ def repair(
         history=history, forget=forget, feedback_error=feedback_error, clock=clock,
         decision=decision, sharpness=sharpness,
     )
+
+
+def resolved_decision(
+    program: Program,
+    method: Method,
+    decision: Decision | None,
+    algorithm: Algorithm = "auto",
+    max_grid: int | None = None,
+) -> Decision:
+    """The decision :func:`repair` takes for ``decision`` (``None``: the grid's default,
+    :func:`~sortsketch.repair.decision.default_decision`), for showing it before or
+    beside the repair."""
+    if decision is not None:
+        return check_decision(decision)
+    return default_decision(method, choose_algorithm(program, algorithm, max_grid) == "exhaustive")
 
 
 def repair_files(

@@ -16,7 +16,6 @@ from sortsketch.language import Program
 from sortsketch.language.ast import Value
 from sortsketch.limits import MAX_FILE_BYTES, read_input_bytes
 from sortsketch.repair.decision import (
-    DECISION_DEFAULT,
     SHARPNESS_DEFAULT,
     Decision,
     check_decision,
@@ -123,10 +122,12 @@ def settings_for(
 
 def decision_for(
     prior: AnyPosterior | None, decision: str | None = None, sharpness: float | None = None
-) -> tuple[Decision, float]:
+) -> tuple[Decision | None, float]:
     """``(decision, β)`` for the next repair (:mod:`sortsketch.repair.decision`), as
-    :func:`settings_for` does for λ and ε: the decision as given, else the expected
-    overlap if ``prior`` records a β (``expected_sharpness``), else the MAP; β as given,
+    :func:`settings_for` does for λ and ε: the decision as given, else as ``prior``
+    records it (the expected overlap if it records a β, ``expected_sharpness``, else the
+    MAP), else ``None``: the grid's default (:func:`~sortsketch.repair.decision.default_decision`,
+    the expected overlap unless a given ``sharpness`` has nothing to sharpen); β as given,
     else as ``prior`` records it, else
     :data:`~sortsketch.repair.decision.SHARPNESS_DEFAULT`.
 
@@ -134,8 +135,13 @@ def decision_for(
         UsageError: an unknown decision, β out of range, or a β given for the MAP.
     """
     recorded = prior.settings.get("expected_sharpness") if prior is not None else None
-    chosen = check_decision(decision) if decision is not None else (
-        "expected" if recorded is not None else DECISION_DEFAULT)
+    chosen: Decision | None
+    if decision is not None:
+        chosen = check_decision(decision)
+    elif prior is not None:
+        chosen = "expected" if recorded is not None else "map"
+    else:
+        chosen = "expected" if sharpness is not None else None
     if chosen == "map":
         if sharpness is not None:
             raise UsageError("a sharpness is for the expected-overlap decision (--decision "

@@ -19,7 +19,7 @@ from sortsketch.behaviour.folder import Behaviour, write_holes
 from sortsketch.jsonvalues import json_value
 from sortsketch.language import Program
 from sortsketch.repair.evidence import Evidence
-from sortsketch.repair.outcome import Outcome
+from sortsketch.repair.outcome import Method, Outcome
 from sortsketch.review.errors import ReviewRequestError
 from sortsketch.review.plots import segments
 from sortsketch.review.recordings import Entry, Recordings, evidence
@@ -90,7 +90,7 @@ def repair_recordings(
         raise ReviewRequestError("the selected recordings are for different sketches")
     program = next(iter(programs.values()))
     found = [evidence(e, program, window_ms) for e in entries]
-    settings = _settings(settings_from, method)
+    settings = _settings(program, settings_from, method)
     outcome = repair_holes(
         program,
         [ev.example for ev in found],
@@ -122,9 +122,10 @@ def repair_recordings(
     return RepairResult(program, dict(outcome.holes), posterior, summary)
 
 
-def _settings(path: Path | None, method: str) -> dict[str, Any]:
+def _settings(program: Program, path: Path | None, method: Method) -> dict[str, Any]:
     """The repair settings a posterior file records (the defaults without one), as
     :func:`sortsketch.repair.pipeline.repair`'s keywords; the decision is Bayes' only."""
+    from sortsketch.repair.pipeline import resolved_decision
     from sortsketch.repair.posterior_files import (
         decision_for,
         load_any_posterior,
@@ -135,7 +136,8 @@ def _settings(path: Path | None, method: str) -> dict[str, Any]:
     forget, feedback_error = settings_for(recorded)
     out: dict[str, Any] = {"forget": forget, "feedback_error": feedback_error}
     if method == "bayes":
-        out["decision"], out["sharpness"] = decision_for(recorded)
+        rule, out["sharpness"] = decision_for(recorded)
+        out["decision"] = resolved_decision(program, method, rule)
     return out
 
 

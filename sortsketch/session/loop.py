@@ -89,14 +89,18 @@ def repair_loop(
     ``feedback_error`` are the repairs' forgetting factor λ and feedback-error
     rate ε (:func:`sortsketch.repair.pipeline.repair`), ``decision`` and
     ``sharpness`` how the holes to run are chosen (:mod:`sortsketch.repair.decision`);
-    not given, those the saved posterior records, else the paper's (λ = 1, ε = 0,
-    the MAP).
+    not given, those the saved posterior records, else the paper's λ = 1 and ε = 0
+    and the grid's default decision (the expected overlap where it is enumerated,
+    :func:`~sortsketch.repair.decision.default_decision`).
     """
     directory = check_recording_dir(record_dir)
     engine = engine_for(program)
-    posterior, holes = _starting_point(program, posterior_path)
-    forget, feedback_error = settings_for(posterior, forget, feedback_error)
-    rule, beta = decision_for(posterior, decision, sharpness)
+    saved = _saved_posterior(program, posterior_path)
+    posterior = saved if saved is not None else initial_posterior(program)
+    holes = holes_from_posterior(program, saved) if saved is not None else (
+        program.initial_holes())
+    forget, feedback_error = settings_for(saved, forget, feedback_error)
+    rule, beta = decision_for(saved, decision, sharpness)
     for k in range(iterations):
         path = free_path(directory, f"{program.name}-session-seed{seed}-iter{k + 1}")
         run_seed = seed * 1000 + k
@@ -123,16 +127,14 @@ def repair_loop(
         holes = outcome.holes
 
 
-def _starting_point(
+def _saved_posterior(
     program: Program, posterior_path: str | os.PathLike[str] | None
-) -> tuple[AnyPosterior, dict[str, Value]]:
-    """The posterior and holes a session starts from: those saved at
-    ``posterior_path`` if it exists (a session resumed), else the sketch's prior
-    and initial holes."""
+) -> AnyPosterior | None:
+    """The posterior saved at ``posterior_path`` if it exists (a session resumed: its holes
+    and settings go on), else None (the sketch's prior, initial holes and defaults)."""
     if posterior_path is not None and Path(posterior_path).exists():
-        posterior = load_prior(program, posterior_path)
-        return posterior, holes_from_posterior(program, posterior)
-    return initial_posterior(program), program.initial_holes()
+        return load_prior(program, posterior_path)
+    return None
 
 
 def _save_repair(
