@@ -235,3 +235,21 @@ def test_the_default_is_the_expected_overlap_on_an_enumerated_grid_and_the_mode_
     searched = repair(PROGRAM, [wanted()], algorithm="coordinate")
     assert searched.algorithm == "coordinate" and searched.posterior is not None
     assert "expected_sharpness" not in searched.posterior.settings
+
+
+@pytest.mark.parametrize(
+    ("flags", "line", "decision"),
+    [([], "  decision: the best expected overlap of the most probable points (β = 10)",
+      "expected"),
+     (["--decision", "map"], "  decision: the posterior's mode (MAP)", "map"),
+     (["--method", "search"], None, None)],
+)
+def test_repair_says_which_decision_chose_the_holes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], flags: list[str], line: str | None,
+    decision: str | None,
+) -> None:
+    assert main([*repair_args(tmp_path), *flags]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [x for x in lines if x.startswith("  decision:")] == ([line] if line else [])
+    assert main([*repair_args(tmp_path), *flags, "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["decision"] == decision

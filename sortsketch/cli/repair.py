@@ -136,11 +136,11 @@ def cmd_repair(args: argparse.Namespace) -> int:
               f"points ({outcome.algorithm}) in {outcome.seconds:.3f} s")
     if outcome.verdict != "nothing to repair":
         print(f"  algorithm: {outcome.algorithm}: {outcome.guarantee}")
-    if outcome.decision == "expected":
-        beta = outcome.posterior.settings["expected_sharpness"] if outcome.posterior else None
-        print(f"  decision: the best expected overlap of the most probable points (β = {beta:g})")
-    elif outcome.decision == "map":
-        print("  decision: the posterior's mode (MAP)")
+    if outcome.decision is not None:
+        assert outcome.posterior is not None  # a Bayes repair that chose
+        beta = outcome.posterior.settings.get("expected_sharpness")
+        print("  decision: " + ("the posterior's mode (MAP)" if beta is None else
+                                f"the best expected overlap of the most probable points (β = {beta:g})"))
     width = max([len(h.name) for h in program.holes] + [4])
     for name, value in outcome.holes.items():
         mark = "   (changed)" if name in outcome.changed_names else ""
