@@ -149,6 +149,21 @@ def test_a_session_in_a_folder_saves_posterior_and_holes_that_the_next_run_start
     assert explicit.record_dir == str(tmp_path)
 
 
+def test_a_folders_session_recordings_replay_exactly_by_their_path_alone(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``replay hello/recordings/X.jsonl`` finds the folder's sketch, and every interaction
+    of a session (the first on the initial holes, the others on repaired ones) replays."""
+    behaviour = create_behaviour(tmp_path, "hello", "greeter")
+    assert main(["session", str(behaviour.folder), "--iterations", "3"]) == 0
+    recordings = sorted(behaviour.recordings.glob("*.jsonl"))
+    assert len(recordings) == 3
+    capsys.readouterr()
+    for recording in recordings:
+        assert main(["replay", str(recording)]) == 0
+        assert capsys.readouterr().out.splitlines()[-1] == "reproduces the recording exactly"
+
+
 def test_a_sketch_without_a_scenario_says_how_to_write_one(tmp_path: Path) -> None:
     sketch = tmp_path / "greet.sks"
     sketch.write_text((Path(__file__).resolve().parent.parent / "sortsketch" / "templates"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -75,11 +76,17 @@ def test_a_behaviour_folder_is_reviewed_with_its_own_sketch(behaviour: Path) -> 
     data = session.recording("one.jsonl")
     assert data["program"] == "tilts"
     assert data["states_declared"] == list(load("neck").states)
-    # a plain folder of the same recordings finds no sketch named "tilts" beside them
+    # its recordings/ reviewed as a plain folder find the sketch in the behaviour folder;
+    # the same recordings anywhere else find no sketch named "tilts"
     plain = ReviewSession([behaviour / "recordings"])
     plain.setup()
+    assert plain.recording("one.jsonl")["states_declared"] == list(load("neck").states)
+    elsewhere = behaviour.parent / "copies"
+    shutil.copytree(behaviour / "recordings", elsewhere)
+    copied = ReviewSession([elsewhere])
+    copied.setup()
     with pytest.raises(ReviewRequestError, match="^one.jsonl: .*tilts"):
-        plain.recording("one.jsonl")
+        copied.recording("one.jsonl")
 
 
 def test_a_folder_without_recordings_is_a_plain_folder_and_one_without_a_sketch_an_error(

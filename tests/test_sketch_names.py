@@ -119,7 +119,8 @@ def test_a_symlink_to_a_sketch_in_the_same_folder_is_accepted(folder: Path) -> N
 def test_an_unknown_name_lists_the_bundled_sketches(folder: Path) -> None:
     assert refused("nosuch", folder) == (
         "the header's program 'nosuch' is neither a bundled sketch "
-        "(neck, neck-reference, qa, storytelling) nor a nosuch.sks beside the recording"
+        "(neck, neck-reference, qa, storytelling) nor a nosuch.sks beside the recording "
+        "or in its behaviour folder"  # the fixture's folder is a recordings/
     )
 
 
@@ -143,3 +144,24 @@ def test_loading_a_sketch_beside_the_recording_checks_that_file(folder: Path) ->
     assert (program.name, program.states) == ("mine", ("a", "b"))
     with pytest.raises(SortsketchError, match="is not a sketch name"):
         load_program_name("../outside/secret", folder)
+
+
+def test_a_behaviour_folders_recordings_find_its_sketch_in_the_folder(folder: Path) -> None:
+    behaviour = folder.parent  # the fixture's folder is a recordings/ beside outside/
+    (behaviour / "mine.sks").write_text("program mine;\nstates \"a\";\ntransition { }\n")
+    assert resolve_program_name("mine", folder) == behaviour / "mine.sks"
+    assert load_program_name("mine", folder).name == "mine"
+    (folder / "mine.sks").write_text("program mine;\nstates \"b\";\ntransition { }\n")
+    assert resolve_program_name("mine", folder) == folder / "mine.sks"  # beside it first
+    # only a behaviour folder's recordings/ looks one level up
+    elsewhere = behaviour / "elsewhere"
+    elsewhere.mkdir()
+    message = refused("mine", elsewhere)
+    assert message.endswith("nor a mine.sks beside the recording")
+    assert "behaviour folder" in refused("nothing", folder)
+
+
+def test_a_link_out_of_the_behaviour_folder_is_refused(folder: Path) -> None:
+    os.symlink(folder.parent / "outside" / "secret.sks", folder.parent / "sneaky.sks")
+    message = refused("sneaky", folder)
+    assert "sneaky.sks in the behaviour folder is not a file in that folder" in message

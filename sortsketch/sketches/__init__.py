@@ -4,7 +4,8 @@ A recording's header names the program it was made with (``"program"``).
 That name comes from a file, not from the user, so it is never opened as a
 path (a header naming ``/etc/passwd`` must not read it):
 :func:`resolve_program_name` accepts only a bare identifier and maps it to a
-bundled sketch or to ``NAME.sks`` directly in the recording's folder;
+bundled sketch or to ``NAME.sks`` directly in the recording's folder (or, for a
+behaviour folder's ``recordings/``, in the behaviour folder);
 :func:`load_program_name` loads that sketch.
 """
 
@@ -56,7 +57,9 @@ def resolve_program_name(name: object, folder: Path) -> str | Path:
     100 characters): no slash, dot, dot-dot or absolute path. It names, first,
     ``folder/NAME.sks`` if that is a file directly in ``folder`` (after
     following links: a link out of the folder is refused), the sketch kept
-    beside its recordings; else the bundled sketch of that name (file stem or
+    beside its recordings; then, when ``folder`` is a behaviour folder's
+    ``recordings/`` (:mod:`sortsketch.behaviour.folder`), ``NAME.sks`` directly
+    in the behaviour folder, under the same rule; else the bundled sketch of that name (file stem or
     declared ``program`` name), returned as its file stem (load it with
     :func:`load_program_name`, not :func:`sortsketch.language.load`, which
     would read a file of that name in the working directory first).
@@ -79,19 +82,25 @@ def resolve_program_name(name: object, folder: Path) -> str | Path:
             f"the header's program {_shown(name)} is not a sketch name (letters, digits, "
             "'_' and '-'; a name, never a path)"
         )
-    candidate = folder / f"{name}.sks"
-    if candidate.is_symlink() or candidate.exists():
-        try:
-            real = candidate.resolve(strict=True)
-            inside = real.parent == folder.resolve(strict=True) and real.is_file()
-        except (OSError, RuntimeError):  # a dangling or looping link
-            inside = False
-        if not inside:
-            raise SortsketchError(
-                f"the header's program {_shown(name)}: {name}.sks in the recording's folder "
-                "is not a file in that folder"
-            )
-        return candidate
+    from sortsketch.behaviour.folder import RECORDINGS
+
+    places = [(folder, "the recording's folder")]
+    if folder.name == RECORDINGS:
+        places.append((folder.parent, "the behaviour folder"))
+    for place, what in places:
+        candidate = place / f"{name}.sks"
+        if candidate.is_symlink() or candidate.exists():
+            try:
+                real = candidate.resolve(strict=True)
+                inside = real.parent == place.resolve(strict=True) and real.is_file()
+            except (OSError, RuntimeError):  # a dangling or looping link
+                inside = False
+            if not inside:
+                raise SortsketchError(
+                    f"the header's program {_shown(name)}: {name}.sks in {what} "
+                    "is not a file in that folder"
+                )
+            return candidate
     bundled = bundled_program_names()
     if name in bundled:
         return bundled[name]
@@ -99,6 +108,7 @@ def resolve_program_name(name: object, folder: Path) -> str | Path:
     raise SortsketchError(
         f"the header's program {_shown(name)} is neither a bundled sketch ({known}) "
         f"nor a {name}.sks beside the recording"
+        + (" or in its behaviour folder" if folder.name == RECORDINGS else "")
     )
 
 
