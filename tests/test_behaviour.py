@@ -164,6 +164,22 @@ def test_a_folders_session_recordings_replay_exactly_by_their_path_alone(
         assert capsys.readouterr().out.splitlines()[-1] == "reproduces the recording exactly"
 
 
+def test_every_command_that_takes_a_sketch_takes_a_behaviour_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    behaviour = create_behaviour(tmp_path, "hello", "greeter")
+    folder = str(behaviour.folder)
+    assert main(["session", folder, "--iterations", "1"]) == 0
+    (recording,) = (str(r) for r in behaviour.recordings.glob("*.jsonl"))
+    capsys.readouterr()
+    for args in (["trace", folder, recording], ["correct", folder, recording],
+                 ["repair", folder, recording], ["apply", folder, "--holes", str(behaviour.holes)],
+                 ["replay", recording, folder]):
+        assert main(args) == 0, args
+        out, err = capsys.readouterr()
+        assert err == "" and out, args
+
+
 def test_a_sketch_without_a_scenario_says_how_to_write_one(tmp_path: Path) -> None:
     sketch = tmp_path / "greet.sks"
     sketch.write_text((Path(__file__).resolve().parent.parent / "sortsketch" / "templates"

@@ -12,9 +12,12 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sortsketch.errors import SortsketchError
+
+if TYPE_CHECKING:
+    from sortsketch.language import Program
 
 __all__ = [
     "cmd_check_for_drivers",
@@ -23,6 +26,7 @@ __all__ = [
     "cmd_new",
     "cmd_scenario_check",
     "cmd_scenario_new",
+    "load_sketch",
     "register",
     "sketch_argument",
 ]
@@ -37,6 +41,14 @@ def sketch_argument(text: str) -> tuple[str, Any]:
     if behaviour is None:
         return text, None
     return str(behaviour.sketch), behaviour
+
+
+def load_sketch(text: str) -> Program:
+    """Load a SKETCH argument (:func:`sketch_argument`): a behaviour folder's sketch, a
+    ``.sks`` path or a bundled sketch's name."""
+    from sortsketch.language import load
+
+    return load(sketch_argument(text)[0])
 
 
 def cmd_scenario_new(args: argparse.Namespace) -> int:

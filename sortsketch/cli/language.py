@@ -6,6 +6,7 @@ import argparse
 import warnings
 from typing import Any
 
+from sortsketch.cli.behaviour import load_sketch
 from sortsketch.cli.flags import (
     add_set_flag,
     add_without_flag,
@@ -16,14 +17,13 @@ from sortsketch.cli.flags import (
     print_timeline,
 )
 from sortsketch.jsonvalues import json_number, json_value
-from sortsketch.language import load
 
 __all__ = ["cmd_check", "cmd_trace", "register"]
 
 
 def cmd_check(args: argparse.Namespace) -> int:
     """Check a sketch; print a one-line summary (a warning if its grid is too big to enumerate)."""
-    program = load(args.sketch)
+    program = load_sketch(args.sketch)
     holes = ", ".join(f"{h.name}={fmt_value(h.init)} ({len(h.grid)} values)" for h in program.holes)
     print(
         f"{program.filename}: ok: program {program.name}, {len(program.states)} states, "
@@ -48,7 +48,7 @@ def cmd_trace(args: argparse.Namespace) -> int:
     from sortsketch.engine.interpreter import run_trace
     from sortsketch.traces import load_trace
 
-    program = load(args.sketch)
+    program = load_sketch(args.sketch)
     holes = program.bind(parse_sets(program, args.sets))
     trace = load_trace(args.input, program.inputs, program.tick_ms, without=args.without)
     states = run_trace(program, trace.inputs, trace.n_ticks, holes).states

@@ -7,6 +7,7 @@ import argparse
 import sys
 from typing import Any
 
+from sortsketch.cli.behaviour import load_sketch
 from sortsketch.cli.flags import (
     add_robust_flags,
     add_set_flag,
@@ -20,7 +21,7 @@ from sortsketch.cli.flags import (
 )
 from sortsketch.errors import UsageError
 from sortsketch.jsonvalues import json_number, json_value
-from sortsketch.language import Program, load
+from sortsketch.language import Program
 
 __all__ = ["cmd_apply", "cmd_correct", "cmd_repair", "register"]
 
@@ -62,7 +63,7 @@ def _evidence_args(program: Program, args: argparse.Namespace) -> list[Any]:
 
 def cmd_correct(args: argparse.Namespace) -> int:
     """Print the corrected state trace that a recording's feedback taps ask for."""
-    program = load(args.sketch)
+    program = load_sketch(args.sketch)
     (evidence,) = _evidence_args(program, args)
     corrected = list(evidence.example.target)
     if args.json:
@@ -87,7 +88,7 @@ def cmd_repair(args: argparse.Namespace) -> int:
     """Repair the holes from the inputs' desired traces; print the old and new values."""
     from sortsketch.repair.pipeline import repair_files
 
-    program = load(args.sketch)
+    program = load_sketch(args.sketch)
     args.delay_prior = _delay_prior(program, args)
     evidence = _evidence_args(program, args)
     outcome = repair_files(
@@ -195,7 +196,7 @@ def cmd_apply(args: argparse.Namespace) -> int:
     from sortsketch.language.rewrite import with_hole_values
     from sortsketch.repair.holes import read_holes_file
 
-    program = load(args.sketch)
+    program = load_sketch(args.sketch)
     values = read_holes_file(program, args.holes)
     text = with_hole_values(program, values)
     if args.out:

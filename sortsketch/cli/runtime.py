@@ -17,6 +17,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from sortsketch.cli.behaviour import load_sketch
 from sortsketch.cli.flags import (
     COUNT,
     SECONDS,
@@ -30,7 +31,7 @@ from sortsketch.cli.flags import (
     screen_address,
 )
 from sortsketch.errors import SortsketchError, UsageError
-from sortsketch.language import Program, load
+from sortsketch.language import Program
 
 if TYPE_CHECKING:
     from sortsketch.session.interactions import Interact
@@ -243,7 +244,7 @@ def _replay_program(args: argparse.Namespace, recording: Any) -> Program:
     from sortsketch.sketches import load_program_name
 
     if args.sketch:
-        return load(args.sketch)
+        return load_sketch(args.sketch)
     name = recording.header.get("program")
     if name is None:
         raise UsageError(f"{args.recording}: the header names no program; give SKETCH")
