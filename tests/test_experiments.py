@@ -299,3 +299,27 @@ def test_the_shared_engine_runs_a_trace_once_and_counts_what_each_reuse_saved() 
     assert engine.reused_seconds == 2.0
     assert np.array_equal(engine.run(copy, sim.n_ticks).states, first.states)
 
+
+
+@pytest.mark.parametrize("name", ["adaptation", "users", "people", "credit"])
+def test_the_closed_loop_experiments_take_a_decision_and_refuse_a_bad_one(name: str) -> None:
+    from sortsketch.errors import UsageError
+
+    module = experiment_module(name)
+    assert module.Config().decision == "map"  # the paper's, so the README's tables stand
+    with pytest.raises(UsageError, match="the decision must be map or expected"):
+        module.Config(decision="median")
+
+
+def test_the_people_experiment_passes_its_decision_to_every_condition(monkeypatch) -> None:
+    from sortsketch.experiments import people
+
+    seen = []
+
+    def fake_run(setup, executor=None, progress=False):
+        seen.append(setup.decision)
+        return {"tasks": {}}
+
+    monkeypatch.setattr(users, "run", fake_run)
+    people.run(people.quick(people.Config(decision="expected")))
+    assert seen and set(seen) == {"expected"}

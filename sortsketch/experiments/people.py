@@ -47,9 +47,14 @@ class Config:
     seed: int = 0
     behaviours: tuple[str, ...] = field(default=tuple(BEHAVIOURS), metadata={
         "help": "the behaviours to try, alone and together", "choices": tuple(BEHAVIOURS)})
+    decision: str = common.decision_field()
 
     def __post_init__(self) -> None:
-        """Check the tasks and the behaviours' names (a UsageError names the known ones)."""
+        """Check the tasks, the behaviours' names and the decision (a UsageError names the
+        known ones)."""
+        from sortsketch.repair.decision import check_decision
+
+        check_decision(self.decision)
         object.__setattr__(self, "tasks", common.check_tasks("people", self.tasks, users.TASKS))
         object.__setattr__(self, "behaviours", behaviours_of(self.behaviours))
 
@@ -79,7 +84,7 @@ def run(config: Config, executor: Executor | None = None, progress: bool = False
                                "conditions": {}}
     for name, names in conditions(config).items():
         setup = users.Config(config.tasks, config.people, config.iterations, config.seed,
-                             behaviours=names)
+                             behaviours=names, decision=config.decision)
         done = users.run(setup, executor, progress)
         results["conditions"][name] = {
             "behaviours": list(names),
