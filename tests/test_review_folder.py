@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import signal
@@ -165,6 +166,39 @@ def test_a_folder_whose_posterior_is_not_one_is_refused_on_repair_in_one_line(
     with pytest.raises(SortsketchError, match=r"posterior\.npz: .*\Z") as err:
         open_folder(behaviour).repair(["one.jsonl"], "bayes")
     assert "\n" not in str(err.value)
+
+
+def test_a_bayes_save_keeps_the_older_posterior_it_replaces(behaviour: Path) -> None:
+    """The folder's posterior may count interactions the page's repair did not see (here:
+    one.jsonl, made by ``repair`` before the page ticked only two.jsonl); Save keeps it
+    byte for byte as posterior.replaced.npz, and a second Save keeps the first's."""
+    posterior = behaviour / "posterior.npz"
+    assert main(["repair", str(behaviour / "tilts.sks"),
+                 str(behaviour / "recordings" / "one.jsonl"),
+                 "--save-posterior", str(posterior)]) == 0
+    older = posterior.read_bytes()
+    session = open_folder(behaviour)
+    session.repair(["two.jsonl"], "bayes")
+    saved = session.save_repair()
+    assert saved["replaced_posterior"] == str(behaviour / REPLACED_POSTERIOR)
+    assert (behaviour / REPLACED_POSTERIOR).read_bytes() == older
+    assert load_posterior(posterior).history[-1]["inputs"] == ["two.jsonl"]
+    first_save = posterior.read_bytes()
+    session.repair(["one.jsonl", "two.jsonl"], "bayes")
+    session.save_repair()
+    assert (behaviour / REPLACED_POSTERIOR).read_bytes() == first_save
+
+
+def test_a_save_over_a_folder_posterior_that_is_not_a_file_writes_nothing(
+    behaviour: Path,
+) -> None:
+    session = open_folder(behaviour)
+    session.repair(["one.jsonl"], "bayes")
+    os.mkfifo(behaviour / "posterior.npz")
+    with pytest.raises(SortsketchError, match=r"posterior\.npz: not a regular file"):
+        session.save_repair()
+    assert not (behaviour / "holes.json").exists()
+    assert not (behaviour / REPLACED_POSTERIOR).exists()
 
 
 def test_a_search_repair_saved_in_a_folder_moves_the_older_posterior_aside(

@@ -487,7 +487,7 @@ $("save").addEventListener("click", async () => {
   try {
     const saved = await api("POST", "/api/repair/save");
     setStatus(`saved holes to ${saved.holes}` + (saved.posterior ? `, posterior to ${saved.posterior}` : "") +
-      (saved.replaced_posterior ? ` (the older posterior moved to ${saved.replaced_posterior})` : ""));
+      (saved.replaced_posterior ? ` (the older posterior kept as ${saved.replaced_posterior})` : ""));
   } catch (e) { fail(e); }
 });
 

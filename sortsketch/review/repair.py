@@ -9,7 +9,6 @@ targets being their corrected bands, and keeps the outcome as a
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -171,30 +170,42 @@ def save_repair(
     """Write a repair's holes and, after Bayes, its posterior, atomically.
 
     In a behaviour folder: its ``holes.json`` (the folder's ``{"holes": {...}}``)
-    and ``posterior.npz``; a repair without a posterior (search) moves an older
-    ``posterior.npz`` aside to :data:`REPLACED_POSTERIOR`, since the folder's
-    latest holes are the posterior's when there is one. Else
-    ``PROGRAM.holes.json`` (``{NAME: VALUE}``) and ``PROGRAM.posterior.npz`` in
-    ``out_dir``.
+    and ``posterior.npz``. An older ``posterior.npz`` is kept as
+    :data:`REPLACED_POSTERIOR`, never lost: it may count interactions this
+    repair did not see (a session's, from recordings not ticked). After Bayes
+    it is copied there before the new one replaces it (the folder always has
+    a posterior); after search it is moved there, since the folder's latest
+    holes are the posterior's when there is one. Else ``PROGRAM.holes.json``
+    (``{NAME: VALUE}``) and ``PROGRAM.posterior.npz`` in ``out_dir``.
 
     Returns:
         ``{"holes": path, "posterior": path or None}``, and
-        ``"replaced_posterior"`` when one was moved aside.
+        ``"replaced_posterior"`` when an older one was kept aside.
+
+    Raises:
+        SortsketchError: the folder's ``posterior.npz`` is not a regular file
+            (before anything is written).
     """
-    from sortsketch.atomic import write_text_atomic
+    from sortsketch.atomic import write_bytes_atomic, write_text_atomic
+    from sortsketch.limits import read_input_bytes
     from sortsketch.repair.posterior import save_posterior
 
     saved: dict[str, Any] = {"holes": None, "posterior": None}
     b = behaviour
     if b is not None:
+        older = b.posterior.exists() or b.posterior.is_symlink()
+        kept = read_input_bytes(b.posterior, "posterior file") if older else None
         write_holes(b.holes, result.holes)
         saved["holes"] = str(b.holes)
+        replaced = b.folder / REPLACED_POSTERIOR
+        if kept is not None:
+            write_bytes_atomic(replaced, kept)
+            saved["replaced_posterior"] = str(replaced)
         if result.posterior is not None:
             save_posterior(b.posterior, result.posterior)
             saved["posterior"] = str(b.posterior)
-        elif b.posterior.exists():
-            os.replace(b.posterior, b.folder / REPLACED_POSTERIOR)
-            saved["replaced_posterior"] = str(b.folder / REPLACED_POSTERIOR)
+        elif older:
+            b.posterior.unlink()
         return saved
     holes_path = out_dir / f"{result.program.name}.holes.json"
     text = json.dumps({k: json_value(v) for k, v in result.holes.items()}, indent=2) + "\n"
