@@ -197,8 +197,12 @@ def test_a_save_over_a_folder_posterior_that_is_not_a_file_writes_nothing(
     os.mkfifo(behaviour / "posterior.npz")
     with pytest.raises(SortsketchError, match=r"posterior\.npz: not a regular file"):
         session.save_repair()
+    (behaviour / "posterior.npz").unlink()
+    os.symlink(behaviour / "tilts.sks", behaviour / REPLACED_POSTERIOR)
+    with pytest.raises(SortsketchError, match=r"replaced\.npz: not a regular file"):
+        session.save_repair()
     assert not (behaviour / "holes.json").exists()
-    assert not (behaviour / REPLACED_POSTERIOR).exists()
+    assert not (behaviour / "posterior.npz").exists()
 
 
 def test_a_search_repair_saved_in_a_folder_moves_the_older_posterior_aside(

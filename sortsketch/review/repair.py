@@ -183,21 +183,24 @@ def save_repair(
         ``"replaced_posterior"`` when an older one was kept aside.
 
     Raises:
-        SortsketchError: the folder's ``posterior.npz`` is not a regular file
-            (before anything is written).
+        SortsketchError: the folder's ``holes.json``, ``posterior.npz`` or
+            :data:`REPLACED_POSTERIOR` is there but not a regular file (before
+            anything is written).
     """
-    from sortsketch.atomic import write_bytes_atomic, write_text_atomic
+    from sortsketch.atomic import check_replaceable, write_bytes_atomic, write_text_atomic
     from sortsketch.limits import read_input_bytes
     from sortsketch.repair.posterior import save_posterior
 
     saved: dict[str, Any] = {"holes": None, "posterior": None}
     b = behaviour
     if b is not None:
-        older = b.posterior.exists() or b.posterior.is_symlink()
+        replaced = b.folder / REPLACED_POSTERIOR
+        for target in (b.holes, replaced):
+            check_replaceable(target)
+        older = check_replaceable(b.posterior) is not None
         kept = read_input_bytes(b.posterior, "posterior file") if older else None
         write_holes(b.holes, result.holes)
         saved["holes"] = str(b.holes)
-        replaced = b.folder / REPLACED_POSTERIOR
         if kept is not None:
             write_bytes_atomic(replaced, kept)
             saved["replaced_posterior"] = str(replaced)
