@@ -13,6 +13,7 @@ import urllib.request
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 import sortsketch.sketches
@@ -123,6 +124,16 @@ def test_save_writes_the_folders_holes_and_posterior_that_run_and_session_start_
     assert resolved.posterior == str(behaviour / "posterior.npz")
 
 
+def in_turn(program: Any, found: list[Any], **settings: Any) -> tuple[dict[str, Any], Any]:
+    """The holes and posterior of Bayes updates over ``found`` one at a time, each from the
+    last (the first from the first recording's holes), as a session makes them."""
+    posterior, holes = None, found[0].holes
+    for f in found:
+        out = repair_holes(program, [f.example], current=holes, prior=posterior, **settings)
+        posterior, holes = out.posterior, out.holes
+    return holes, posterior
+
+
 def test_a_folder_repair_goes_on_with_the_settings_its_posterior_records(
     behaviour: Path,
 ) -> None:
@@ -142,11 +153,9 @@ def test_a_folder_repair_goes_on_with_the_settings_its_posterior_records(
     repaired = program.bind({h["name"]: h["new"] for h in summary["holes"]})
     found = [evidence(session.recordings.entry(n), program, session.window_ms)
              for n in ("one.jsonl", "two.jsonl")]
-    examples = [f.example for f in found]
-    same = repair_holes(program, examples, current=found[-1].holes, forget=0.5,
-                        feedback_error=0.2, decision="expected", sharpness=3)
-    assert same.holes == repaired
-    assert repair_holes(program, examples, current=found[-1].holes).holes != repaired
+    assert in_turn(program, found, forget=0.5, feedback_error=0.2, decision="expected",
+                   sharpness=3)[0] == repaired
+    assert in_turn(program, found)[0] != repaired
     session.save_repair()
     saved = load_posterior(posterior)
     assert saved.settings == {"forget": 0.5, "feedback_error": 0.2, "expected_sharpness": 3.0}
@@ -182,7 +191,7 @@ def test_a_bayes_save_keeps_the_older_posterior_it_replaces(behaviour: Path) -> 
     saved = session.save_repair()
     assert saved["replaced_posterior"] == str(behaviour / REPLACED_POSTERIOR)
     assert (behaviour / REPLACED_POSTERIOR).read_bytes() == older
-    assert load_posterior(posterior).history[-1]["inputs"] == ["two.jsonl"]
+    assert load_posterior(posterior).history[-1]["recording"] == "two.jsonl"
     first_save = posterior.read_bytes()
     session.repair(["one.jsonl", "two.jsonl"], "bayes")
     session.save_repair()
@@ -269,3 +278,26 @@ def test_the_review_command_on_a_folder_saves_into_it(behaviour: Path) -> None:
     repaired = program.bind({h["name"]: h["new"] for h in summary["holes"]})
     assert resolve(str(behaviour), user="robot").holes == repaired
     assert holes_from_posterior(program, load_posterior(behaviour / "posterior.npz")) == repaired
+
+
+@pytest.mark.parametrize("flags", [[], ["--forget", "0.5"], ["--decision", "map"]])
+def test_bayes_on_the_page_over_a_sessions_recordings_is_the_sessions_own_repair(
+    tmp_path: Path, flags: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Untouched, a session's recordings repaired on the page give the posterior and the
+    holes the session saved, with the settings it saved them with."""
+    from sortsketch.behaviour.folder import create_behaviour
+
+    folder = create_behaviour(tmp_path, "hello", "greeter").folder
+    assert main(["session", str(folder), "--iterations", "4", "--seed", "3", *flags]) == 0
+    capsys.readouterr()
+    saved = load_posterior(folder / "posterior.npz")
+    saved_holes = json.loads((folder / "holes.json").read_text())["holes"]
+    session = open_folder(folder)
+    names = [r["name"] for r in session.list_recordings()]
+    assert len(names) == 4
+    summary = session.repair(names, "bayes")
+    assert {h["name"]: h["new"] for h in summary["holes"]} == saved_holes
+    assert session.last_repair is not None
+    np.testing.assert_array_equal(session.last_repair.posterior.probs, saved.probs)
+    assert session.last_repair.posterior.settings == saved.settings

@@ -18,7 +18,7 @@ from sortsketch.behaviour.folder import Behaviour, write_holes
 from sortsketch.jsonvalues import json_value
 from sortsketch.language import Program
 from sortsketch.repair.evidence import Evidence
-from sortsketch.repair.outcome import Method, Outcome
+from sortsketch.repair.outcome import Method, Outcome, Verdict
 from sortsketch.review.errors import ReviewRequestError
 from sortsketch.review.plots import segments
 from sortsketch.review.recordings import Entry, Recordings, evidence
@@ -59,18 +59,21 @@ def repair_recordings(
 ) -> RepairResult:
     """Repair the holes over the named recordings, targets being their corrected bands.
 
-    The current holes are those of the last recording named (the newest
-    when the page lists a session's iterations in order); they stay when
-    nothing asks for a change or they tie with the best. The repair starts
-    from the sketch's prior, since the named recordings are all its evidence,
-    but goes on with the settings (λ, ε, the decision and β) that the posterior
-    file ``settings_from`` records, when it exists (a behaviour folder's
-    ``posterior.npz``: what ``session`` would go on with), so that Save does
-    not quietly turn them back to the paper's. The summary gives the holes
-    before and after, the verdict, the settings, overlap before/after per
-    recording, each hole's marginal (posterior for Bayes, normalized summed
-    overlap for search) and the state band the repaired program produces on
-    each.
+    The old holes are those of the last recording named (the newest when the
+    page lists a session's iterations in order). Search (Alg. 2) scores every
+    recording at once. Bayes counts them one at a time in the order named, as
+    ``session`` counted its interactions (:func:`_bayes_in_turn`), so that over a
+    session's untouched recordings it gives the session's own posterior and
+    holes, and over corrected ones what the session would have learnt from
+    those corrections. Either starts from the sketch's prior, since the named
+    recordings are all its evidence, but goes on with the settings (λ, ε, the
+    decision and β) that the posterior file ``settings_from`` records, when it
+    exists (a behaviour folder's ``posterior.npz``: what ``session`` would go on
+    with), so that Save does not quietly turn them back to the paper's. The
+    summary gives the holes before and after, the verdict, the settings,
+    overlap before/after per recording, each hole's marginal (posterior for
+    Bayes, normalized summed overlap for search) and the state band the
+    repaired program produces on each.
 
     Raises:
         ReviewRequestError: an unknown method, a bad list of names, or
@@ -90,14 +93,17 @@ def repair_recordings(
     program = next(iter(programs.values()))
     found = [evidence(e, program, window_ms) for e in entries]
     settings = _settings(program, settings_from, method)
-    outcome = repair_holes(
-        program,
-        [ev.example for ev in found],
-        method=method,
-        current=found[-1].holes,
-        history={"inputs": [e.name for e in entries], "method": method},
-        **settings,
-    )
+    if method == "bayes":
+        outcome = _bayes_in_turn(program, found, settings)
+    else:
+        outcome = repair_holes(
+            program,
+            [ev.example for ev in found],
+            method=method,
+            current=found[-1].holes,
+            history={"inputs": [e.name for e in entries], "method": method},
+            **settings,
+        )
     summary = {
         "program": program.name,
         "method": method,
@@ -119,6 +125,46 @@ def repair_recordings(
     }
     posterior = outcome.posterior if outcome.verdict != "nothing to repair" else None
     return RepairResult(program, dict(outcome.holes), posterior, summary)
+
+
+def _bayes_in_turn(
+    program: Program, found: Sequence[Evidence], settings: dict[str, Any]
+) -> Outcome:
+    """Bayes over ``found`` one recording at a time, as ``session`` counts interactions:
+    each update starts from the last one's posterior and holes (the first from the
+    sketch's prior and the first recording's holes), and a recording the running holes
+    already reproduce is no evidence (*no evidence, no change*). The outcome: the last
+    recording's holes as the old ones, the holes and posterior the turns end with, and
+    both hole settings' overlap on every recording."""
+    from sortsketch.repair.outcome import trace_overlaps
+    from sortsketch.repair.pipeline import engine_for
+    from sortsketch.repair.pipeline import repair as repair_holes
+
+    engine = engine_for(program)
+    posterior = None
+    holes = found[0].holes
+    seconds = 0.0
+    turns = []
+    for ev in found:
+        turn = repair_holes(
+            program, [ev.example], method="bayes", current=holes, prior=posterior,
+            engine=engine, history={"recording": ev.label, "method": "bayes"}, **settings,
+        )
+        seconds += turn.seconds
+        holes, posterior = turn.holes, turn.posterior  # unchanged when nothing to repair
+        if turn.verdict != "nothing to repair":
+            turns.append(turn)
+    last = found[-1].holes
+    old = program.bind_recorded(last) if last is not None else program.initial_holes()
+    new = dict(turns[-1].holes) if turns else old
+    changed = [n for n in new if new[n] != old[n]]
+    verdict: Verdict = "nothing to repair" if not turns else "repaired" if changed else "kept"
+    examples = [ev.example for ev in found]
+    return Outcome(
+        "bayes", verdict, old, new, turns[-1].index if turns else None,
+        trace_overlaps(program, examples, old), trace_overlaps(program, examples, new),
+        None, posterior, program.grid_size, seconds, changed,
+    )
 
 
 def _settings(program: Program, path: Path | None, method: Method) -> dict[str, Any]:
