@@ -301,3 +301,12 @@ def test_bayes_on_the_page_over_a_sessions_recordings_is_the_sessions_own_repair
     assert session.last_repair is not None
     np.testing.assert_array_equal(session.last_repair.posterior.probs, saved.probs)
     assert session.last_repair.posterior.settings == saved.settings
+
+
+def test_a_sessions_recordings_are_listed_in_its_order(behaviour: Path) -> None:
+    for k in (10, 2, 1):
+        write_recording(behaviour / "recordings" / f"tilts-session-seed0-iter{k}.jsonl", "tilts")
+    names = [r["name"] for r in open_folder(behaviour).list_recordings()]
+    assert names == ["one.jsonl", "tilts-session-seed0-iter1.jsonl",
+                     "tilts-session-seed0-iter2.jsonl", "tilts-session-seed0-iter10.jsonl",
+                     "two.jsonl"]

@@ -8,6 +8,7 @@ sketch, its trace, the holes it ran with and the evidence repair sees in it.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +48,13 @@ class Entry:
     path: Path
 
 
+
+def natural_key(name: str) -> list[tuple[int, int | str]]:
+    """Sort key that reads runs of digits as numbers, so ``iter2`` lists before ``iter10``
+    (a session's order, which the page's Bayes repair counts its recordings in)."""
+    return [(0, int(part)) if part.isdigit() else (1, part)
+            for part in re.split(r"(\d+)", name) if part]
+
 class Recordings:
     """The recordings found in the paths given, and the sketches they are read with.
 
@@ -81,7 +89,7 @@ class Recordings:
         for p in self.paths:
             if p.is_dir():
                 root = p.resolve()
-                for f in sorted(p.glob("*.jsonl")):
+                for f in sorted(p.glob("*.jsonl"), key=lambda f: natural_key(f.name)):
                     real = f.resolve()
                     if real.parent != root or not real.is_file():
                         continue
